@@ -1,0 +1,128 @@
+"""Exact evaluation and planning on a :class:`FiniteMDP`.
+
+A policy of an MDP is a tensor ``policy[..., S, A]`` (leading batch axes are
+allowed everywhere except in the planning functions). Terminal states are
+absorbing with zero reward (:meth:`FiniteMDP.absorbing_dynamics`), so their
+value is 0. Everything here is differentiable with torch autograd in the policy
+(and in ``P``, ``R``, ``d0``), since it is built from ``einsum`` and
+``torch.linalg.solve``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from coagents.comdp.finite_mdp import DTYPE, FiniteMDP
+
+
+def _check_policy(mdp: FiniteMDP, policy: Tensor) -> None:
+    if policy.dim() < 2 or tuple(policy.shape[-2:]) != (mdp.n_states, mdp.n_actions):
+        raise ValueError(
+            f"policy must have shape [..., S, A] = [..., {mdp.n_states}, {mdp.n_actions}], "
+            f"got {list(policy.shape)}"
+        )
+
+
+def policy_dynamics(mdp: FiniteMDP, policy: Tensor) -> tuple[Tensor, Tensor]:
+    """The Markov chain a policy induces: ``P_pi[..., S, S]`` and expected reward ``r_pi[..., S]``.
+
+    ``P_pi[s, s'] = sum_a policy[s, a] P[s, a, s']`` and
+    ``r_pi[s] = sum_{a, s'} policy[s, a] P[s, a, s'] R[s, a, s']`` (absorbing terminals).
+    """
+    _check_policy(mdp, policy)
+    P, R = mdp.absorbing_dynamics()
+    P_pi = torch.einsum("...sa,sax->...sx", policy, P)
+    r_pi = torch.einsum("...sa,sax->...s", policy, P * R)
+    return P_pi, r_pi
+
+
+def evaluate_policy(mdp: FiniteMDP, policy: Tensor) -> Tensor:
+    """``V^policy[..., S]`` by one linear solve: ``(I - gamma P_pi) V = r_pi`` (eq. 2)."""
+    P_pi, r_pi = policy_dynamics(mdp, policy)
+    eye = torch.eye(mdp.n_states, dtype=DTYPE)
+    return torch.linalg.solve(eye - mdp.gamma * P_pi, r_pi.unsqueeze(-1)).squeeze(-1)
+
+
+def action_values(mdp: FiniteMDP, V: Tensor) -> Tensor:
+    """Action values ``Q[..., S, A]`` of state values ``V[..., S]``.
+
+    ``Q[s, a] = sum_{s'} P[s, a, s'] (R[s, a, s'] + gamma V[s'])`` (absorbing terminals).
+    """
+    P, R = mdp.absorbing_dynamics()
+    return torch.einsum("sax,sax->sa", P, R) + mdp.gamma * torch.einsum("sax,...x->...sa", P, V)
+
+
+def expected_return(mdp: FiniteMDP, policy: Tensor) -> Tensor:
+    """``J = sum_s d0(s) V(s)`` (eq. 1's objective), shape ``[...]``."""
+    return evaluate_policy(mdp, policy) @ mdp.d0
+
+
+def state_distributions(mdp: FiniteMDP, policy: Tensor, n_steps: int) -> Tensor:
+    """``d_t(s) = Pr(s_t = s)`` for ``t = 0..n_steps``, shape ``[n_steps + 1, S]``.
+
+    (The ``d^t`` of Lemma 2; mass that entered a terminal state stays there.)
+    """
+    P_pi, _ = policy_dynamics(mdp, policy)
+    if P_pi.dim() != 2:
+        raise ValueError("state_distributions takes a single policy [S, A], not a batch")
+    out = [mdp.d0]
+    for _ in range(n_steps):
+        out.append(out[-1] @ P_pi)
+    return torch.stack(out)
+
+
+def discounted_state_distribution(mdp: FiniteMDP, policy: Tensor) -> Tensor:
+    """``d(s) = sum_t gamma^t Pr(s_t = s)``, shape ``[..., S]`` (sums to ``1 / (1 - gamma)``).
+
+    Solves ``d (I - gamma P_pi) = d0``. Multiply by ``1 - gamma`` for a
+    probability distribution. ``J = d . r_pi``.
+    """
+    P_pi, _ = policy_dynamics(mdp, policy)
+    eye = torch.eye(mdp.n_states, dtype=DTYPE)
+    A = (eye - mdp.gamma * P_pi).transpose(-1, -2)
+    d0 = mdp.d0.expand(*P_pi.shape[:-1]).unsqueeze(-1)
+    return torch.linalg.solve(A, d0).squeeze(-1)
+
+
+def greedy_actions(Q: Tensor) -> Tensor:
+    """``argmax_a Q[s, a]`` (lowest index among exact ties), long ``[S]``."""
+    return Q.argmax(dim=-1)
+
+
+def value_iteration(
+    mdp: FiniteMDP, tol: float = 1e-12, max_iter: int = 100_000
+) -> tuple[Tensor, Tensor]:
+    """Optimal values ``V*[S]`` and a greedy optimal deterministic policy (long ``[S]``).
+
+    Iterates ``V <- max_a Q(V)`` until the sup-norm change is below ``tol``; the
+    returned ``V`` is then within ``tol * gamma / (1 - gamma)`` of ``V*``.
+    Raises ``RuntimeError`` if it has not converged after ``max_iter`` sweeps.
+    """
+    V = torch.zeros(mdp.n_states, dtype=DTYPE)
+    for _ in range(max_iter):
+        V_new = action_values(mdp, V).max(dim=-1).values
+        if (V_new - V).abs().max() < tol:
+            return V_new, greedy_actions(action_values(mdp, V_new))
+        V = V_new
+    raise RuntimeError(f"value iteration did not converge to {tol:g} in {max_iter} sweeps")
+
+
+def policy_iteration(mdp: FiniteMDP, max_iter: int = 10_000) -> tuple[Tensor, Tensor]:
+    """Optimal values ``V*[S]`` and an optimal deterministic policy (long ``[S]``), exactly.
+
+    Howard's policy iteration from "action 0 everywhere": exact evaluation, then
+    greedy improvement, changing an action only where it improves ``Q`` by more
+    than ``1e-12`` (so ties cannot make it cycle).
+    """
+    actions = torch.zeros(mdp.n_states, dtype=torch.long)
+    rows = torch.arange(mdp.n_states)
+    for _ in range(max_iter):
+        V = evaluate_policy(mdp, torch.nn.functional.one_hot(actions, mdp.n_actions).to(DTYPE))
+        Q = action_values(mdp, V)
+        best = greedy_actions(Q)
+        improves = Q[rows, best] > Q[rows, actions] + 1e-12
+        if not improves.any():
+            return V, actions
+        actions = torch.where(improves, best, actions)
+    raise RuntimeError(f"policy iteration did not stop in {max_iter} iterations")

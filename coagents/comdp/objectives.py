@@ -1,0 +1,42 @@
+"""``J`` as a differentiable function of the softmax parameters (Theorem 3).
+
+``rho = [theta, theta_c]`` with ``theta`` logits ``[S, U, A]`` (the agent,
+``pi = softmax(theta)``) and ``theta_c`` logits ``[S, U]`` (the coagent,
+``f = softmax(theta_c)``). Three objectives, each a scalar tensor that torch
+autograd differentiates exactly (through ``torch.linalg.solve``):
+
+* :func:`joint_return`: ``J_M(rho)``, the return on the base MDP when both act.
+* :func:`augmented_return`: ``J_{M^A}(theta)``, the return on ``M^A`` whose dynamics
+  hold the given ``f`` fixed (no gradient flows into ``f``).
+* :func:`conjugate_return`: ``J_{M^C}(theta_c)``, the return on ``M^C`` whose
+  dynamics hold the given ``pi`` fixed (no gradient flows into ``pi``).
+
+Theorem 3: ``dJ_M/dtheta = dJ_{M^A}/dtheta`` (at ``f = softmax(theta_c)``) and
+``dJ_M/dtheta_c = dJ_{M^C}/dtheta_c`` (at ``pi = softmax(theta)``).
+"""
+
+from __future__ import annotations
+
+from torch import Tensor
+
+from coagents.comdp.conjugate import augmented_mdp, conjugate_mdp
+from coagents.comdp.evaluation import expected_return
+from coagents.comdp.finite_mdp import FiniteMDP
+from coagents.comdp.policies import combined_policy, softmax_policy
+
+
+def joint_return(mdp: FiniteMDP, theta: Tensor, theta_c: Tensor) -> Tensor:
+    """``J_M`` for ``pi = softmax(theta[S, U, A])`` and ``f = softmax(theta_c[S, U])``."""
+    return expected_return(mdp, combined_policy(softmax_policy(theta), softmax_policy(theta_c)))
+
+
+def augmented_return(mdp: FiniteMDP, theta: Tensor, f: Tensor) -> Tensor:
+    """``J_{M^A}(theta) = sum_{s,u} d0(s) f(s, u) V_{M^A}(s, u)`` with ``f[S, U]`` held fixed."""
+    m_a = augmented_mdp(mdp, f.detach())
+    pi = softmax_policy(theta)
+    return expected_return(m_a, pi.reshape(-1, pi.shape[-1]))
+
+
+def conjugate_return(mdp: FiniteMDP, pi: Tensor, theta_c: Tensor) -> Tensor:
+    """``J_{M^C}(theta_c) = sum_s d0(s) V_{M^C}(s)`` with ``pi[S, U, A]`` held fixed."""
+    return expected_return(conjugate_mdp(mdp, pi.detach()), softmax_policy(theta_c))
