@@ -1,0 +1,8 @@
+"""Structural network nodes: concatenation, multiplexer, bases, fixed random features."""
+
+from coagents.nodes.basis import BasisNode
+from coagents.nodes.concat import Concat
+from coagents.nodes.multiplexer import Multiplexer
+from coagents.nodes.random_features import RandomFeatures
+
+__all__ = ["BasisNode", "Concat", "Multiplexer", "RandomFeatures"]

@@ -1,0 +1,135 @@
+"""Shared machinery of unit populations: input caching, bias, hyperparameters.
+
+A population holds ``n`` independent units of one kind for ``B`` replicas.
+All units of a population read the same input vector (the concatenation of
+the node's inputs, flattened, plus an optional constant bias entry), so one
+batched matrix product evaluates the whole population.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+
+from coagents.hyper import sample_hyper
+from coagents.node import BuildContext, Node, OutputSpec
+
+
+def _as_unit_shape(n_units: int | Sequence[int], name: str) -> tuple[int, ...]:
+    shape = (n_units,) if isinstance(n_units, int) else tuple(int(d) for d in n_units)
+    if not shape or any(isinstance(d, bool) or d < 1 for d in shape):
+        raise ValueError(f"{name}: n_units must be a positive int or shape, got {n_units!r}")
+    return shape
+
+
+class Population(Node):
+    """Base class of populations of linear units over a shared input vector.
+
+    Args:
+        n_units: number of units, or a shape such as ``(10, 50)`` (ten motor
+            primitives of 50 actuator units each); the output has this shape.
+        bias: append a constant 1 to the input vector.
+        in_features: the expected input length (without the bias); ``None``
+            infers it from the node's inputs at build time, an int is checked.
+        init_std: initial weights are drawn ``N(0, init_std^2)`` (0: zeros).
+
+    Buffers common to all populations (per replica ``b``; ``D`` = input
+    length including the bias):
+
+    - ``x_prev``, ``x_cur``: ``[B, D]`` the input at the previous and the
+      current step (Algorithm 1's ``s`` and ``s'``).
+    """
+
+    learns = True
+
+    def __init__(
+        self,
+        n_units: int | Sequence[int] = 1,
+        *,
+        bias: bool = True,
+        in_features: int | None = None,
+        init_std: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.unit_shape = _as_unit_shape(n_units, type(self).__name__)
+        self.n_units = math.prod(self.unit_shape)
+        self.bias = bool(bias)
+        self.declared_in_features = in_features
+        if init_std < 0:
+            raise ValueError(f"{type(self).__name__}: init_std must be >= 0, got {init_std}")
+        self.init_std = float(init_std)
+        self.in_features = 0
+        self.input_dim = 0
+
+    # -- build helpers ----------------------------------------------------------------
+    def _build_inputs(self, inputs: list[OutputSpec], ctx: BuildContext, *, used: bool = True):
+        """Work out the input length and allocate the input caches."""
+        self._begin_build(ctx)
+        n_in = sum(spec.features for spec in inputs) if used else 0
+        if self.declared_in_features is not None and self.declared_in_features != n_in:
+            shapes = ", ".join(spec.describe() for spec in inputs) or "none"
+            raise ValueError(
+                f"node '{ctx.name}': in_features={self.declared_in_features} but its inputs "
+                f"provide {n_in} features (inputs: {shapes})"
+            )
+        self.in_features = n_in
+        self.input_dim = n_in + int(self.bias)
+        if self.input_dim == 0:
+            raise ValueError(
+                f"node '{ctx.name}': no inputs and bias=False leaves the units nothing to read"
+            )
+        x = torch.zeros(ctx.batch_size, self.input_dim, device=ctx.device, dtype=ctx.dtype)
+        if self.bias:
+            x[:, -1] = 1.0
+        self.register_buffer("x_prev", x.clone())
+        self.register_buffer("x_cur", x)
+
+    def _hyper(self, spec, ctx: BuildContext, name: str, shape=None, **limits) -> torch.Tensor:
+        """Draw a per-unit hyperparameter ``[B, n_units]`` (or ``shape``) and register it."""
+        shape = (ctx.batch_size, self.n_units) if shape is None else shape
+        value = sample_hyper(
+            spec,
+            shape,
+            ctx.generator,
+            name=f"{ctx.name}.{name}",
+            dtype=ctx.dtype,
+            device=ctx.device,
+            **limits,
+        )
+        self.register_buffer(name, value)
+        return value
+
+    def _init_weight(self, shape: tuple[int, ...], ctx: BuildContext) -> torch.nn.Parameter:
+        weight = torch.zeros(shape, dtype=torch.float64)
+        if self.init_std > 0:
+            weight.normal_(0.0, self.init_std, generator=ctx.generator)
+        return torch.nn.Parameter(weight.to(ctx.device, ctx.dtype), requires_grad=False)
+
+    # -- run-time helpers -------------------------------------------------------------
+    def _read_inputs(self, inputs: Sequence[torch.Tensor]) -> torch.Tensor:
+        """Shift ``x_cur`` into ``x_prev`` and write the new input vector into ``x_cur``."""
+        self.x_prev, self.x_cur = self.x_cur, self.x_prev  # swap storage, no copy
+        x = self.x_cur
+        start = 0
+        for value in inputs:
+            flat = value.reshape(value.shape[0], -1)
+            stop = start + flat.shape[1]
+            x[:, start:stop] = flat  # casts discrete outputs to float
+            start = stop
+        return x
+
+    @staticmethod
+    def _step_size(
+        alpha: torch.Tensor, x: torch.Tensor, normalize: bool, mask: torch.Tensor | None
+    ) -> torch.Tensor:
+        """``alpha`` ``[B, n]``, divided by ``||x||^2`` per replica if ``normalize``, masked."""
+        if normalize:
+            alpha = alpha / x.square().sum(-1, keepdim=True).clamp_min(1e-12)
+        if mask is not None:
+            alpha = alpha * mask.unsqueeze(-1)
+        return alpha
+
+    def extra_repr(self) -> str:
+        return f"units={self.unit_shape}, in_features={self.in_features}, bias={self.bias}"

@@ -1,0 +1,100 @@
+"""A linear TD(lambda) critic that computes the TD error and broadcasts it.
+
+Theorem 1 of the paper: the state-value function of every CoMDP equals that of
+the base MDP, so a single critic can evaluate the whole network and broadcast
+its TD error to every actor wired to it ("much like the dopamine system").
+
+For the transition ``(x, r, x')``::
+
+    delta = r + gamma * (1 - done) * w . x' - w . x
+    z = gamma * lambda * z + x          (accumulating; replacing: z = x where x != 0)
+    w += alpha * delta * z
+    z = 0 if done
+
+Both values use the current weights. The critic's output is its value
+estimate ``v(x)`` ``[B, 1]`` at ``act`` time, which other nodes may read.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from coagents.node import BuildContext, OutputSpec
+from coagents.units.base import Population
+
+
+class TDCritic(Population):
+    """One TD(lambda) value learner per replica.
+
+    Args:
+        alpha, gamma, lam: hyperparameters (number or distribution; one draw
+            per replica).
+        traces: ``"accumulating"`` or ``"replacing"``.
+        normalize_step: divide ``alpha`` by ``||x||^2`` (normalised LMS).
+        bias, in_features, init_std: see :class:`~coagents.units.base.Population`.
+
+    Tensors: ``weight``/``trace`` ``[B, D]``; hyperparameters ``[B, 1]``.
+    """
+
+    is_critic = True
+
+    def __init__(
+        self,
+        *,
+        alpha=0.1,
+        gamma=0.99,
+        lam=0.9,
+        traces: str = "accumulating",
+        normalize_step: bool = False,
+        bias: bool = True,
+        in_features: int | None = None,
+        init_std: float = 0.0,
+    ) -> None:
+        super().__init__(1, bias=bias, in_features=in_features, init_std=init_std)
+        if traces not in ("accumulating", "replacing"):
+            raise ValueError(
+                f"TDCritic: traces must be 'accumulating' or 'replacing', got {traces!r}"
+            )
+        self.traces = traces
+        self.normalize_step = bool(normalize_step)
+        self._specs = dict(alpha=alpha, gamma=gamma, lam=lam)
+
+    def build(self, inputs: list[OutputSpec], ctx: BuildContext) -> OutputSpec:
+        self._build_inputs(inputs, ctx)
+        for name, limits in (
+            ("alpha", dict(low=0.0)),
+            ("gamma", dict(low=0.0, high=1.0)),
+            ("lam", dict(low=0.0, high=1.0)),
+        ):
+            self._hyper(self._specs[name], ctx, name, **limits)
+        self.weight = self._init_weight((ctx.batch_size, self.input_dim), ctx)
+        self.register_buffer("trace", torch.zeros_like(self.weight.data))
+        self.output = OutputSpec((1,))
+        return self.output
+
+    def value(self, x: torch.Tensor) -> torch.Tensor:
+        """``v(x)`` ``[B]`` for input vectors ``x`` ``[B, D]``."""
+        return torch.bmm(x.unsqueeze(1), self.weight.unsqueeze(-1)).view(-1)
+
+    def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        return self.value(self._read_inputs(inputs)).unsqueeze(-1)
+
+    def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> torch.Tensor:
+        x = self.x_prev
+        v, v_next = self.value(x), self.value(self.x_cur)
+        discount = self.gamma[:, 0] * ~done
+        delta = torch.addcmul(reward, discount, v_next).sub_(v)  # [B]
+        if self.traces == "accumulating":
+            self.trace.add_(x)
+        else:
+            self.trace.copy_(torch.where(x != 0, x, self.trace))
+        step = self._step_size(self.alpha, x, self.normalize_step, mask)[:, 0] * delta
+        self.weight.addcmul_(self.trace, step.unsqueeze(-1))
+        self.trace.mul_((discount * self.lam[:, 0]).unsqueeze(-1))
+        return delta
+
+    def reset(self, mask: torch.Tensor) -> None:
+        self.trace.mul_((~mask).to(self.trace.dtype).unsqueeze(-1))
+
+    def extra_repr(self) -> str:
+        return f"in_features={self.in_features}, bias={self.bias}, traces={self.traces}"

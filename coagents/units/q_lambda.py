@@ -1,0 +1,224 @@
+"""Q(lambda) units with linear action values: Watkins's Q(lambda) or Sarsa(lambda).
+
+Each unit ``i`` of replica ``b`` keeps one weight vector per action,
+``Q_i(s, a) = w[b, i, a] . x(s)``, over the population's shared input ``x``
+(the node's inputs plus a bias). A binary feature coagent of the paper is a
+unit with two actions; the agent over ten motor primitives is a population of
+one unit with ten actions.
+
+Learning rule, for the transition ``(x, a, r, x', a')`` (``a'`` already drawn
+from ``x'``, as in Algorithm 1)::
+
+    delta = r + gamma * (1 - done) * target - w[a] . x
+        target = max_b w[b] . x'     (watkins)   or   w[a'] . x'   (sarsa)
+    z[a] += x                        (accumulating traces), or
+    z[a] = x where x != 0, z[b != a] = 0 where x != 0   (replacing traces)
+    w += alpha * delta * z
+    z *= gamma * lambda              (sarsa; watkins: z = 0 if a' was exploratory)
+    z = 0 if done
+
+This is *Watkins's* Q(lambda): traces are cut after an exploratory action
+(one that is not greedy with respect to the current Q(x', .); ties count as
+greedy). Peng's / "naive" Q(lambda) never cuts; it is not implemented
+under the name ``watkins``.
+
+Exploration: epsilon-greedy (``epsilon`` per unit) or softmax over
+``Q / temperature`` (``temperature`` per unit). Both draw from uniform noise
+of :meth:`QLambda.noise_shape`, so tests can feed the same draws to a
+population and to single units.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from coagents.node import BuildContext, OutputSpec
+from coagents.units.base import Population
+
+EXPLORATION = ("epsilon_greedy", "softmax")
+ALGORITHMS = ("watkins", "sarsa")
+TRACES = ("accumulating", "replacing")
+
+
+def _check_choice(value: str, allowed: Sequence[str], what: str) -> str:
+    if value not in allowed:
+        raise ValueError(f"QLambda: {what} must be one of {list(allowed)}, got {value!r}")
+    return value
+
+
+class QLambda(Population):
+    """A population of linear Q(lambda) learners with discrete outputs.
+
+    Args:
+        n_units: number of units (or a unit shape); output ``[B, *unit_shape]``
+            of action indices (``torch.long``).
+        n_actions: actions per unit (2 for a binary feature).
+        alpha, gamma, lam, epsilon, temperature: per-unit hyperparameters, a
+            number or a distribution (see :mod:`coagents.hyper`).
+        exploration: ``"epsilon_greedy"`` or ``"softmax"``.
+        algorithm: ``"watkins"`` (Q-learning target, traces cut after
+            exploratory actions) or ``"sarsa"``.
+        traces: ``"accumulating"`` or ``"replacing"``.
+        normalize_step: divide ``alpha`` by ``||x||^2`` of the input at each
+            update (normalised LMS), which makes ``alpha`` independent of how
+            many features are on.
+        bias, in_features, init_std: see :class:`~coagents.units.base.Population`.
+
+    Tensors (``D`` = input length with bias, ``A`` = ``n_actions``):
+        ``weight`` and ``trace`` ``[B, D, n * A]`` (input-major; see
+        :meth:`unit_weights` for ``[B, n, A, D]``); per-unit
+        hyperparameters ``[B, n]``; caches ``x_prev``/``x_cur`` ``[B, D]``,
+        ``a_prev``/``a_cur`` ``[B, n]``, ``q_cur`` ``[B, n, A]``, ``q_max_cur``
+        and ``greedy_cur`` ``[B, n]``.
+    """
+
+    stochastic = True
+
+    def __init__(
+        self,
+        n_units: int | Sequence[int] = 1,
+        n_actions: int = 2,
+        *,
+        alpha=0.1,
+        gamma=0.99,
+        lam=0.9,
+        epsilon=0.05,
+        temperature=1.0,
+        exploration: str = "epsilon_greedy",
+        algorithm: str = "watkins",
+        traces: str = "accumulating",
+        normalize_step: bool = False,
+        bias: bool = True,
+        in_features: int | None = None,
+        init_std: float = 0.0,
+    ) -> None:
+        super().__init__(n_units, bias=bias, in_features=in_features, init_std=init_std)
+        if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 2:
+            raise ValueError(f"QLambda: n_actions must be an int >= 2, got {n_actions!r}")
+        self.n_actions = n_actions
+        self.exploration = _check_choice(exploration, EXPLORATION, "exploration")
+        self.algorithm = _check_choice(algorithm, ALGORITHMS, "algorithm")
+        self.traces = _check_choice(traces, TRACES, "traces")
+        self.normalize_step = bool(normalize_step)
+        self._specs = dict(
+            alpha=alpha, gamma=gamma, lam=lam, epsilon=epsilon, temperature=temperature
+        )
+
+    def build(self, inputs: list[OutputSpec], ctx: BuildContext) -> OutputSpec:
+        self._build_inputs(inputs, ctx)
+        B, n, A, D = ctx.batch_size, self.n_units, self.n_actions, self.input_dim
+        s = self._specs
+        self._hyper(s["alpha"], ctx, "alpha", low=0.0)
+        self._hyper(s["gamma"], ctx, "gamma", low=0.0, high=1.0)
+        self._hyper(s["lam"], ctx, "lam", low=0.0, high=1.0)
+        if self.exploration == "epsilon_greedy":
+            self._hyper(s["epsilon"], ctx, "epsilon", low=0.0, high=1.0)
+        else:
+            self._hyper(s["temperature"], ctx, "temperature", low=0.0, low_inclusive=False)
+        # Stored input-major, [B, D, n * A], so that evaluating all units is one
+        # batched vector-matrix product over a contiguous row of n * A values.
+        self.weight = self._init_weight((B, D, n * A), ctx)
+        zeros = dict(device=ctx.device, dtype=ctx.dtype)
+        self.register_buffer("trace", torch.zeros(B, D, n * A, **zeros))
+        self.register_buffer("q_cur", torch.zeros(B, n, A, **zeros))
+        self.register_buffer("q_max_cur", torch.zeros(B, n, **zeros))
+        self.register_buffer("q_sa_prev", torch.zeros(B, n, **zeros))
+        index = dict(device=ctx.device, dtype=torch.long)
+        self.register_buffer("a_prev", torch.zeros(B, n, **index))
+        self.register_buffer("a_cur", torch.zeros(B, n, **index))
+        self.register_buffer("greedy_cur", torch.ones(B, n, device=ctx.device, dtype=torch.bool))
+        self.output = OutputSpec(self.unit_shape, n_actions=A)
+        return self.output
+
+    def noise_shape(self) -> tuple[int, ...]:
+        per_unit = 2 if self.exploration == "epsilon_greedy" else 1
+        return (self.batch_size, self.n_units, per_unit)
+
+    def q_values(self, x: torch.Tensor) -> torch.Tensor:
+        """``Q(x, .)`` ``[B, n, A]`` for input vectors ``x`` ``[B, D]`` (bias included)."""
+        q = torch.bmm(x.unsqueeze(1), self.weight)
+        return q.view(x.shape[0], self.n_units, self.n_actions)
+
+    def unit_weights(self) -> torch.Tensor:
+        """The weights as ``[B, n, A, D]`` (a copy), for inspection and logging."""
+        B, D, _ = self.weight.shape
+        return self.weight.view(B, D, self.n_units, self.n_actions).permute(0, 2, 3, 1).clone()
+
+    def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        x = self._read_inputs(inputs)
+        B, n, A = x.shape[0], self.n_units, self.n_actions
+        # One pass over the weights evaluates both Q(x_prev, .) and Q(x_cur, .):
+        # the weights will not change before the next ``learn``, which needs
+        # Q(x_prev, a_prev) under exactly these weights.
+        both = torch.bmm(torch.stack((self.x_prev, x), 1), self.weight).view(B, 2, n, A)
+        q_prev, q = both[:, 0], both[:, 1]
+        if noise is None:
+            noise = torch.rand(self.noise_shape(), device=x.device, dtype=x.dtype)
+        q_max, greedy = q.max(-1)
+        if self.exploration == "epsilon_greedy":
+            random_action = (noise[..., 1] * A).long().clamp_max_(A - 1)
+            action = torch.where(noise[..., 0] < self.epsilon, random_action, greedy)
+        else:
+            probs = torch.softmax(q / self.temperature.unsqueeze(-1), dim=-1)
+            action = (probs.cumsum(-1) < noise).sum(-1).clamp_max_(A - 1)
+        # Rebind the caches instead of copying into them (the previous step's
+        # tensors become the "prev" ones).
+        self.a_prev, self.a_cur = self.a_cur, action
+        self.q_sa_prev = q_prev.gather(-1, self.a_prev.unsqueeze(-1)).squeeze(-1)
+        self.q_cur, self.q_max_cur = q, q_max
+        self.greedy_cur = q.gather(-1, action.unsqueeze(-1)).squeeze(-1) >= q_max
+        return action.view(-1, *self.unit_shape)
+
+    def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> torch.Tensor:
+        x = self.x_prev
+        B, D, _ = self.weight.shape
+        n, A = self.n_units, self.n_actions
+        q_sa = self.q_sa_prev
+        if self.algorithm == "watkins":
+            target = self.q_max_cur
+        else:
+            target = self.q_cur.gather(-1, self.a_cur.unsqueeze(-1)).squeeze(-1)
+        discount = self.gamma * (~done).unsqueeze(-1)  # [B, n]
+        delta = torch.addcmul(reward.unsqueeze(-1), discount, target).sub_(q_sa)
+
+        taken = torch.zeros(B, n, A, device=x.device, dtype=x.dtype)
+        taken.scatter_(-1, self.a_prev.unsqueeze(-1), 1.0)
+        if active is not None:
+            taken.mul_(active.reshape(B, n, 1))
+        taken = taken.view(B, 1, n * A)
+        if self.traces == "accumulating":
+            self.trace.addcmul_(x.unsqueeze(-1), taken)
+        else:
+            # replacing: for every input entry that is on, the taken action's
+            # trace becomes x and the other actions' traces are cleared.
+            acted = taken.view(B, 1, n, A).sum(-1, keepdim=True).expand(B, 1, n, A)
+            on = (x != 0).view(B, D, 1, 1) & (acted > 0)
+            replaced = (taken.view(B, 1, n, A) * x.view(B, D, 1, 1)).reshape(B, D, n * A)
+            self.trace.copy_(torch.where(on.reshape(B, D, n * A), replaced, self.trace))
+
+        # Per-unit factors are expanded to one per (unit, action) column first:
+        # broadcasting over the innermost axis of size A is far slower.
+        step = self._step_size(self.alpha, x, self.normalize_step, mask) * delta
+        self.weight.addcmul_(self.trace, self._per_column(step))
+        decay = self.gamma * self.lam
+        decay = decay * (~done).unsqueeze(-1)
+        if self.algorithm == "watkins":
+            decay = decay * self.greedy_cur
+        self.trace.mul_(self._per_column(decay))
+        return delta
+
+    def _per_column(self, per_unit: torch.Tensor) -> torch.Tensor:
+        """``[B, n]`` -> ``[B, 1, n * A]``, each unit's value repeated for its actions."""
+        B, n, A = per_unit.shape[0], self.n_units, self.n_actions
+        return per_unit.unsqueeze(-1).expand(B, n, A).reshape(B, 1, n * A)
+
+    def reset(self, mask: torch.Tensor) -> None:
+        self.trace.mul_((~mask).to(self.trace.dtype).view(-1, 1, 1))
+
+    def extra_repr(self) -> str:
+        return (
+            f"{super().extra_repr()}, n_actions={self.n_actions}, algorithm={self.algorithm}, "
+            f"exploration={self.exploration}, traces={self.traces}"
+        )
