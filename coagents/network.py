@@ -169,6 +169,7 @@ class CoagentNetwork(NodeBase):
         self.schedule, self.groups = self._parse_apca(apca, graph)
         self.critics = [n for n in self.order if graph[n].module.is_critic]
         self.generator: torch.Generator | None = None
+        self._acts = 0  # act() calls since setup; learn() needs two (one transition)
         self.multiplexers = [n for n in self.order if isinstance(graph[n].module, Multiplexer)]
         self._group_was_learning = [True] * len(self.groups)
         if observation_space is not None:
@@ -299,6 +300,7 @@ class CoagentNetwork(NodeBase):
         if self.output is None:
             raise RuntimeError("the network is not set up; call setup(...) first")
         values: dict[str, torch.Tensor] = {INPUT: obs}
+        self._acts += 1
         for name in self.order:
             node = self.graph[name]
             module = node.module
@@ -335,6 +337,11 @@ class CoagentNetwork(NodeBase):
         mask: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Apply every local rule to the last transition; returns the TD errors by node."""
+        if self._acts < 2:
+            raise RuntimeError(
+                "learn() needs a transition: call act() on the first observation and again on "
+                "the next one before learning (Algorithm 1 samples a' before the update)"
+            )
         learning = self.schedule.mask()
         for index, group in enumerate(self.groups):
             if learning[index] and not self._group_was_learning[index]:
@@ -376,6 +383,7 @@ class CoagentNetwork(NodeBase):
         state = {
             "apca": self.schedule.state_dict(),
             "group_was_learning": list(self._group_was_learning),
+            "acts": self._acts,
         }
         if self.generator is not None and self.node_name == "network":
             state["noise_generator"] = self.generator.get_state()
@@ -384,6 +392,7 @@ class CoagentNetwork(NodeBase):
     def set_extra_state(self, state: dict) -> None:
         self.schedule.load_state_dict(state["apca"])
         self._group_was_learning = list(state["group_was_learning"])
+        self._acts = int(state["acts"])
         if "noise_generator" in state and self.generator is not None:
             self.generator.set_state(state["noise_generator"])
 

@@ -22,7 +22,7 @@ def spec_from_space(space: spaces.Space) -> OutputSpec:
     if isinstance(space, spaces.Discrete):
         return OutputSpec((1,), n_actions=int(space.n))
     if isinstance(space, spaces.MultiBinary):
-        return OutputSpec(tuple(np.atleast_1d(space.n)), n_actions=2)
+        return OutputSpec(tuple(int(d) for d in np.atleast_1d(space.n)), n_actions=2)
     raise TypeError(f"unsupported observation space {space}; expected Box, Discrete or MultiBinary")
 
 
@@ -32,7 +32,7 @@ def check_action_space(spec: OutputSpec, space: spaces.Space, who: str) -> None:
         ok = spec.n_actions == int(space.n) and spec.numel == 1
         want = f"one discrete value in [0, {int(space.n)})"
     elif isinstance(space, spaces.MultiBinary):
-        shape = tuple(np.atleast_1d(space.n))
+        shape = tuple(int(d) for d in np.atleast_1d(space.n))
         ok = spec.n_actions == 2 and spec.shape == shape
         want = f"binary {shape}"
     elif isinstance(space, spaces.Box):

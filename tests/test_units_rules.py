@@ -33,8 +33,9 @@ def q_unit(**kw):
     return q
 
 
-GREEDY = F([[[0.99, 0.0]]])  # noise: no exploration
-EXPLORE_1 = F([[[0.05, 0.7]]])  # noise: explore (0.05 < epsilon), random action floor(0.7*2)=1
+# noise per unit: [explore?, random action, tie-break draw per action]
+GREEDY = F([[[0.99, 0.0, 0.5, 0.5]]])  # no exploration
+EXPLORE_1 = F([[[0.05, 0.7, 0.5, 0.5]]])  # explore (0.05 < epsilon): action floor(0.7*2)=1
 
 
 def two_steps(q, second_noise, done=NO, reward=0.5):
@@ -100,6 +101,14 @@ def test_epsilon_greedy_and_softmax_sampling_from_noise():
     q = q_unit()
     q.act(F([[1.0]]), noise=GREEDY)
     assert q.a_cur.item() == 0
+    # ties (here Q = 0 for both actions) go to the larger tie-break draw, or to
+    # the first action with tie_break="first"
+    tied = build_node(QLambda(1, 2, epsilon=0.0), 1)
+    assert tied.act(F([[1.0]]), noise=F([[[0.5, 0.0, 0.2, 0.9]]])).item() == 1
+    assert tied.act(F([[1.0]]), noise=F([[[0.5, 0.0, 0.9, 0.2]]])).item() == 0
+    first = build_node(QLambda(1, 2, epsilon=0.0, tie_break="first"), 1)
+    assert first.noise_shape() == (1, 1, 2)
+    assert first.act(F([[1.0]]), noise=F([[[0.5, 0.0]]])).item() == 0
     soft = build_node(QLambda(1, 2, exploration="softmax", temperature=0.5), 1)
     soft.weight.copy_(F([[[0.5, -0.2], [0.1, 0.3]]]))
     # Q(s0) = [0.6, 0.1]; pi = softmax([1.2, 0.2]) = [0.7310586, 0.2689414]

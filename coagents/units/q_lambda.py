@@ -64,6 +64,10 @@ class QLambda(Population):
         normalize_step: divide ``alpha`` by ``||x||^2`` of the input at each
             update (normalised LMS), which makes ``alpha`` independent of how
             many features are on.
+        tie_break: how epsilon-greedy picks among actions tied for the maximum
+            (e.g. at zero initial weights): ``"random"`` (uniformly, from extra
+            draws) or ``"first"`` (the lowest index; cheaper, for units whose
+            random initial weights make ties improbable).
         bias, in_features, init_std: see :class:`~coagents.units.base.Population`.
 
     Tensors (``D`` = input length with bias, ``A`` = ``n_actions``):
@@ -90,11 +94,13 @@ class QLambda(Population):
         algorithm: str = "watkins",
         traces: str = "accumulating",
         normalize_step: bool = False,
+        tie_break: str = "random",
         bias: bool = True,
         in_features: int | None = None,
         init_std: float = 0.0,
     ) -> None:
         super().__init__(n_units, bias=bias, in_features=in_features, init_std=init_std)
+        self.tie_break = _check_choice(tie_break, ("random", "first"), "tie_break")
         if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 2:
             raise ValueError(f"QLambda: n_actions must be an int >= 2, got {n_actions!r}")
         self.n_actions = n_actions
@@ -133,8 +139,13 @@ class QLambda(Population):
         return self.output
 
     def noise_shape(self) -> tuple[int, ...]:
-        per_unit = 2 if self.exploration == "epsilon_greedy" else 1
-        return (self.batch_size, self.n_units, per_unit)
+        """``[B, n, k]``: for epsilon-greedy, draw 0 decides exploration, draw 1 the
+        random action and, with random tie-breaking, draws ``2..2+A`` rank tied
+        greedy actions; for softmax, draw 0 samples the action."""
+        if self.exploration == "softmax":
+            return (self.batch_size, self.n_units, 1)
+        ties = self.n_actions if self.tie_break == "random" else 0
+        return (self.batch_size, self.n_units, 2 + ties)
 
     def q_values(self, x: torch.Tensor) -> torch.Tensor:
         """``Q(x, .)`` ``[B, n, A]`` for input vectors ``x`` ``[B, D]`` (bias included)."""
@@ -157,6 +168,10 @@ class QLambda(Population):
         if noise is None:
             noise = torch.rand(self.noise_shape(), device=x.device, dtype=x.dtype)
         q_max, greedy = q.max(-1)
+        if self.tie_break == "random" and self.exploration == "epsilon_greedy":
+            # among the actions that tie for the maximum, the one with the largest draw
+            tied = torch.where(q == q_max.unsqueeze(-1), noise[..., 2:], -1.0)
+            greedy = tied.argmax(-1)
         if self.exploration == "epsilon_greedy":
             random_action = (noise[..., 1] * A).long().clamp_max_(A - 1)
             action = torch.where(noise[..., 0] < self.epsilon, random_action, greedy)

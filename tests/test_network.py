@@ -1,0 +1,324 @@
+"""The network graph: wiring, validation, APCA(k), credit gating, state, no autograd."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from gymnasium import spaces
+
+from coagents.apca import APCASchedule
+from coagents.network import CoagentNetwork, Node
+from coagents.nodes import BasisNode, Concat, Multiplexer, RandomFeatures
+from coagents.units import BernoulliActor, QLambda, SoftmaxActor, TDCritic
+
+OBS = spaces.Box(0.0, math.sqrt(200), (20,))
+ACT = spaces.MultiBinary(50)
+
+
+def small_paper_nodes(n_features=40, n_primitives=4):
+    """The paper's Figure 1 at a smaller size."""
+    return {
+        "scaled": Node(BasisNode("identity"), ["obs"]),
+        "features": Node(QLambda(n_features, 2, alpha=0.05, init_std=0.3), ["scaled"]),
+        "critic": Node(TDCritic(alpha=0.01), ["features"]),
+        "agent": Node(QLambda(1, n_primitives, alpha=0.01), ["features"]),
+        "primitives": Node(
+            BernoulliActor((n_primitives, 50), alpha=0.5, state_independent=True),
+            ["features"],
+            critic="critic",
+        ),
+        "action": Node(Multiplexer(), ["agent", "primitives"]),
+    }
+
+
+def network(batch_size=2, seed=0, apca=None, **kw):
+    return CoagentNetwork(
+        small_paper_nodes(**kw),
+        output="action",
+        apca=apca,
+        observation_space=OBS,
+        action_space=ACT,
+        batch_size=batch_size,
+        seed=seed,
+    )
+
+
+def drive(net, steps, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    B = net.batch_size
+    outputs = [net.act(torch.rand(B, 20, generator=g) * 14)]
+    for _ in range(steps):
+        obs = torch.rand(B, 20, generator=g) * 14
+        outputs.append(net.act(obs))
+        net.learn(torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.05)
+    return outputs
+
+
+def test_outputs_are_sampled_actions_without_autograd():
+    net = network()
+    with torch.enable_grad():
+        outputs = drive(net, 20)
+    assert outputs[-1].shape == (2, 50) and outputs[-1].dtype == torch.long
+    assert set(outputs[-1].unique().tolist()) <= {0, 1}
+    for out in outputs:
+        assert out.grad_fn is None and not out.requires_grad
+    for name, p in net.named_parameters():
+        assert p.grad is None and not p.requires_grad, name
+    for name, b in net.named_buffers():
+        assert b.grad_fn is None and not b.requires_grad, name
+
+
+def test_learning_changes_every_learning_node():
+    net = network()
+    before = {k: v.clone() for k, v in net.state_dict().items() if k.endswith("weight")}
+    drive(net, 30)
+    for key, value in before.items():
+        if "action" in key:
+            continue
+        assert not torch.equal(value, net.state_dict()[key]), f"{key} did not change"
+
+
+def test_batched_network_equals_separate_networks():
+    batched = network(batch_size=3, seed=7)
+    singles = [network(batch_size=1, seed=100 + b) for b in range(3)]
+    for b, single in enumerate(singles):
+        state = {
+            k: (v[b : b + 1] if isinstance(v, torch.Tensor) and v.dim() > 0 else v)
+            for k, v in batched.state_dict().items()
+        }
+        single.load_state_dict(state)
+    g = torch.Generator().manual_seed(1)
+    for step in range(26):
+        obs = torch.rand(3, 20, generator=g) * 14
+        reward, done = torch.randn(3, generator=g), torch.rand(3, generator=g) < 0.1
+        noise = {
+            name: torch.rand(batched.nodes[name].noise_shape(), generator=g)
+            for name in ("features", "agent", "primitives")
+        }
+        out = batched.act(obs, noise=noise)
+        if step:
+            batched.learn(reward, done)
+        for b, single in enumerate(singles):
+            sl = slice(b, b + 1)
+            single_out = single.act(obs[sl], noise={k: v[sl] for k, v in noise.items()})
+            assert torch.equal(out[sl], single_out)
+            if step:
+                single.learn(reward[sl], done[sl])
+    for b, single in enumerate(singles):
+        for key, value in single.state_dict().items():
+            if isinstance(value, torch.Tensor) and value.dim() > 0:
+                torch.testing.assert_close(
+                    batched.state_dict()[key][b : b + 1], value, atol=1e-6, rtol=1e-5, msg=key
+                )
+
+
+def test_state_dict_resumes_exactly():
+    net = network(seed=3)
+    drive(net, 15, seed=1)
+    state = {
+        k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in net.state_dict().items()
+    }
+    continued = drive(net, 15, seed=2)
+    fresh = network(seed=99)
+    fresh.load_state_dict(state)
+    resumed = drive(fresh, 15, seed=2)
+    for a, b in zip(continued, resumed, strict=True):
+        assert torch.equal(a, b)
+    for key, value in net.state_dict().items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(value, fresh.state_dict()[key]), key
+
+
+def test_unselected_primitives_do_not_learn_with_credit_gating():
+    net = network(batch_size=1)
+    agent = net.nodes["agent"]
+    agent.epsilon.fill_(0.0)
+    agent.weight.zero_()
+    agent.weight[0, -1, 2] = 1.0  # bias weight: always choose primitive 2
+    agent.tie_break = "first"
+    before = net.nodes["primitives"].weight.clone()
+    drive(net, 20)
+    after = net.nodes["primitives"].weight
+    changed = (after != before).view(4, 50).any(-1)  # weight is [B, 4 * 50, 1]
+    assert changed.tolist() == [False, False, True, False]
+
+
+def test_apca_schedule_matches_algorithm_1():
+    # k = 0: both learn at every count
+    s0 = APCASchedule(k=0)
+    assert all(s0.mask(c) == [True, True] for c in range(8))
+    # k = 1: agent at even counts, coagent at odd counts
+    s1 = APCASchedule(k=1)
+    assert [s1.mask(c) for c in range(4)] == [[True, False], [False, True]] * 2
+    # k = 3: blocks of three steps, agent first
+    s3 = APCASchedule(k=3)
+    agent = [s3.learns(0, c) for c in range(12)]
+    assert agent == [True] * 3 + [False] * 3 + [True] * 3 + [False] * 3
+    assert [s3.learns(1, c) for c in range(12)] == [not a for a in agent]
+    # three groups, round-robin
+    s = APCASchedule(k=2, n_groups=3)
+    assert [s.active_group(c) for c in range(8)] == [0, 0, 1, 1, 2, 2, 0, 0]
+    with pytest.raises(ValueError, match="k must be an integer >= 0"):
+        APCASchedule(k=-1)
+
+
+def test_learn_before_a_transition_is_an_error():
+    net = network()
+    net.act(torch.rand(2, 20))
+    with pytest.raises(RuntimeError, match="learn\\(\\) needs a transition"):
+        net.learn(torch.zeros(2), torch.zeros(2, dtype=torch.bool))
+
+
+def test_apca_k1_alternates_which_group_learns():
+    net = network(batch_size=1, apca={"k": 1, "groups": [["agent"], ["features", "primitives"]]})
+    g = torch.Generator().manual_seed(0)
+    net.act(torch.rand(1, 20, generator=g) * 14)
+    for count in range(6):
+        agent_before = net.nodes["agent"].weight.clone()
+        features_before = net.nodes["features"].weight.clone()
+        critic_before = net.nodes["critic"].weight.clone()
+        net.act(torch.rand(1, 20, generator=g) * 14)
+        net.learn(torch.tensor([1.0]), torch.tensor([False]))
+        agent_learned = not torch.equal(agent_before, net.nodes["agent"].weight)
+        features_learned = not torch.equal(features_before, net.nodes["features"].weight)
+        assert agent_learned == (count % 2 == 0), count
+        assert features_learned == (count % 2 == 1), count
+        assert not torch.equal(critic_before, net.nodes["critic"].weight)  # critics always
+    assert net.schedule.count == 6
+
+
+def test_a_network_is_a_node_of_a_bigger_network():
+    inner = CoagentNetwork(
+        {"features": Node(QLambda(8, 2, alpha=0.1, init_std=0.3), ["obs"])}, output="features"
+    )
+    outer = CoagentNetwork(
+        {
+            "scaled": Node(BasisNode("identity"), ["obs"]),
+            "inner": Node(inner, ["scaled"]),
+            "both": Node(Concat(), ["inner", "scaled"]),
+            "critic": Node(TDCritic(alpha=0.01), ["both"]),
+            "agent": Node(SoftmaxActor(1, 3, alpha=0.1), ["both"], critic="critic"),
+        },
+        output="agent",
+        observation_space=OBS,
+        action_space=spaces.Discrete(3),
+        batch_size=2,
+    )
+    before = inner.nodes["features"].weight.clone()
+    drive(outer, 10)
+    assert outer.specs["both"].shape == (28,)
+    assert not torch.equal(before, inner.nodes["features"].weight)  # the inner network learned
+    assert "inner.nodes.features.weight" in outer.nodes.state_dict()
+
+
+def test_random_features_never_change():
+    net = CoagentNetwork(
+        {
+            "scaled": Node(BasisNode("identity"), ["obs"]),
+            "features": Node(RandomFeatures(30), ["scaled"]),
+            "critic": Node(TDCritic(alpha=0.01), ["features"]),
+            "agent": Node(QLambda(1, 4, alpha=0.01), ["features"]),
+            "primitives": Node(
+                BernoulliActor((4, 50), state_independent=True), [], critic="critic"
+            ),
+            "action": Node(Multiplexer(), ["agent", "primitives"]),
+        },
+        output="action",
+        observation_space=OBS,
+        action_space=ACT,
+        batch_size=2,
+    )
+    before = net.nodes["features"].weight.clone()
+    obs = torch.rand(2, 20) * 14
+    first = net.nodes["features"].act(net.nodes["scaled"].act(obs))
+    drive(net, 20)
+    assert torch.equal(before, net.nodes["features"].weight)
+    assert torch.equal(first, net.nodes["features"].act(net.nodes["scaled"].act(obs)))
+
+
+# -- bad specs ------------------------------------------------------------------------
+
+
+def build(nodes, output="action", action_space=ACT, **kw):
+    return CoagentNetwork(
+        nodes, output=output, observation_space=OBS, action_space=action_space, **kw
+    )
+
+
+def test_unknown_input_names_the_node():
+    nodes = small_paper_nodes()
+    nodes["agent"].inputs = ["featurez"]
+    with pytest.raises(ValueError, match="node 'agent': unknown input 'featurez'"):
+        build(nodes)
+
+
+def test_cycle_is_reported():
+    nodes = small_paper_nodes()
+    nodes["features"].inputs = ["agent"]
+    with pytest.raises(ValueError, match="cycle through nodes.*agent.*features"):
+        build(nodes)
+
+
+def test_shape_mismatch_names_the_node():
+    nodes = small_paper_nodes()
+    nodes["critic"] = Node(TDCritic(in_features=999), ["features"])
+    with pytest.raises(
+        ValueError, match="node 'critic': in_features=999 but its inputs provide 40"
+    ):
+        build(nodes)
+
+
+def test_action_space_mismatch():
+    with pytest.raises(ValueError, match="output 'action'.*binary \\(40,\\)"):
+        build(small_paper_nodes(), action_space=spaces.MultiBinary(40))
+
+
+def test_multiplexer_selector_must_match_the_sources():
+    nodes = small_paper_nodes()
+    nodes["agent"] = Node(QLambda(1, 3), ["features"])
+    with pytest.raises(ValueError, match="node 'action'.*selector takes 3 values but there are 4"):
+        build(nodes)
+
+
+def test_actor_without_critic_is_rejected():
+    nodes = small_paper_nodes()
+    nodes["primitives"].critic = None
+    with pytest.raises(ValueError, match="node 'primitives'.*wired to no critic"):
+        build(nodes)
+
+
+def test_critic_wired_to_a_self_signalling_unit_is_rejected():
+    nodes = small_paper_nodes()
+    nodes["agent"].critic = "critic"
+    with pytest.raises(ValueError, match="node 'agent'.*computes its own learning signal"):
+        build(nodes)
+
+
+def test_critic_must_be_a_critic():
+    nodes = small_paper_nodes()
+    nodes["primitives"].critic = "agent"
+    with pytest.raises(ValueError, match="critic 'agent' is a QLambda, not a critic"):
+        build(nodes)
+
+
+def test_bad_apca_groups():
+    with pytest.raises(ValueError, match="apca.groups\\[1\\]: unknown node 'feat'"):
+        build(small_paper_nodes(), apca={"k": 1, "groups": [["agent"], ["feat"]]})
+    with pytest.raises(ValueError, match="is a critic"):
+        build(small_paper_nodes(), apca={"k": 1, "groups": [["agent"], ["critic"]]})
+
+
+def test_bad_hyperparameter_names_the_node_and_key():
+    nodes = small_paper_nodes()
+    nodes["features"] = Node(QLambda(10, 2, lam=1.5), ["scaled"])
+    with pytest.raises(ValueError, match="features.lam: values must lie in \\[0.0, 1.0\\]"):
+        build(nodes)
+
+
+def test_unknown_node_keys_and_module_types():
+    with pytest.raises(ValueError, match="node 'x': unknown keys \\['input'\\]"):
+        build({"x": {"module": QLambda(1, 2), "input": ["obs"]}}, output="x")
+    with pytest.raises(TypeError, match="node 'x': module must be a coagents node"):
+        build({"x": {"module": torch.nn.Linear(2, 2), "inputs": ["obs"]}}, output="x")
