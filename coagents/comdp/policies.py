@@ -33,7 +33,7 @@ def check_coagent_policy(f: object, n_states: int, n_codes: int | None = None) -
     """``f`` as a float64 ``[S, U]`` tensor whose rows ``f[s, :]`` are distributions."""
     f = as_float64("f", f)
     if f.dim() != 2 or f.shape[0] != n_states or (n_codes is not None and f.shape[1] != n_codes):
-        expected = [n_states, "U" if n_codes is None else n_codes]
+        expected = f"[{n_states}, {'U' if n_codes is None else n_codes}]"
         raise ValueError(f"f must have shape [S, U] = {expected}, got {list(f.shape)}")
     check_distributions("f", f)
     return f

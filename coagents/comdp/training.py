@@ -39,6 +39,8 @@ class APCAResult:
         f: the greedy coagent mapping ``[S, U]`` (one-hot).
         episodes: episodes started.
         agent_updates, coagent_updates: how many steps each learner updated on.
+        agent_q: the agent's final table ``[n_views, A]`` (``n_views = U`` or ``S * U``).
+        coagent_q: the coagent's final table ``[S, U]``.
     """
 
     J: float
@@ -47,6 +49,8 @@ class APCAResult:
     episodes: int
     agent_updates: int
     coagent_updates: int
+    agent_q: Tensor
+    coagent_q: Tensor
 
 
 def _cumulative(p: Tensor) -> list:
@@ -152,4 +156,6 @@ def run_apca(
 
     pi, f = greedy_pair(mdp, agent, coagent, U, agent_view)
     J = float(expected_return(mdp, combined_policy(pi, f)))
-    return APCAResult(J, pi, f, episodes, agent_updates, coagent_updates)
+    return APCAResult(
+        J, pi, f, episodes, agent_updates, coagent_updates, agent.table(), coagent.table()
+    )
