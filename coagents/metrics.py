@@ -1,0 +1,90 @@
+"""The per-episode metrics table: one JSON object per line in ``metrics.jsonl``.
+
+Each row is one finished episode of one trial. Rows are appended as episodes
+end; a reader ignores a last line cut short by a crash, and a resumed run
+first truncates the file to the length recorded in its checkpoint, so a
+resumed run's table equals an uninterrupted run's.
+
+Columns (always): ``trial``, ``episode`` (0-based, per trial), ``steps``,
+``return`` (undiscounted), ``terminated`` (reached a terminal state, as
+opposed to being cut by a step cap), ``global_step`` (batch steps so far,
+the x-axis of every plot), ``wall_time`` (seconds since the run started).
+LIDAR rooms add ``speed`` (mean noise-free speed of the executed actuator
+patterns) and ``straight_steps`` (steps an agent moving straight at the
+maximum speed would need from the episode's start). Each learning signal
+adds ``td_abs/<node>`` (mean absolute TD error over the episode's steps).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+METRICS_NAME = "metrics.jsonl"
+
+
+class MetricsTable:
+    """Appends rows to ``run_dir/metrics.jsonl``.
+
+    Args:
+        run_dir: the run directory.
+        resume_offset: on resume, the byte length the table had at the
+            checkpoint; the file is truncated to it first (``None``: start a
+            new table, replacing any old one).
+    """
+
+    def __init__(self, run_dir: str | Path, resume_offset: int | None = None) -> None:
+        self.path = Path(run_dir) / METRICS_NAME
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if resume_offset is None:
+            self._file = open(self.path, "w")  # noqa: SIM115  (kept open for the run)
+        else:
+            self._file = open(self.path, "r+")  # noqa: SIM115
+            self._file.truncate(resume_offset)
+            self._file.seek(resume_offset)
+
+    def append(self, rows: Iterable[dict]) -> None:
+        for row in rows:
+            self._file.write(json.dumps(_finite(row)) + "\n")
+
+    def offset(self) -> int:
+        """The table's length in bytes after everything appended so far."""
+        self._file.flush()
+        return self._file.tell()
+
+    def flush(self) -> None:
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.close()
+
+
+def _finite(row: dict) -> dict:
+    """JSON has no NaN/inf: write them as null."""
+    return {
+        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()
+    }
+
+
+def read_metrics(path: str | Path) -> list[dict]:
+    """Rows of a table (``path`` is the file or its run directory).
+
+    A last line without its newline (a crash mid-write) is ignored.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / METRICS_NAME
+    if not path.is_file():
+        raise FileNotFoundError(f"no metrics table at {path}")
+    rows = []
+    with open(path) as handle:
+        for line in handle:
+            if not line.endswith("\n"):
+                break
+            rows.append(json.loads(line))
+    return rows

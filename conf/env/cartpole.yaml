@@ -1,0 +1,5 @@
+# Gymnasium's CartPole-v1 (500-step time limit). Its velocities are unbounded,
+# so the bases scale observations by these bounds (values outside are clipped).
+id: CartPole-v1
+obs_low: [-2.4, -3.0, -0.2095, -3.5]
+obs_high: [2.4, 3.0, 0.2095, 3.5]

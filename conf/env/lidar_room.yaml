@@ -1,0 +1,6 @@
+# The paper's 10x10 LIDAR room (Section 8), batched in torch (envs/).
+id: LidarRoom-v0
+kwargs:
+  shaping_scale: 0.01   # c in Phi(p) = -c |p - (3, 6)|^2
+  gamma: 0.99           # gamma of the shaping reward; match the learners' discount
+  noise: 0.1            # velocities scaled by U[0.9, 1.1] per step

@@ -1,0 +1,6 @@
+# The paper's modified task: an actuator acts only if both ring neighbours are off, at 1/2.
+id: LidarRoomModified-v0
+kwargs:
+  shaping_scale: 0.01
+  gamma: 0.99
+  noise: 0.1
