@@ -112,7 +112,9 @@ def test_policy_arguments_are_validated():
         conjugate_mdp(mdp, bad_pi)
     with pytest.raises(ValueError, match=re.escape("pi must have shape [S, U, A] = [4, 3, 2]")):
         conjugate_mdp(mdp, torch.full((4, 3, 3), 1 / 3))
-    with pytest.raises(ValueError, match=re.escape("f must have shape [S, U] = [4, U], got [3, 2]")):
+    with pytest.raises(
+        ValueError, match=re.escape("f must have shape [S, U] = [4, U], got [3, 2]")
+    ):
         augmented_mdp(mdp, torch.full((3, 2), 0.5))
     with pytest.raises(ValueError, match=re.escape("f[0, 0] = -1 is negative")):
         augmented_mdp(mdp, torch.tensor([[-1.0, 2.0]] * 4))

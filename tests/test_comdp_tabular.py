@@ -76,7 +76,7 @@ def test_apca_reaches_near_the_best_pair(demo_mdp, k):
     """
     mdp, best = demo_mdp
     r = run_apca(mdp, k=k, seed=0, **DEMO)
-    assert r.J >= best - 0.2
+    assert r.J - best >= -0.2
 
 
 def test_the_coagent_must_learn(demo_mdp):
@@ -86,12 +86,15 @@ def test_the_coagent_must_learn(demo_mdp):
     """
     mdp, best = demo_mdp
     r = run_apca(mdp, k=DEMO["steps"] + 1, seed=0, **DEMO)
-    assert r.coagent_updates == 0 and r.J < best - 0.5
+    assert r.coagent_updates == 0 and r.J - best < -0.5
 
 
 def test_command_help_and_small_run(capsys):
     out = subprocess.run(
-        [sys.executable, "-m", "coagents.comdp", "--help"], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "coagents.comdp", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout
     assert "--mdp-seed" in out and "--k" in out and "--steps" in out
     assert main(["--states", "5", "--steps", "2000", "--runs", "2", "--k", "0", "inf"]) == 0

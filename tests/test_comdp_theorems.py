@@ -93,7 +93,10 @@ def test_lemma1_expected_reward_for_any_state_distribution(case, deterministic_a
             p5 = torch.einsum("s,su,sua,sax,saxk->k", d, f, pi, mdp.P, mdp.reward_probs)
             pc = torch.einsum("s,su,sux,suxk->k", d, f, m_c.P, m_c.reward_probs)
             for value in mdp.reward_values.unique():
-                assert abs(p5[mdp.reward_values == value].sum() - pc[m_c.reward_values == value].sum()) < TOL
+                assert (
+                    abs(p5[mdp.reward_values == value].sum() - pc[m_c.reward_values == value].sum())
+                    < TOL
+                )
 
 
 # ----- Lemma 2 and Theorem 1 --------------------------------------------------------------
@@ -185,8 +188,12 @@ def test_impossible_transitions_get_zero_reward_and_never_matter():
     zero = int(torch.nonzero(m_c.reward_values == 0)[0])
     assert (m_c.reward_probs[impossible][:, zero] == 1).all()
     # plant arbitrary rewards where P^C = 0: nothing computed from M^C changes
-    noise = 1e3 * torch.randn(m_c.R.shape, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    planted = FiniteMDP(m_c.P, torch.where(impossible, noise, m_c.R), m_c.d0, m_c.gamma, m_c.terminal)
+    noise = 1e3 * torch.randn(
+        m_c.R.shape, generator=torch.Generator().manual_seed(0), dtype=torch.float64
+    )
+    planted = FiniteMDP(
+        m_c.P, torch.where(impossible, noise, m_c.R), m_c.d0, m_c.gamma, m_c.terminal
+    )
     assert close(evaluate_policy(planted, f), evaluate_policy(m_c, f))
     assert close(discounted_state_distribution(planted, f), discounted_state_distribution(m_c, f))
     V1, f1 = value_iteration(planted)
@@ -229,11 +236,15 @@ def test_theorem2_comdp_optimum_is_the_best_mapping(case):
     assert close(V_pi, V_star)
     gen = torch.Generator().manual_seed(1)
     for _ in range(50):
-        f = softmax_policy(3 * torch.randn(mdp.n_states, pi.shape[1], generator=gen, dtype=torch.float64))
+        f = softmax_policy(
+            3 * torch.randn(mdp.n_states, pi.shape[1], generator=gen, dtype=torch.float64)
+        )
         assert (evaluate_policy(mdp, combined_policy(pi, f)) <= V_star + TOL).all()
     # the mapping matters: the worst deterministic f is clearly worse
     worst = min(
-        float(expected_return(mdp, combined_policy(pi, one_hot_policy(torch.tensor(c), pi.shape[1]))))
+        float(
+            expected_return(mdp, combined_policy(pi, one_hot_policy(torch.tensor(c), pi.shape[1])))
+        )
         for c in itertools.product(range(pi.shape[1]), repeat=mdp.n_states)
     )
     assert J_brute - worst > 1e-2
@@ -247,9 +258,11 @@ def test_best_pair_by_brute_force_equals_best_pair_via_comdps(S, A, U, seed):
     via = best_pair_via_comdp(mdp, U)
     assert abs(brute.J - via.J) < TOL
     pi = u_only_agent_policy(one_hot_policy(brute.phi, A), S)
-    assert abs(expected_return(mdp, combined_policy(pi, one_hot_policy(brute.f, U))) - brute.J) < TOL
+    assert (
+        abs(expected_return(mdp, combined_policy(pi, one_hot_policy(brute.f, U))) - brute.J) < TOL
+    )
     J_star = policy_iteration(mdp)[0] @ mdp.d0
-    assert brute.J <= J_star + TOL
+    assert brute.J - J_star <= TOL
     if U >= A:  # a u-only agent with enough codes can realise every policy of M
         assert abs(brute.J - J_star) < TOL
 
