@@ -194,12 +194,12 @@ class BatchedLidarRoom(VectorEnv):
         velocity = cfg.actuator_speed * ACTUATOR_DIRECTIONS  # [50, 2] float64
         self._velocity = torch.tensor(velocity, **f32)  # [50, 2]
         self._displacement = torch.tensor(DT * velocity, **f32)  # [50, 2]
-        # Modified rule as one product: (a @ (I - 2 * ring adjacency))_j is 1
-        # exactly where a_j = 1 and both neighbours are 0, and <= 0 elsewhere,
-        # so clamping at 0 leaves the acting actuators.
+        # Modified rule as one product: (a @ (I - ring adjacency))_j is a_j
+        # minus the number of neighbours on: 1 exactly where a_j = 1 and both
+        # neighbours are off, <= 0 elsewhere; clamping at 0 leaves the acting ones.
         suppress = np.eye(N_ACTUATORS)
-        suppress[RING_PREVIOUS, np.arange(N_ACTUATORS)] -= 2.0
-        suppress[RING_NEXT, np.arange(N_ACTUATORS)] -= 2.0
+        suppress[RING_PREVIOUS, np.arange(N_ACTUATORS)] -= 1.0
+        suppress[RING_NEXT, np.arange(N_ACTUATORS)] -= 1.0
         self._suppress = torch.tensor(suppress, **f32)  # [50, 50]
         self._points = torch.tensor([GOAL, cfg.shaping_point], **f32)  # [2, 2]: goal, q
         self._goal = self._points[0]
@@ -330,7 +330,7 @@ class BatchedLidarRoom(VectorEnv):
         if self._pos is None:
             raise RuntimeError("BatchedLidarRoom.render called before reset()")
         if not -self.num_envs <= index < self.num_envs:
-            raise ValueError(f"index must be in [0, {self.num_envs}), got {index}")
+            raise ValueError(f"index must be in [-{self.num_envs}, {self.num_envs}), got {index}")
         active = None
         if self._last_actions is not None:
             active = (self._last_actions[index] > 0.5).cpu().numpy()

@@ -213,7 +213,10 @@ class LidarRoomEnv(gym.Env[np.ndarray, np.ndarray]):
             ``(next_position, obs, reward, terminated)``: float64 ``[2]``,
             float32 ``[20]``, ``float``, ``bool``.
         """
-        x, y = check_positions(position, "position").reshape(2).tolist()
+        position = check_positions(position, "position")
+        if position.shape != (2,):
+            raise ValueError(f"position must have shape (2,), got {position.shape}")
+        x, y = position.tolist()
         active = active_from_numpy(action)
         if np.ndim(scale) == 0:
             scale = float(scale)

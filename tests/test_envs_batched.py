@@ -451,25 +451,33 @@ def test_same_seed_same_trajectories():
 @pytest.mark.parametrize("mode", [SAME, NEXT])
 def test_get_set_state_resumes_exactly(mode):
     n = 16
-    env = BatchedLidarRoom(n, noise=0.1, autoreset_mode=mode)
+    env = BatchedLidarRoom(n, noise=0.1, autoreset_mode=mode, max_episode_steps=13)
     env.reset(seed=4)
-    env.set_state({"positions": torch.tensor([[6.02, 5.0]] * n)})
+    for _ in range(5):
+        env.step(torch.zeros(n, 50))
+    half = torch.arange(n) < n // 2
+    positions = env.positions
+    positions[half] = torch.tensor([6.02, 5.0])
+    env.set_state({"positions": positions})
     a = torch.zeros(n, 50)
-    a[:, 25] = 1  # every room ends now: NEXT_STEP has restarts pending at the checkpoint
+    a[half, 25] = 1  # half the rooms end now: NEXT_STEP has restarts pending at the checkpoint
     env.step(a)
     state = env.get_state()
     assert set(state) == {"positions", "rng_state", "episode_steps", "needs_reset"}
-    assert bool(state["needs_reset"].all()) is (mode is NEXT)
+    assert state["needs_reset"].tolist() == (half.tolist() if mode is NEXT else [False] * n)
+    assert state["episode_steps"][~half].tolist() == [6] * (n // 2)
     gen = torch.Generator().manual_seed(5)
     actions = [torch.rand(n, 50, generator=gen) < 0.5 for _ in range(30)]
     first = [env.step(x) for x in actions]
-    other = BatchedLidarRoom(n, noise=0.1, autoreset_mode=mode)
+    other = BatchedLidarRoom(n, noise=0.1, autoreset_mode=mode, max_episode_steps=13)
     other.set_state(state)
     second = [other.step(x) for x in actions]
     for r1, r2 in zip(first, second, strict=True):
         for t1, t2 in zip(r1[:4], r2[:4], strict=True):
             torch.testing.assert_close(t1, t2, atol=0, rtol=0)
-    torch.testing.assert_close(env.get_state()["positions"], other.get_state()["positions"])
+    assert any(r[3].any() for r in first)  # truncation timing depends on the restored counters
+    for key, value in env.get_state().items():
+        torch.testing.assert_close(value, other.get_state()[key], atol=0, rtol=0)
     # get_state is a snapshot
     assert not torch.equal(state["positions"], env.positions)
 
