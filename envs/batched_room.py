@@ -558,7 +558,9 @@ class BatchedLidarRoom(VectorEnv):
             cand = cand[outside][:need]
             chunks.append(cand)
             found += cand.shape[0]
-        return torch.cat(chunks) if len(chunks) > 1 else chunks[0]
+        if len(chunks) == 1:
+            return chunks[0]
+        return torch.cat(chunks) if chunks else torch.empty(0, 2, device=self.device)
 
     def _reset_rooms(self, mask: torch.Tensor, obs: torch.Tensor | None = None) -> None:
         """Restart the rooms in bool ``mask`` ``[N]``; also write their first obs into ``obs``."""

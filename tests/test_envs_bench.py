@@ -19,7 +19,8 @@ def test_bench_json_keys(capsys):
     assert all(isinstance(v, float) and v > 0 for v in results.values())
 
 
-def test_bench_table(capsys):
+def test_bench_table(capsys, monkeypatch):
+    monkeypatch.setattr(bench, "BATCH_SIZES", (1, 2))  # the format, not the sizes, is tested here
     bench.main(["--min-time", "0.002"])
     out = capsys.readouterr().out
-    assert "single env" in out and "N = 1024" in out
+    assert "single env" in out and "N = 2 " in out and "world-steps/s" in out
