@@ -105,21 +105,26 @@ def main(argv: list[str] | None = None) -> int:
         f"agent sees {'only u' if args.agent_view == 'u' else '(s, u)'}"
     )
     print("Reference returns J (exact):")
+
+    def reference(label: str, value: float, note: str = "") -> None:
+        print(f"  {label:<56} {value:9.4f}{note}")
+
     if args.agent_view == "u":
         best = best_deterministic_pair(mdp, U)
         via = best_pair_via_comdp(mdp, U)
         n_pairs = args.actions**U * U ** (args.states - args.terminal)
-        print(
-            f"  best deterministic (phi, f), brute force over {n_pairs} pairs: {best.J:9.4f}"
-            f"   (phi={best.phi.tolist()}, f={best.f.tolist()})"
+        reference(
+            f"best deterministic (phi, f), brute force ({n_pairs} pairs)",
+            best.J,
+            f"   phi={best.phi.tolist()}, f={best.f.tolist()}",
         )
-        print(f"  same, via policy iteration on each table's CoMDP:  {via.J:9.4f}")
+        reference("same, via policy iteration on each phi's CoMDP", via.J)
         target = best.J
     else:
-        print("  (agent sees (s, u): the best pair is the optimum of M, below)")
+        print("  (the agent sees (s, u): the best pair is the optimum of M)")
         target = j_star
-    print(f"  optimum of M over all policies (upper bound):            {j_star:9.4f}")
-    print(f"  uniformly random policy:                                 {uniform_return(mdp):9.4f}")
+    reference("optimum of M over all policies (upper bound)", j_star)
+    reference("uniformly random policy", uniform_return(mdp))
 
     ks = [(text, parse_k(text, args.steps)) for text in args.k]
     print(
@@ -130,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         f"'at best' = within 1e-6 of {target:.4f}"
     )
     print(
-        f"  {'k':>8} {'mean J':>9} {'min J':>9} {'max J':>9} {'at best':>8} {'coagent updates':>16}"
+        f"  {'k':>11} {'mean J':>9} {'min J':>9} {'max J':>9} {'at best':>8} "
+        f"{'coagent updates':>16}"
     )
     for text, k in ks:
         results = [
@@ -152,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         hits = sum(abs(j - target) < 1e-6 for j in js)
         label = f"inf({k})" if text.lower() in ("inf", "infinity", "∞") else str(k)
         print(
-            f"  {label:>8} {statistics.fmean(js):9.4f} {min(js):9.4f} {max(js):9.4f} "
+            f"  {label:>11} {statistics.fmean(js):9.4f} {min(js):9.4f} {max(js):9.4f} "
             f"{hits:>4}/{args.runs:<3} {results[0].coagent_updates:>16}"
         )
     print(f"({time.perf_counter() - start:.1f} s)")

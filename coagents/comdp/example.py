@@ -18,6 +18,8 @@ must give the two states different codes.
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 
 from coagents.comdp.conjugate import augmented_mdp, conjugate_mdp
@@ -110,9 +112,26 @@ def print_example() -> None:
         f"J = {float(V_star @ mdp.d0):.4f} (evaluated on M: {J_f:.4f})"
     )
 
+    names = ("walk", "jump")
+    f_fixed = one_hot_policy(f_star, 2)
+    tables = [torch.tensor(t) for t in itertools.product(range(2), repeat=2)]
+    scores = [
+        float(
+            expected_return(
+                mdp, combined_policy(u_only_agent_policy(one_hot_policy(t, 2), 3), f_fixed)
+            )
+        )
+        for t in tables
+    ]
+    top = max(range(len(tables)), key=scores.__getitem__)
+    print("Then the agent's partial optimisation (Expression 4) with f* fixed, over its 4 tables:")
+    print(
+        f"  phi = (u0 -> {names[int(tables[top][0])]}, u1 -> {names[int(tables[top][1])]});  "
+        f"J = {scores[top]:.4f}"
+    )
+
     best = best_deterministic_pair(mdp, 2)
     via = best_pair_via_comdp(mdp, 2)
-    names = ("walk", "jump")
     print("Best deterministic pair (brute force over 4 agent tables x 4 mappings):")
     print(
         f"  phi = (u0 -> {names[int(best.phi[0])]}, u1 -> {names[int(best.phi[1])]}), "
