@@ -19,7 +19,10 @@ What is timed:
   advancing one step, so the rate is ``N * steps / seconds``.
 
 Each figure is the best of three timed runs of at least ``--min-time``
-seconds each, after a warm-up.
+seconds each, after a warm-up. ``--threads N`` sets torch's intra-op threads
+first: large batches (N = 1024) parallelise across threads, and on a machine
+whose cores are busy with other work that can make them 100 times slower
+than with one thread.
 """
 
 from __future__ import annotations
@@ -111,16 +114,27 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--min-time", type=float, default=1.0, help="seconds per timed run (default 1.0)"
     )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch intra-op threads (default: torch's own setting); 1 is often faster "
+        "for large batches on a busy machine",
+    )
     args = parser.parse_args(argv)
     if args.min_time <= 0:
         parser.error("--min-time must be positive")
+    if args.threads is not None:
+        if args.threads < 1:
+            parser.error("--threads must be >= 1")
+        torch.set_num_threads(args.threads)
     results = run_all(args.min_time)
     if args.json:
         print(json.dumps(results))
         return
     print(
         f"LIDAR room benchmark ({platform.processor() or platform.machine()}, "
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads)"
+        f"torch {torch.__version__}, intra-op threads: {torch.get_num_threads()})"
     )
     print(f"  single env (numpy)         {results['single_steps_per_s']:>14,.0f} steps/s")
     for n in BATCH_SIZES:

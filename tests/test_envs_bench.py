@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from envs import bench
 
 
@@ -24,3 +26,9 @@ def test_bench_table(capsys, monkeypatch):
     bench.main(["--min-time", "0.002"])
     out = capsys.readouterr().out
     assert "single env" in out and "N = 2 " in out and "world-steps/s" in out
+
+
+@pytest.mark.parametrize("args", [["--min-time", "0"], ["--threads", "0"]])
+def test_bench_rejects_bad_arguments(args):
+    with pytest.raises(SystemExit):
+        bench.main(args)
