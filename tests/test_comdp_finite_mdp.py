@@ -16,6 +16,16 @@ from coagents.comdp import (
 )
 
 
+@pytest.fixture(autouse=True, scope="module")
+def single_threaded_torch():
+    """These matrices are tiny: torch's intra-op threads only add overhead, and under CPU
+    contention they can make each call ~100x slower. Restored after the module."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def small_parts():
     """A valid 3-state, 2-action MDP as raw tensors (P, R, d0)."""
     P = torch.zeros(3, 2, 3, dtype=torch.float64)

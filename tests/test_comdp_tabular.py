@@ -5,9 +5,20 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 from coagents.comdp import TabularQ, best_deterministic_pair, random_mdp, run_apca
 from coagents.comdp.apca_demo import main
+
+
+@pytest.fixture(autouse=True, scope="module")
+def single_threaded_torch():
+    """These matrices are tiny: torch's intra-op threads only add overhead, and under CPU
+    contention they can make each call ~100x slower. Restored after the module."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def learner(rule, **kw):
@@ -53,6 +64,13 @@ def test_schedule_decides_who_learns():
     frozen = run_apca(mdp, n_codes=2, k=1001, steps=1000, seed=0)
     assert (frozen.agent_updates, frozen.coagent_updates) == (1000, 0)
     assert frozen.coagent_q.max() < 1e-6  # the coagent's table was never touched
+
+
+def test_run_needs_a_non_terminal_start():
+    mdp = random_mdp(4, 2, n_terminal=1, seed=0)
+    stuck = type(mdp)(mdp.P, mdp.R, [0.0, 0.0, 0.0, 1.0], mdp.gamma, mdp.terminal)
+    with pytest.raises(ValueError, match="d0 puts no mass on non-terminal states"):
+        run_apca(stuck, n_codes=2, k=0, steps=10)
 
 
 def test_runs_are_reproducible():

@@ -36,6 +36,17 @@ from coagents.comdp import (
     value_iteration,
 )
 
+
+@pytest.fixture(autouse=True, scope="module")
+def single_threaded_torch():
+    """These matrices are tiny: torch's intra-op threads only add overhead, and under CPU
+    contention they can make each call ~100x slower. Restored after the module."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 TOL = 1e-9
 
 # (S, A, U, branching, n_terminal, n_reward_values, seed)
@@ -301,3 +312,28 @@ def test_theorem3_gradient_matches_finite_differences():
         eye = torch.eye(rho.numel(), dtype=torch.float64)
         numeric = torch.stack([(J(rho + h * e) - J(rho - h * e)) / (2 * h) for e in eye])
     assert close(grad, numeric, 1e-7)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_gradient_ascent_on_J_finds_the_best_pair_of_the_example(seed):
+    """rho <- rho + alpha dJ_M/drho (the paper's closing remark) on the walk-through MDP.
+
+    The agent is u-only (its logits are shared by all states); from random
+    starts, exact gradient ascent ends within 1e-3 of the best deterministic pair.
+    """
+    from coagents.comdp.example import example_mdp
+
+    mdp = example_mdp()
+    best = best_deterministic_pair(mdp, 2).J
+    gen = torch.Generator().manual_seed(seed)
+    phi = torch.randn(2, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    theta_c = torch.randn(3, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    start = joint_return(mdp, phi.expand(3, 2, 2), theta_c).item()
+    for _ in range(300):
+        J = joint_return(mdp, phi.expand(3, 2, 2), theta_c)
+        g_phi, g_c = torch.autograd.grad(J, (phi, theta_c))
+        with torch.no_grad():
+            phi += 10.0 * g_phi
+            theta_c += 10.0 * g_c
+    assert best - 1e-3 < J.item() <= best + TOL
+    assert best - start > 0.1

@@ -25,7 +25,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from coagents.comdp.finite_mdp import DTYPE, FiniteMDP
+from coagents.comdp.finite_mdp import DTYPE, FiniteMDP, as_float64
 from coagents.comdp.policies import check_agent_policy, check_coagent_policy
 
 
@@ -70,9 +70,10 @@ def conjugate_mdp(mdp: FiniteMDP, pi: Tensor) -> FiniteMDP:
     has a reward distribution, the distribution of eq. 7. Differentiable in ``pi``.
     """
     S, A = mdp.n_states, mdp.n_actions
-    if torch.as_tensor(pi).dim() != 3:
-        raise ValueError(f"pi must have shape [S, U, A], got {list(torch.as_tensor(pi).shape)}")
-    pi = check_agent_policy(pi, S, torch.as_tensor(pi).shape[1], A)
+    pi = as_float64("pi", pi)
+    if pi.dim() != 3:
+        raise ValueError(f"pi must have shape [S, U, A], got {list(pi.shape)}")
+    pi = check_agent_policy(pi, S, pi.shape[1], A)
     P_C = torch.einsum("sua,sax->sux", pi, mdp.P)
     possible = P_C > 0
     safe = torch.where(possible, P_C, torch.ones_like(P_C))

@@ -54,15 +54,22 @@ class APCAResult:
 
 
 def _cumulative(p: Tensor) -> list:
-    """Nested lists of cumulative sums over the last axis (for ``bisect`` sampling)."""
-    return p.cumsum(dim=-1).tolist()
+    """Nested lists of cumulative sums over the last axis, ending in exactly 1.0.
+
+    With ``x`` uniform in ``[0, 1)``, ``bisect_right(cum, x)`` is then always an
+    index of positive probability (rounding cannot select a trailing zero).
+    """
+    cum = p.detach().cumsum(dim=-1)
+    return (cum / cum[..., -1:]).tolist()
 
 
 def _sample(cum: list[float], x: float) -> int:
     return min(bisect.bisect_right(cum, x), len(cum) - 1)
 
 
-def greedy_pair(mdp: FiniteMDP, agent: TabularQ, coagent: TabularQ, n_codes: int, view: str):
+def greedy_pair(
+    mdp: FiniteMDP, agent: TabularQ, coagent: TabularQ, n_codes: int, view: str
+) -> tuple[Tensor, Tensor]:
     """The greedy ``(pi[S, U, A], f[S, U])`` of two tabular learners."""
     S, A = mdp.n_states, mdp.n_actions
     if view == "u":
@@ -104,6 +111,8 @@ def run_apca(
         raise ValueError(
             f"need steps >= 0 and max_episode_steps >= 1, got {steps}, {max_episode_steps}"
         )
+    if mdp.d0[~mdp.terminal].sum() <= 0:
+        raise ValueError("d0 puts no mass on non-terminal states: no episode can take a step")
     S, A, U = mdp.n_states, mdp.n_actions, n_codes
     env_rng, agent_rng, coagent_rng = np.random.default_rng(seed).spawn(3)
     n_views = U if agent_view == "u" else S * U
