@@ -7,7 +7,9 @@
     python train.py trainer.resume=outputs/2026-12-12/10-00-00   # continue a run
 
 Every output (config, TensorBoard events, metrics.jsonl, checkpoint.pt,
-summary.json) goes to the run directory Hydra prints.
+summary.json) goes to the run directory Hydra prints. In a sweep, a job that
+fails (bad config, divergence) writes ``error.txt`` in its directory and the
+sweep goes on with the other jobs.
 """
 
 from __future__ import annotations
@@ -17,10 +19,12 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from coagents.config import ConfigError, register_configs, validate
 from coagents.experiment import run_experiment
+from coagents.trainer import DivergenceError
 
 register_configs()
 
@@ -51,9 +55,16 @@ def main(cfg: DictConfig) -> float | None:
         )
         print(f"[train] {'resuming' if resume else 'writing'} {run_dir}")
         summary = run_experiment(cfg, run_dir, resume=resume)
-    except ConfigError as error:
-        print(f"[train] config error: {error}", file=sys.stderr)
-        sys.exit(2)
+    except (ConfigError, DivergenceError) as error:
+        kind = "config error" if isinstance(error, ConfigError) else "diverged"
+        print(f"[train] {kind}: {error}", file=sys.stderr)
+        if HydraConfig.get().mode == RunMode.MULTIRUN:
+            # Record the failure in the job's directory and let the sweep go on
+            # (the basic launcher would otherwise stop at the first failed job).
+            job_dir = Path(HydraConfig.get().runtime.output_dir)
+            (job_dir / "error.txt").write_text(f"{kind}: {error}\n")
+            return None
+        sys.exit(2 if isinstance(error, ConfigError) else 3)
     failed = summary["failed_trials"]
     print(
         f"[train] done: {summary['global_step']} steps in {summary['wall_seconds']:.1f} s "

@@ -28,6 +28,8 @@ import math
 import torch
 
 KINDS = ("identity", "fourier", "polynomial")
+#: refuse bases larger than this (a coupled basis grows as (n+1)^d)
+MAX_TERMS = 100_000
 
 
 def scale_to_unit(
@@ -112,6 +114,13 @@ class Basis:
             )
         if not (high > low).all():
             raise ValueError("basis bounds need high > low for every input")
+        terms = n_terms(kind, low.numel(), order, bool(coupled), bool(constant))
+        if terms > MAX_TERMS:
+            raise ValueError(
+                f"a {'coupled ' if coupled else ''}{kind} basis of order {order} over "
+                f"{low.numel()} inputs has {terms} terms (limit {MAX_TERMS}); use the uncoupled "
+                "basis or a lower order"
+            )
         self.kind, self.order, self.coupled = kind, order, bool(coupled)
         self.constant, self.out_of_bounds = bool(constant), out_of_bounds
         self.low, self.high = low, high

@@ -34,6 +34,9 @@ class EnvConfig:
     obs_high: list[float] | None = None
     #: create the env with render_mode="rgb_array" (for the periodic TensorBoard frame)
     render: bool = False
+    #: initial Q-values for value-based agents of generic networks: an optimistic
+    #: guess of the return drives early exploration (CartPole: +1 per step)
+    optimistic_value: float = 0.0
 
 
 @dataclass

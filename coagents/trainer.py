@@ -281,20 +281,24 @@ class Trainer:
                 trials = bad.nonzero().flatten().tolist()
                 raise DivergenceError(
                     f"node '{name}' produced a non-finite TD error at step {self.step} "
-                    f"(trials {trials}); the last good checkpoint is "
-                    f"{self.run_dir / CHECKPOINT_NAME}"
+                    f"(trials {trials}); {self._last_good()}"
                 )
         raise DivergenceError(f"non-finite TD error at step {self.step}")
+
+    def _last_good(self) -> str:
+        path = self.run_dir / CHECKPOINT_NAME
+        if path.is_file():
+            return f"the last good checkpoint is {path}"
+        return "no checkpoint was written before (set trainer.checkpoint_every)"
 
     def check_parameters(self) -> None:
         """Raise :class:`DivergenceError` naming the first non-finite parameter."""
         for name, value in self.learner.state_dict().items():
-            if isinstance(value, torch.Tensor) and value.is_floating_point():
-                if not bool(torch.isfinite(value).all()):
-                    raise DivergenceError(
-                        f"parameter '{name}' is not finite at step {self.step}; the last good "
-                        f"checkpoint is {self.run_dir / CHECKPOINT_NAME}"
-                    )
+            floating = isinstance(value, torch.Tensor) and value.is_floating_point()
+            if floating and not bool(torch.isfinite(value).all()):
+                raise DivergenceError(
+                    f"parameter '{name}' is not finite at step {self.step}; {self._last_good()}"
+                )
 
     # -- episode ends -------------------------------------------------------------------
     def _start_episodes(self, mask: torch.Tensor) -> None:
@@ -386,27 +390,23 @@ class Trainer:
 
     def _maybe_log_model(self, before: int) -> None:
         """Histograms and images every ``*_every`` episodes of the trials' mean progress."""
-        s, total = self.settings, int(self.episode.sum())
-        crossed = lambda every: (
-            every
-            and total // (every * self.trials)
-            > before
-            // (  # noqa: E731
-                every * self.trials
-            )
-        )
-        if crossed(s.histogram_every):
+        total, per_round = int(self.episode.sum()), self.trials
+
+        def crossed(every: int) -> bool:
+            return bool(every) and total // (every * per_round) > before // (every * per_round)
+
+        if crossed(self.settings.histogram_every):
             self.log_histograms()
-        if crossed(s.image_every):
+        if crossed(self.settings.image_every):
             self.log_images()
 
     def log_histograms(self) -> None:
         nodes = getattr(self.learner, "nodes", {})
         for name, module in nodes.items():
             for key, value in module.state_dict().items():
-                if key.endswith(("weight", "alpha", "lam", "epsilon", "temperature", "gamma")):
-                    if isinstance(value, torch.Tensor) and value.is_floating_point():
-                        self.logger.histogram(f"coagents/{name}/{key}", value, self.step)
+                logged = key.endswith(("weight", "alpha", "lam", "epsilon", "temperature", "gamma"))
+                if logged and isinstance(value, torch.Tensor) and value.is_floating_point():
+                    self.logger.histogram(f"coagents/{name}/{key}", value, self.step)
         if self.primitives is not None and self.lidar:
             speeds = self.primitive_speeds()
             self.logger.histogram("coagents/primitives/speed", speeds, self.step)

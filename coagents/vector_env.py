@@ -68,7 +68,7 @@ class TorchVectorEnv:
         return self._tensor(obs, torch.float32)
 
     def step(self, action: torch.Tensor):
-        """``action`` ``[B, ...]`` (a network output) -> ``(obs, reward, terminated, truncated)``."""
+        """``action`` ``[B, ...]`` (a network output) -> ``(obs, reward, terminated, truncated)``"""
         if self.discrete_action:
             action = action.reshape(self.num_envs)
         if not self.batched:

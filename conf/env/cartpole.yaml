@@ -3,3 +3,5 @@
 id: CartPole-v1
 obs_low: [-2.4, -3.0, -0.2095, -3.5]
 obs_high: [2.4, 3.0, 0.2095, 3.5]
+# +1 per step: optimistic initial Q-values make the agent try both actions early
+optimistic_value: 20.0

@@ -1,0 +1,101 @@
+"""A coagent network for any environment with a ``Box`` observation space.
+
+:class:`GenericNetwork` is a recipe: it holds the hyperparameters and builds a
+:class:`~coagents.network.CoagentNetwork` once it sees the spaces
+(:meth:`GenericNetwork.setup`, which the trainer calls), so one config serves
+CartPole, Acrobot, the LIDAR room and any other ``Box``-observation task::
+
+    obs -> basis (Fourier, inputs scaled by their bounds)
+        -> features: Q(lambda) coagents learning binary features of the basis
+        -> state = [basis, features]
+        -> agent: Q(lambda) over the state
+           Discrete(n) actions: the agent picks the action;
+           MultiBinary(m) actions: the agent picks one of ``n_primitives``
+           motor primitives (state-independent Bernoulli actor-critic coagents
+           on a TD(lambda) critic over the state), as in the paper's network.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+from coagents.network import CoagentNetwork, Node
+from coagents.nodes import BasisNode, Concat, Multiplexer
+from coagents.units import BernoulliActor, QLambda, TDCritic
+
+
+class GenericNetwork:
+    """Hyperparameters of the generic network; :meth:`setup` builds it.
+
+    Args:
+        basis: ``"fourier"``, ``"polynomial"`` or ``"identity"``.
+        order: basis order.
+        coupled: coupled Fourier basis (``(order+1)^d`` terms) instead of the
+            uncoupled one (``d order + 1`` terms); ``"auto"``: coupled when it
+            has at most ``max_coupled_terms`` terms.
+        obs_low, obs_high: bounds for scaling the observations (default: the
+            observation space's, which must then be finite).
+        n_features: feature coagents (0: none, the agent reads the basis only).
+        features: keyword arguments of the features' :class:`QLambda`.
+        agent: keyword arguments of the agent's :class:`QLambda`.
+        n_primitives: motor primitives for ``MultiBinary`` action spaces.
+        primitives, critic: keyword arguments of the primitives'
+            :class:`BernoulliActor` and of their :class:`TDCritic`.
+        apca: as for :class:`CoagentNetwork` (groups may name ``agent``,
+            ``features``, ``primitives``).
+    """
+
+    def __init__(self, basis: str = "fourier", order: int = 3, coupled: bool | str = "auto",
+                 obs_low=None, obs_high=None, n_features: int = 32, features: dict | None = None,
+                 agent: dict | None = None, n_primitives: int = 10,
+                 primitives: dict | None = None, critic: dict | None = None,
+                 apca: dict | None = None, max_coupled_terms: int = 1024) -> None:
+        if coupled not in (True, False, "auto"):
+            raise ValueError(f"GenericNetwork: coupled must be true, false or 'auto', got {coupled!r}")
+        self.coupled, self.max_coupled_terms = coupled, int(max_coupled_terms)
+        self.basis = dict(kind=basis, order=order, low=obs_low, high=obs_high)
+        self.n_features = int(n_features)
+        self.features = dict(features or {})
+        self.agent = dict(agent or {})
+        self.n_primitives = int(n_primitives)
+        self.primitives = dict(primitives or {})
+        self.critic = dict(critic or {})
+        self.apca = apca
+
+    def nodes(self, observation_space: spaces.Box,
+              action_space: spaces.Space) -> tuple[dict[str, Node], str]:
+        """The node spec and output name for these spaces."""
+        coupled = self.coupled
+        if coupled == "auto":
+            d = int(np.prod(observation_space.shape))
+            coupled = (self.basis["order"] + 1) ** d <= self.max_coupled_terms
+        nodes = {"basis": Node(BasisNode(coupled=coupled, **self.basis), ["obs"])}
+        state = "basis"
+        if self.n_features > 0:
+            nodes["features"] = Node(QLambda(self.n_features, 2, **self.features), ["basis"])
+            nodes["state"] = Node(Concat(), ["basis", "features"])
+            state = "state"
+        if isinstance(action_space, spaces.Discrete):
+            nodes["agent"] = Node(QLambda(1, int(action_space.n), **self.agent), [state])
+            return nodes, "agent"
+        if isinstance(action_space, spaces.MultiBinary):
+            shape = (self.n_primitives, *(int(d) for d in np.atleast_1d(action_space.n)))
+            nodes["agent"] = Node(QLambda(1, self.n_primitives, **self.agent), [state])
+            nodes["critic"] = Node(TDCritic(**self.critic), [state])
+            nodes["primitives"] = Node(
+                BernoulliActor(shape, state_independent=True, **self.primitives), [state],
+                critic="critic")
+            nodes["action"] = Node(Multiplexer(), ["agent", "primitives"])
+            return nodes, "action"
+        raise TypeError(
+            f"GenericNetwork supports Discrete and MultiBinary action spaces, got {action_space}"
+        )
+
+    def setup(self, observation_space: spaces.Space, action_space: spaces.Space, **kwargs):
+        """Build the network for these spaces; ``kwargs`` as for :meth:`CoagentNetwork.setup`."""
+        if not isinstance(observation_space, spaces.Box):
+            raise TypeError(f"GenericNetwork needs a Box observation space, got {observation_space}")
+        nodes, output = self.nodes(observation_space, action_space)
+        network = CoagentNetwork(nodes, output=output, apca=self.apca)
+        return network.setup(observation_space, action_space, **kwargs)
