@@ -70,6 +70,8 @@ class LoggerConfig:
 class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     network: Any = MISSING
+    #: a baseline learner (conf/baseline/); when set, it is trained instead of the network
+    baseline: Any = None
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     seed: int = 0
@@ -135,6 +137,8 @@ def validate(cfg: DictConfig) -> None:
         if not checkpoint.is_file():
             raise ConfigError(f"trainer.resume: no checkpoint at {checkpoint}")
     check_targets(cfg.network, "network")
+    if cfg.get("baseline") is not None:
+        check_targets(cfg.baseline, "baseline")
 
 
 def check_targets(node, key: str) -> None:

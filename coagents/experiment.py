@@ -21,11 +21,17 @@ from coagents.vector_env import make_vector_env
 
 
 def build_learner(cfg: DictConfig, env) -> Any:
-    """Instantiate ``cfg.network`` and set it up for ``env`` and ``cfg.trainer.trials``."""
+    """Instantiate the learner and set it up for ``env`` and ``cfg.trainer.trials``.
+
+    The learner is ``cfg.baseline`` when one is selected (``baseline=ks``),
+    else ``cfg.network``; either must offer ``setup(observation_space,
+    action_space, batch_size=, seed=, device=)`` returning a set-up learner.
+    """
+    key = "baseline" if cfg.get("baseline") is not None else "network"
     try:
-        learner = instantiate(cfg.network, _convert_="all")
+        learner = instantiate(cfg[key], _convert_="all")
     except InstantiationException as error:
-        raise ConfigError(f"network: {error}") from None
+        raise ConfigError(f"{key}: {error}") from None
     try:
         return learner.setup(
             env.single_observation_space,
@@ -35,7 +41,7 @@ def build_learner(cfg: DictConfig, env) -> Any:
             device=cfg.device,
         )
     except (TypeError, ValueError) as error:
-        raise ConfigError(f"network: {error}") from None
+        raise ConfigError(f"{key}: {error}") from None
 
 
 def build_env(cfg: DictConfig):

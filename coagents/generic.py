@@ -46,13 +46,26 @@ class GenericNetwork:
             ``features``, ``primitives``).
     """
 
-    def __init__(self, basis: str = "fourier", order: int = 3, coupled: bool | str = "auto",
-                 obs_low=None, obs_high=None, n_features: int = 32, features: dict | None = None,
-                 agent: dict | None = None, n_primitives: int = 10,
-                 primitives: dict | None = None, critic: dict | None = None,
-                 apca: dict | None = None, max_coupled_terms: int = 1024) -> None:
+    def __init__(
+        self,
+        basis: str = "fourier",
+        order: int = 3,
+        coupled: bool | str = "auto",
+        obs_low=None,
+        obs_high=None,
+        n_features: int = 32,
+        features: dict | None = None,
+        agent: dict | None = None,
+        n_primitives: int = 10,
+        primitives: dict | None = None,
+        critic: dict | None = None,
+        apca: dict | None = None,
+        max_coupled_terms: int = 1024,
+    ) -> None:
         if coupled not in (True, False, "auto"):
-            raise ValueError(f"GenericNetwork: coupled must be true, false or 'auto', got {coupled!r}")
+            raise ValueError(
+                f"GenericNetwork: coupled must be true, false or 'auto', got {coupled!r}"
+            )
         self.coupled, self.max_coupled_terms = coupled, int(max_coupled_terms)
         self.basis = dict(kind=basis, order=order, low=obs_low, high=obs_high)
         self.n_features = int(n_features)
@@ -63,8 +76,9 @@ class GenericNetwork:
         self.critic = dict(critic or {})
         self.apca = apca
 
-    def nodes(self, observation_space: spaces.Box,
-              action_space: spaces.Space) -> tuple[dict[str, Node], str]:
+    def nodes(
+        self, observation_space: spaces.Box, action_space: spaces.Space
+    ) -> tuple[dict[str, Node], str]:
         """The node spec and output name for these spaces."""
         coupled = self.coupled
         if coupled == "auto":
@@ -84,8 +98,10 @@ class GenericNetwork:
             nodes["agent"] = Node(QLambda(1, self.n_primitives, **self.agent), [state])
             nodes["critic"] = Node(TDCritic(**self.critic), [state])
             nodes["primitives"] = Node(
-                BernoulliActor(shape, state_independent=True, **self.primitives), [state],
-                critic="critic")
+                BernoulliActor(shape, state_independent=True, **self.primitives),
+                [state],
+                critic="critic",
+            )
             nodes["action"] = Node(Multiplexer(), ["agent", "primitives"])
             return nodes, "action"
         raise TypeError(
@@ -95,7 +111,9 @@ class GenericNetwork:
     def setup(self, observation_space: spaces.Space, action_space: spaces.Space, **kwargs):
         """Build the network for these spaces; ``kwargs`` as for :meth:`CoagentNetwork.setup`."""
         if not isinstance(observation_space, spaces.Box):
-            raise TypeError(f"GenericNetwork needs a Box observation space, got {observation_space}")
+            raise TypeError(
+                f"GenericNetwork needs a Box observation space, got {observation_space}"
+            )
         nodes, output = self.nodes(observation_space, action_space)
         network = CoagentNetwork(nodes, output=output, apca=self.apca)
         return network.setup(observation_space, action_space, **kwargs)

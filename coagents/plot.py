@@ -66,8 +66,14 @@ def plot_steps(runs: list[tuple[str, list[dict]]], out: Path, window: int = 1) -
         episodes = np.arange(1, len(mean) + 1)
         trials = 1 + max(r["trial"] for r in rows)
         (line,) = ax.plot(episodes, mean, label=f"{label} ({trials} trials)", lw=1.2)
-        ax.fill_between(episodes, np.maximum(mean - sem, 1e-3), mean + sem,
-                        color=line.get_color(), alpha=0.25, lw=0)
+        ax.fill_between(
+            episodes,
+            np.maximum(mean - sem, 1e-3),
+            mean + sem,
+            color=line.get_color(),
+            alpha=0.25,
+            lw=0,
+        )
     ax.set_yscale("log")
     ax.set_xlabel("episode")
     ax.set_ylabel("steps to goal (mean ± s.e.)")
@@ -110,8 +116,9 @@ def plot_primitives(run_dir: Path, label: str, out_dir: Path, trial: int = 0) ->
         return None
     cfg = run_config(run_dir)
     modified = cfg is not None and "Modified" in str(cfg.env.id)
-    fig = primitive_figure(probs[trial].numpy(), modified=modified,
-                           title=f"{label}: motor primitives of trial {trial}")
+    fig = primitive_figure(
+        probs[trial].numpy(), modified=modified, title=f"{label}: motor primitives of trial {trial}"
+    )
     out = out_dir / f"primitives_{_slug(label)}.png"
     fig.savefig(out, dpi=150)
     plt.close(fig)
@@ -123,8 +130,11 @@ def _slug(label: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> list[Path]:
-    parser = argparse.ArgumentParser(prog="python -m coagents.plot", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m coagents.plot",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("runs", nargs="+", type=Path, help="run directories (with metrics.jsonl)")
     parser.add_argument("--labels", nargs="+", help="one label per run (default: dir names)")
     parser.add_argument("--out", type=Path, help="output directory (default: the first run)")

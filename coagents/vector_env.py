@@ -121,6 +121,7 @@ class TorchVectorEnv:
         if self.batched:
             self.env.set_state(state)
             return
+        self.env.reset()  # arms Gymnasium's wrappers; every copy's state is then overwritten
         for sub, saved in zip(self.env.envs, state["copies"], strict=True):
             inner = sub.unwrapped
             inner.state = saved["state"].numpy().astype(np.asarray(inner.state).dtype)

@@ -4,6 +4,7 @@ defaults:
   - base_config          # the structured schema (coagents/config.py)
   - env: lidar_room
   - network: paper_cn
+  - optional baseline: null   # baseline=ks / baseline=nac train a baseline instead
   - trainer: default
   - logger: default
   - _self_

@@ -75,17 +75,20 @@ def test_paper_network_variants_differ_only_where_intended():
     actor_critic = nodes("paper_cn_actor_critic")
     assert control["features"]["module"]["_target_"] == "coagents.nodes.RandomFeatures"
     assert {k: v for k, v in control.items() if k != "features"} == {
-        k: v for k, v in paper.items() if k != "features"}
+        k: v for k, v in paper.items() if k != "features"
+    }
     assert actor_critic["agent"]["critic"] == "critic"
     assert {k: v for k, v in actor_critic.items() if k != "agent"} == {
-        k: v for k, v in paper.items() if k != "agent"}
+        k: v for k, v in paper.items() if k != "agent"
+    }
 
 
 def test_launcher_presets_compose():
     for launcher in ("local", "joblib", "submitit_local", "slurm"):
         with initialize_config_dir(str(CONF), version_base="1.3"):
-            cfg = compose("config", overrides=[f"hydra/launcher={launcher}"],
-                          return_hydra_config=True)
+            cfg = compose(
+                "config", overrides=[f"hydra/launcher={launcher}"], return_hydra_config=True
+            )
         assert "_target_" in cfg.hydra.launcher
 
 
@@ -113,10 +116,11 @@ def test_wrong_type_names_the_key_and_expected_type():
         ("trainer.k=-1", "trainer.k must be an integer >= 0"),
         ("trainer.episode_step_cap=0", "trainer.episode_step_cap must be an integer >= 1 or null"),
         ("env.id=NoSuchEnv-v0", "env.id: unknown Gymnasium environment id 'NoSuchEnv-v0'"),
-        ("network.nodes.features.module._target_=coagents.units.QLambdo",
-         "network.nodes.features.module._target_: cannot import 'coagents.units.QLambdo'"),
-        ("device=cuda:7" if not torch.cuda.is_available() else "device=tpu",
-         "device"),
+        (
+            "network.nodes.features.module._target_=coagents.units.QLambdo",
+            "network.nodes.features.module._target_: cannot import 'coagents.units.QLambdo'",
+        ),
+        ("device=cuda:7" if not torch.cuda.is_available() else "device=tpu", "device"),
         ("trainer.resume=/no/such/run", "trainer.resume: no checkpoint at /no/such/run"),
     ],
 )
@@ -127,8 +131,7 @@ def test_bad_values_fail_validation_naming_the_key(override, message):
 
 
 def test_bad_node_argument_names_the_node():
-    cfg = make_cfg("network=paper_cn", "+network.nodes.agent.module.alphaa=0.1",
-                   "trainer.trials=1")
+    cfg = make_cfg("network=paper_cn", "+network.nodes.agent.module.alphaa=0.1", "trainer.trials=1")
     validate(cfg)
     vec = build_env(cfg)
     with pytest.raises(ConfigError, match="alphaa"):
