@@ -90,7 +90,8 @@ def test_apca_reaches_near_the_best_pair(demo_mdp, k):
     98/100 for k = 1 (the misses ended at J = 0.24 and 0.98 for k = 0, 1.02 and 2.82 for k = 1;
     all the others at 3.803 or 3.622), so another fixed
     seed would fail this test with probability about 2%. The uniformly random
-    policy has J = -0.756 here.
+    policy has J = -0.756 here. Reproduce the rates with
+    ``python -m coagents.comdp --runs 100 --k 0 1 inf`` (docs/comdp.md).
     """
     mdp, best = demo_mdp
     r = run_apca(mdp, k=k, seed=0, **DEMO)

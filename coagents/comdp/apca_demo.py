@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="what the agent observes: u only, or (s, u)",
     )
     g.add_argument("--max-episode-steps", type=int, default=1000)
+    g.add_argument(
+        "--margin", type=float, default=0.2, help="count runs whose J is within this of the best"
+    )
     return p
 
 
@@ -132,10 +135,10 @@ def main(argv: list[str] | None = None) -> int:
         f"alpha={args.alpha}, epsilon={args.epsilon}, {args.runs} runs "
         f"(seeds {args.seed}..{args.seed + args.runs - 1});\n"
         f"J of the learned greedy pair, evaluated exactly; "
-        f"'at best' = within 1e-6 of {target:.4f}"
+        f"'at best': within 1e-6 of {target:.4f}; 'near': within {args.margin:g}"
     )
     print(
-        f"  {'k':>11} {'mean J':>9} {'min J':>9} {'max J':>9} {'at best':>8} "
+        f"  {'k':>11} {'mean J':>9} {'min J':>9} {'max J':>9} {'at best':>8} {'near':>8} "
         f"{'coagent updates':>16}"
     )
     for text, k in ks:
@@ -156,10 +159,11 @@ def main(argv: list[str] | None = None) -> int:
         ]
         js = [res.J for res in results]
         hits = sum(abs(j - target) < 1e-6 for j in js)
+        near = sum(j >= target - args.margin for j in js)
         label = f"inf({k})" if text.lower() in ("inf", "infinity", "∞") else str(k)
         print(
             f"  {label:>11} {statistics.fmean(js):9.4f} {min(js):9.4f} {max(js):9.4f} "
-            f"{hits:>4}/{args.runs:<3} {results[0].coagent_updates:>16}"
+            f"{hits:>4}/{args.runs:<3} {near:>4}/{args.runs:<3} {results[0].coagent_updates:>16}"
         )
     print(f"({time.perf_counter() - start:.1f} s)")
     return 0
