@@ -33,9 +33,10 @@ def q_unit(**kw):
     return q
 
 
-# noise per unit: [explore?, random action, tie-break draw per action]
-GREEDY = F([[[0.99, 0.0, 0.5, 0.5]]])  # no exploration
-EXPLORE_1 = F([[[0.05, 0.7, 0.5, 0.5]]])  # explore (0.05 < epsilon): action floor(0.7*2)=1
+# noise per unit: [u, tie-break draw per action]; u < epsilon explores, with the
+# random action floor(u / epsilon * A)
+GREEDY = F([[[0.99, 0.5, 0.5]]])  # no exploration
+EXPLORE_1 = F([[[0.07, 0.5, 0.5]]])  # explore (0.07 < 0.1): action floor(0.7 * 2) = 1
 
 
 def two_steps(q, second_noise, done=NO, reward=0.5):
@@ -104,14 +105,20 @@ def test_epsilon_greedy_and_softmax_sampling_from_noise():
     # ties (here Q = 0 for both actions) go to the larger tie-break draw, or to
     # the first action with tie_break="first"
     tied = build_node(QLambda(1, 2, epsilon=0.0), 1)
-    assert tied.act(F([[1.0]]), noise=F([[[0.5, 0.0, 0.2, 0.9]]])).item() == 1
-    assert tied.act(F([[1.0]]), noise=F([[[0.5, 0.0, 0.9, 0.2]]])).item() == 0
+    assert tied.act(F([[1.0]]), noise=F([[[0.5, 0.2, 0.9]]])).item() == 1
+    assert tied.act(F([[1.0]]), noise=F([[[0.5, 0.9, 0.2]]])).item() == 0
     first = build_node(QLambda(1, 2, epsilon=0.0, tie_break="first"), 1)
-    assert first.noise_shape() == (1, 1, 2)
-    assert first.act(F([[1.0]]), noise=F([[[0.5, 0.0]]])).item() == 0
+    assert first.noise_shape() == (1, 1, 1)
+    assert first.act(F([[1.0]]), noise=F([[[0.5]]])).item() == 0
+    # the random action is uniform given exploration: u in [0, eps/A) -> 0, ...
+    three = build_node(QLambda(1, 3, epsilon=0.3, tie_break="first"), 1)
+    three.weight.data[0, -1, 2] = 1.0  # greedy action 2
+    picks = [three.act(F([[1.0]]), noise=F([[[u]]])).item() for u in (0.05, 0.15, 0.25, 0.35)]
+    assert picks == [0, 1, 2, 2]
     soft = build_node(QLambda(1, 2, exploration="softmax", temperature=0.5), 1)
     soft.weight.copy_(F([[[0.5, -0.2], [0.1, 0.3]]]))
     # Q(s0) = [0.6, 0.1]; pi = softmax([1.2, 0.2]) = [0.7310586, 0.2689414]
+    assert soft.noise_shape() == (1, 1, 1)
     assert soft.act(F([[1.0]]), noise=F([[[0.73]]])).item() == 0
     assert soft.act(F([[1.0]]), noise=F([[[0.7311]]])).item() == 1
 

@@ -156,7 +156,7 @@ class BernoulliActor(_Actor):
         return (self.batch_size, self.n_units)
 
     def probabilities(self, x: torch.Tensor | None = None) -> torch.Tensor:
-        """Firing probabilities ``[B, *unit_shape]`` for input ``x`` ``[B, D]`` (default: current)."""
+        """Firing probabilities ``[B, *unit_shape]`` for input ``x`` ``[B, D]`` (default: now)."""
         x = self.x_cur if x is None else x
         logits = torch.matmul(self.weight, x.unsqueeze(-1)).squeeze(-1)
         return torch.sigmoid(logits).view(-1, *self.unit_shape)

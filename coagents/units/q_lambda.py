@@ -38,6 +38,15 @@ from coagents.node import BuildContext, OutputSpec
 from coagents.units.base import Population
 
 EXPLORATION = ("epsilon_greedy", "softmax")
+
+
+def _pick(q: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """``q[..., action]``: values ``[B, n, A]`` at actions ``[B, n]`` -> ``[B, n]``."""
+    if q.shape[-1] == 2:
+        return torch.where(action.bool(), q[..., 1], q[..., 0])
+    return q.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+
+
 ALGORITHMS = ("watkins", "sarsa")
 TRACES = ("accumulating", "replacing")
 
@@ -68,6 +77,8 @@ class QLambda(Population):
             (e.g. at zero initial weights): ``"random"`` (uniformly, from extra
             draws) or ``"first"`` (the lowest index; cheaper, for units whose
             random initial weights make ties improbable).
+        init_value: initial value of every Q(s, a), through the bias weights
+            (optimistic initial values drive exploration; Sutton & Barto 2.6).
         bias, in_features, init_std: see :class:`~coagents.units.base.Population`.
 
     Tensors (``D`` = input length with bias, ``A`` = ``n_actions``):
@@ -95,12 +106,16 @@ class QLambda(Population):
         traces: str = "accumulating",
         normalize_step: bool = False,
         tie_break: str = "random",
+        init_value: float = 0.0,
         bias: bool = True,
         in_features: int | None = None,
         init_std: float = 0.0,
     ) -> None:
         super().__init__(n_units, bias=bias, in_features=in_features, init_std=init_std)
         self.tie_break = _check_choice(tie_break, ("random", "first"), "tie_break")
+        if init_value != 0 and not bias:
+            raise ValueError("QLambda: init_value sets the bias weights, so it needs bias=True")
+        self.init_value = float(init_value)
         if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 2:
             raise ValueError(f"QLambda: n_actions must be an int >= 2, got {n_actions!r}")
         self.n_actions = n_actions
@@ -126,6 +141,8 @@ class QLambda(Population):
         # Stored input-major, [B, D, n * A], so that evaluating all units is one
         # batched vector-matrix product over a contiguous row of n * A values.
         self.weight = self._init_weight((B, D, n * A), ctx)
+        if self.init_value:
+            self.weight.data[:, -1, :] += self.init_value  # Q(s, a) starts near init_value
         zeros = dict(device=ctx.device, dtype=ctx.dtype)
         self.register_buffer("trace", torch.zeros(B, D, n * A, **zeros))
         self.register_buffer("q_cur", torch.zeros(B, n, A, **zeros))
@@ -139,13 +156,18 @@ class QLambda(Population):
         return self.output
 
     def noise_shape(self) -> tuple[int, ...]:
-        """``[B, n, k]``: for epsilon-greedy, draw 0 decides exploration, draw 1 the
-        random action and, with random tie-breaking, draws ``2..2+A`` rank tied
-        greedy actions; for softmax, draw 0 samples the action."""
-        if self.exploration == "softmax":
-            return (self.batch_size, self.n_units, 1)
+        """``[B, n, k]`` uniform draws per step.
+
+        Epsilon-greedy: draw ``u`` decides exploration (``u < epsilon``) and,
+        when exploring, the random action ``floor(u / epsilon * A)`` (uniform
+        given ``u < epsilon``, so one draw serves both); with random
+        tie-breaking, draws ``1..A`` rank the actions tied for the maximum.
+        Softmax: draw ``u`` samples the action by inverse CDF.
+        """
         ties = self.n_actions if self.tie_break == "random" else 0
-        return (self.batch_size, self.n_units, 2 + ties)
+        if self.exploration == "softmax":
+            ties = 0
+        return (self.batch_size, self.n_units, 1 + ties)
 
     def q_values(self, x: torch.Tensor) -> torch.Tensor:
         """``Q(x, .)`` ``[B, n, A]`` for input vectors ``x`` ``[B, D]`` (bias included)."""
@@ -167,23 +189,27 @@ class QLambda(Population):
         q_prev, q = both[:, 0], both[:, 1]
         if noise is None:
             noise = torch.rand(self.noise_shape(), device=x.device, dtype=x.dtype)
-        q_max, greedy = q.max(-1)
-        if self.tie_break == "random" and self.exploration == "epsilon_greedy":
-            # among the actions that tie for the maximum, the one with the largest draw
-            tied = torch.where(q == q_max.unsqueeze(-1), noise[..., 2:], -1.0)
-            greedy = tied.argmax(-1)
+        u = noise[..., 0]
+        if A == 2:  # binary units (the paper's features): elementwise, no reductions
+            q_max, greedy = torch.maximum(q[..., 0], q[..., 1]), (q[..., 1] > q[..., 0]).long()
+        else:
+            q_max, greedy = q.max(-1)
         if self.exploration == "epsilon_greedy":
-            random_action = (noise[..., 1] * A).long().clamp_max_(A - 1)
-            action = torch.where(noise[..., 0] < self.epsilon, random_action, greedy)
+            if self.tie_break == "random":
+                tied = torch.where(q == q_max.unsqueeze(-1), noise[..., 1:], -1.0)
+                greedy = tied.argmax(-1)
+            explore = u < self.epsilon
+            random_action = (u / self.epsilon.clamp_min(1e-30) * A).long().clamp_max_(A - 1)
+            action = torch.where(explore, random_action, greedy)
         else:
             probs = torch.softmax(q / self.temperature.unsqueeze(-1), dim=-1)
-            action = (probs.cumsum(-1) < noise).sum(-1).clamp_max_(A - 1)
+            action = (probs.cumsum(-1) < u.unsqueeze(-1)).sum(-1).clamp_max_(A - 1)
         # Rebind the caches instead of copying into them (the previous step's
         # tensors become the "prev" ones).
         self.a_prev, self.a_cur = self.a_cur, action
-        self.q_sa_prev = q_prev.gather(-1, self.a_prev.unsqueeze(-1)).squeeze(-1)
+        self.q_sa_prev = _pick(q_prev, self.a_prev)
         self.q_cur, self.q_max_cur = q, q_max
-        self.greedy_cur = q.gather(-1, action.unsqueeze(-1)).squeeze(-1) >= q_max
+        self.greedy_cur = _pick(q, action) >= q_max
         return action.view(-1, *self.unit_shape)
 
     def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> torch.Tensor:
@@ -191,15 +217,17 @@ class QLambda(Population):
         B, D, _ = self.weight.shape
         n, A = self.n_units, self.n_actions
         q_sa = self.q_sa_prev
-        if self.algorithm == "watkins":
-            target = self.q_max_cur
-        else:
-            target = self.q_cur.gather(-1, self.a_cur.unsqueeze(-1)).squeeze(-1)
+        watkins = self.algorithm == "watkins"
+        target = self.q_max_cur if watkins else _pick(self.q_cur, self.a_cur)
         discount = self.gamma * (~done).unsqueeze(-1)  # [B, n]
         delta = torch.addcmul(reward.unsqueeze(-1), discount, target).sub_(q_sa)
 
-        taken = torch.zeros(B, n, A, device=x.device, dtype=x.dtype)
-        taken.scatter_(-1, self.a_prev.unsqueeze(-1), 1.0)
+        if A == 2:
+            second = self.a_prev.to(x.dtype)
+            taken = torch.stack((1.0 - second, second), -1)
+        else:
+            taken = torch.zeros(B, n, A, device=x.device, dtype=x.dtype)
+            taken.scatter_(-1, self.a_prev.unsqueeze(-1), 1.0)
         if active is not None:
             taken.mul_(active.reshape(B, n, 1))
         taken = taken.view(B, 1, n * A)
