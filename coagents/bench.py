@@ -29,7 +29,7 @@ from hydra import compose, initialize_config_dir
 from coagents.config import register_configs
 from coagents.experiment import build_env, build_learner
 from coagents.network import CoagentNetwork, Node
-from coagents.nodes import Multiplexer
+from coagents.nodes import BasisNode, Concat, Multiplexer
 from coagents.units import BernoulliActor, QLambda, TDCritic
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -71,35 +71,30 @@ def time_steps(env, learner, steps: int, repeats: int = 5) -> float:
 class UnitLoop:
     """The paper network as 1500 single-unit modules stepped one by one (the reference)."""
 
-    def __init__(self, network: CoagentNetwork) -> None:
-        f = network.nodes["features"]
-        self.scale = network.nodes["lidar"]
-        self.features = [
-            QLambda(1, 2, alpha=0.01, lam=0.5, epsilon=0.01, init_std=1.0, tie_break="first")
-            for _ in range(f.n_units)
-        ]
-        nodes = {"lidar": Node(self.scale, ["obs"])}
-        for i, unit in enumerate(self.features):
-            nodes[f"f{i}"] = Node(unit, ["lidar"])
-        nodes["critic"] = Node(
-            TDCritic(alpha=0.1, normalize_step=True), [f"f{i}" for i in range(f.n_units)]
-        )
-        nodes["agent"] = Node(
-            QLambda(1, 10, alpha=0.1, normalize_step=True), [f"f{i}" for i in range(f.n_units)]
-        )
-        for p in range(10):
-            for j in range(50):
-                nodes[f"b{p}_{j}"] = Node(
-                    BernoulliActor(1, state_independent=True), [], critic="critic"
-                )
-        # 10 primitives of 50 units each, concatenated per primitive and multiplexed
-        from coagents.nodes import Concat
-
-        for p in range(10):
-            nodes[f"p{p}"] = Node(Concat(), [f"b{p}_{j}" for j in range(50)])
-        nodes["action"] = Node(
-            Multiplexer(gate_credit=False), ["agent", *[f"p{p}" for p in range(10)]]
-        )
+    def __init__(self, n_features: int = 1000, n_primitives: int = 10) -> None:
+        features = [f"f{i}" for i in range(n_features)]
+        nodes = {"lidar": Node(BasisNode("identity"), ["obs"])}
+        for name in features:
+            unit = QLambda(
+                1,
+                2,
+                alpha=0.01,
+                lam=0.5,
+                epsilon=0.01,
+                init_std=1.0,
+                tie_break="first",
+                normalize_step=True,
+            )
+            nodes[name] = Node(unit, ["lidar"])
+        nodes["critic"] = Node(TDCritic(alpha=0.1, normalize_step=True), features)
+        nodes["agent"] = Node(QLambda(1, n_primitives, alpha=0.1, normalize_step=True), features)
+        for p in range(n_primitives):
+            units = [f"b{p}_{j}" for j in range(50)]
+            for name in units:
+                nodes[name] = Node(BernoulliActor(1, state_independent=True), [], critic="critic")
+            nodes[f"p{p}"] = Node(Concat(), units)  # primitive p: its 50 units side by side
+        sources = [f"p{p}" for p in range(n_primitives)]
+        nodes["action"] = Node(Multiplexer(gate_credit=False), ["agent", *sources])
         self.network = CoagentNetwork(nodes, output="action")
 
 
@@ -124,7 +119,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     env1, net1 = paper_setup(1, args.device)
     per_step_1 = time_steps(env1, net1, args.steps)
-    loop = UnitLoop(net1).network.setup(
+    loop = UnitLoop().network.setup(
         env1.single_observation_space, env1.single_action_space, batch_size=1
     )
     per_step_loop = time_steps(env1, loop, args.loop_steps, repeats=1)

@@ -82,8 +82,8 @@ class Multiplexer(Node):
 
     def act(self, selector: torch.Tensor, *sources: torch.Tensor, noise=None) -> torch.Tensor:
         choice = selector.reshape(-1)
-        self.selection_prev, self.selection_cur = self.selection_cur, self.selection_prev
-        self.selection_cur.copy_(choice)
+        b = self._buffers
+        b["selection_prev"], b["selection_cur"] = b["selection_cur"], choice
         stacked = sources[0] if self.grouped else torch.stack(sources, dim=1)
         index = choice.view(-1, *([1] * (stacked.dim() - 1))).expand(-1, 1, *stacked.shape[2:])
         return stacked.gather(1, index).squeeze(1)

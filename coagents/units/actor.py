@@ -78,7 +78,8 @@ class _Actor(Population):
 
     def _shift_actions(self, action: torch.Tensor) -> None:
         # rebind instead of copying: the previous step's tensor becomes "prev"
-        self.a_prev, self.a_cur = self.a_cur, action
+        b = self._buffers
+        b["a_prev"], b["a_cur"] = b["a_cur"], action
 
     def _score(self) -> torch.Tensor:
         """``grad log pi(a_prev | x_prev)`` with the weight's shape ``[B, n, ..., D]``."""
@@ -90,15 +91,17 @@ class _Actor(Population):
                 f"node '{self.node_name}' ({type(self).__name__}) needs a TD error from a "
                 "critic; wire it with critic=<critic node>"
             )
+        b = self._buffers
         score = self._score()
         unit = (score.shape[0], self.n_units) + (1,) * (score.dim() - 2)  # broadcast per unit
         if active is not None:
             score = score * active.reshape(unit)
-        self.trace.add_(score)
-        step = self._step_size(self.alpha, self.x_prev, False, mask) * td_error.unsqueeze(-1)
-        self.weight.addcmul_(self.trace, step.view(unit))
-        decay = self.gamma * self.lam * (~done).unsqueeze(-1)
-        self.trace.mul_(decay.view(unit))
+        trace = b["trace"]
+        trace.add_(score)
+        step = self._step_size(b["alpha"], b["x_prev"], False, mask) * td_error.unsqueeze(-1)
+        self._parameters["weight"].addcmul_(trace, step.view(unit))
+        decay = b["gamma"] * b["lam"] * (~done).unsqueeze(-1)
+        trace.mul_(decay.view(unit))
         return None
 
     def reset(self, mask: torch.Tensor) -> None:
@@ -163,20 +166,25 @@ class BernoulliActor(_Actor):
 
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         x = self._read(inputs)
+        weight = self._parameters["weight"]
         if self.state_independent:
-            p = torch.sigmoid(self.weight[..., 0])
+            p = torch.sigmoid(weight[..., 0])
         else:
-            p = torch.sigmoid(torch.matmul(self.weight, x.unsqueeze(-1)).squeeze(-1))
+            p = torch.sigmoid(torch.matmul(weight, x.unsqueeze(-1)).squeeze(-1))
         if noise is None:
             noise = torch.rand(p.shape, device=p.device, dtype=p.dtype)
         action = (noise < p).long()  # noise [B, n]
         self._shift_actions(action)
-        self.p_prev, self.p_cur = self.p_cur, p
+        b = self._buffers
+        b["p_prev"], b["p_cur"] = b["p_cur"], p
         return action.view(-1, *self.unit_shape)
 
     def _score(self) -> torch.Tensor:
-        centred = self.a_prev.to(self.p_prev.dtype) - self.p_prev  # [B, n]
-        return centred.unsqueeze(-1) * self.x_prev.unsqueeze(1)
+        b = self._buffers
+        centred = b["a_prev"].to(b["p_prev"].dtype) - b["p_prev"]  # [B, n]
+        if self.state_independent:
+            return centred.unsqueeze(-1)  # x = [1]
+        return centred.unsqueeze(-1) * b["x_prev"].unsqueeze(1)
 
 
 class SoftmaxActor(_Actor):
@@ -251,7 +259,8 @@ class SoftmaxActor(_Actor):
             noise = torch.rand(self.noise_shape(), device=pi.device, dtype=pi.dtype)
         action = (pi.cumsum(-1) < noise).sum(-1).clamp_max_(self.n_actions - 1)
         self._shift_actions(action)
-        self.pi_prev, self.pi_cur = self.pi_cur, pi
+        b = self._buffers
+        b["pi_prev"], b["pi_cur"] = b["pi_cur"], pi
         return action.view(-1, *self.unit_shape)
 
     def _score(self) -> torch.Tensor:

@@ -110,8 +110,11 @@ class Population(Node):
     # -- run-time helpers -------------------------------------------------------------
     def _read_inputs(self, inputs: Sequence[torch.Tensor]) -> torch.Tensor:
         """Shift ``x_cur`` into ``x_prev`` and write the new input vector into ``x_cur``."""
-        self.x_prev, self.x_cur = self.x_cur, self.x_prev  # swap storage, no copy
-        x = self.x_cur
+        # swap the two storages (no copy); through _buffers, as nn.Module's
+        # attribute machinery costs microseconds per access in this hot path
+        b = self._buffers
+        b["x_prev"], b["x_cur"] = b["x_cur"], b["x_prev"]
+        x = b["x_cur"]
         start = 0
         for value in inputs:
             flat = value.reshape(value.shape[0], -1)

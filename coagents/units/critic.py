@@ -80,17 +80,19 @@ class TDCritic(Population):
         return self.value(self._read_inputs(inputs)).unsqueeze(-1)
 
     def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> torch.Tensor:
-        x = self.x_prev
-        v, v_next = self.value(x), self.value(self.x_cur)
-        discount = self.gamma[:, 0] * ~done
+        b = self._buffers
+        x, trace, weight = b["x_prev"], b["trace"], self._parameters["weight"]
+        both = torch.bmm(torch.stack((x, b["x_cur"]), 1), weight.unsqueeze(-1))  # [B, 2, 1]
+        v, v_next = both[:, 0, 0], both[:, 1, 0]
+        discount = b["gamma"][:, 0] * ~done
         delta = torch.addcmul(reward, discount, v_next).sub_(v)  # [B]
         if self.traces == "accumulating":
-            self.trace.add_(x)
+            trace.add_(x)
         else:
-            self.trace.copy_(torch.where(x != 0, x, self.trace))
-        step = self._step_size(self.alpha, x, self.normalize_step, mask)[:, 0] * delta
-        self.weight.addcmul_(self.trace, step.unsqueeze(-1))
-        self.trace.mul_((discount * self.lam[:, 0]).unsqueeze(-1))
+            trace.copy_(torch.where(x != 0, x, trace))
+        step = self._step_size(b["alpha"], x, self.normalize_step, mask)[:, 0] * delta
+        weight.addcmul_(trace, step.unsqueeze(-1))
+        trace.mul_((discount * b["lam"][:, 0]).unsqueeze(-1))
         return delta
 
     def reset(self, mask: torch.Tensor) -> None:

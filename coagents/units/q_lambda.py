@@ -181,11 +181,13 @@ class QLambda(Population):
 
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         x = self._read_inputs(inputs)
+        b = self._buffers  # plain dict access: this is the per-step hot path
         B, n, A = x.shape[0], self.n_units, self.n_actions
         # One pass over the weights evaluates both Q(x_prev, .) and Q(x_cur, .):
         # the weights will not change before the next ``learn``, which needs
         # Q(x_prev, a_prev) under exactly these weights.
-        both = torch.bmm(torch.stack((self.x_prev, x), 1), self.weight).view(B, 2, n, A)
+        weight = self._parameters["weight"]
+        both = torch.bmm(torch.stack((b["x_prev"], x), 1), weight).view(B, 2, n, A)
         q_prev, q = both[:, 0], both[:, 1]
         if noise is None:
             noise = torch.rand(self.noise_shape(), device=x.device, dtype=x.dtype)
@@ -198,58 +200,60 @@ class QLambda(Population):
             if self.tie_break == "random":
                 tied = torch.where(q == q_max.unsqueeze(-1), noise[..., 1:], -1.0)
                 greedy = tied.argmax(-1)
-            explore = u < self.epsilon
-            random_action = (u / self.epsilon.clamp_min(1e-30) * A).long().clamp_max_(A - 1)
-            action = torch.where(explore, random_action, greedy)
+            epsilon = b["epsilon"]
+            random_action = (u / epsilon.clamp_min(1e-30) * A).long().clamp_max_(A - 1)
+            action = torch.where(u < epsilon, random_action, greedy)
         else:
-            probs = torch.softmax(q / self.temperature.unsqueeze(-1), dim=-1)
+            probs = torch.softmax(q / b["temperature"].unsqueeze(-1), dim=-1)
             action = (probs.cumsum(-1) < u.unsqueeze(-1)).sum(-1).clamp_max_(A - 1)
         # Rebind the caches instead of copying into them (the previous step's
         # tensors become the "prev" ones).
-        self.a_prev, self.a_cur = self.a_cur, action
-        self.q_sa_prev = _pick(q_prev, self.a_prev)
-        self.q_cur, self.q_max_cur = q, q_max
-        self.greedy_cur = _pick(q, action) >= q_max
+        b["a_prev"], b["a_cur"] = b["a_cur"], action
+        b["q_sa_prev"] = _pick(q_prev, b["a_prev"])
+        b["q_cur"], b["q_max_cur"] = q, q_max
+        b["greedy_cur"] = _pick(q, action) >= q_max
         return action.view(-1, *self.unit_shape)
 
     def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> torch.Tensor:
-        x = self.x_prev
-        B, D, _ = self.weight.shape
+        b = self._buffers
+        x, weight, trace = b["x_prev"], self._parameters["weight"], b["trace"]
+        B, D, _ = weight.shape
         n, A = self.n_units, self.n_actions
-        q_sa = self.q_sa_prev
         watkins = self.algorithm == "watkins"
-        target = self.q_max_cur if watkins else _pick(self.q_cur, self.a_cur)
-        discount = self.gamma * (~done).unsqueeze(-1)  # [B, n]
-        delta = torch.addcmul(reward.unsqueeze(-1), discount, target).sub_(q_sa)
+        target = b["q_max_cur"] if watkins else _pick(b["q_cur"], b["a_cur"])
+        gamma = b["gamma"]
+        not_done = (~done).unsqueeze(-1)
+        discount = gamma * not_done  # [B, n]
+        delta = torch.addcmul(reward.unsqueeze(-1), discount, target).sub_(b["q_sa_prev"])
 
+        a_prev = b["a_prev"]
         if A == 2:
-            second = self.a_prev.to(x.dtype)
+            second = a_prev.to(x.dtype)
             taken = torch.stack((1.0 - second, second), -1)
         else:
             taken = torch.zeros(B, n, A, device=x.device, dtype=x.dtype)
-            taken.scatter_(-1, self.a_prev.unsqueeze(-1), 1.0)
+            taken.scatter_(-1, a_prev.unsqueeze(-1), 1.0)
         if active is not None:
             taken.mul_(active.reshape(B, n, 1))
         taken = taken.view(B, 1, n * A)
         if self.traces == "accumulating":
-            self.trace.addcmul_(x.unsqueeze(-1), taken)
+            trace.addcmul_(x.unsqueeze(-1), taken)
         else:
             # replacing: for every input entry that is on, the taken action's
             # trace becomes x and the other actions' traces are cleared.
             acted = taken.view(B, 1, n, A).sum(-1, keepdim=True).expand(B, 1, n, A)
             on = (x != 0).view(B, D, 1, 1) & (acted > 0)
             replaced = (taken.view(B, 1, n, A) * x.view(B, D, 1, 1)).reshape(B, D, n * A)
-            self.trace.copy_(torch.where(on.reshape(B, D, n * A), replaced, self.trace))
+            trace.copy_(torch.where(on.reshape(B, D, n * A), replaced, trace))
 
         # Per-unit factors are expanded to one per (unit, action) column first:
         # broadcasting over the innermost axis of size A is far slower.
-        step = self._step_size(self.alpha, x, self.normalize_step, mask) * delta
-        self.weight.addcmul_(self.trace, self._per_column(step))
-        decay = self.gamma * self.lam
-        decay = decay * (~done).unsqueeze(-1)
-        if self.algorithm == "watkins":
-            decay = decay * self.greedy_cur
-        self.trace.mul_(self._per_column(decay))
+        step = self._step_size(b["alpha"], x, self.normalize_step, mask) * delta
+        weight.addcmul_(trace, self._per_column(step))
+        decay = gamma * b["lam"] * not_done
+        if watkins:
+            decay = decay * b["greedy_cur"]
+        trace.mul_(self._per_column(decay))
         return delta
 
     def _per_column(self, per_unit: torch.Tensor) -> torch.Tensor:
