@@ -60,7 +60,7 @@ UPDATES = ("every", "angle")
 
 
 def lstdq_solve(A: torch.Tensor, b: torch.Tensor, ridge: float = 1e-6) -> torch.Tensor:
-    """A numerically safe solution of ``A x = b`` for batches ``A`` ``[..., D, D]``, ``b`` ``[..., D]``.
+    """A numerically safe solution of ``A x = b``; ``A`` ``[..., D, D]``, ``b`` ``[..., D]``.
 
     ``ridge > 0``: ``x = argmin ||A x - b||^2 + mu ||x||^2`` with ``mu = ridge *
     trace(A^T A) / D`` (scale-free), by a Cholesky factorisation of ``A^T A +
@@ -247,7 +247,7 @@ class NaturalActorCritic(torch.nn.Module):
     # -- the learner protocol ---------------------------------------------------------
     @torch.no_grad()
     def act(self, obs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
-        """Sample ``pi(. | obs)``: 0/1 long ``[B, U]``; ``noise`` optionally the uniforms ``[B, U]``."""
+        """Sample ``pi(. | obs)``: 0/1 long ``[B, U]``; ``noise``: optional uniforms ``[B, U]``."""
         self._check_setup()
         phi = self.policy.features(obs)
         p = self.policy.probabilities(phi)
@@ -325,7 +325,7 @@ class NaturalActorCritic(torch.nn.Module):
             self.pending.zero_()
 
     def _solve(self, rows: torch.Tensor) -> torch.Tensor:
-        """Solve the LSTD-Q system of ``rows``; stores ``v, w`` there, returns ``w`` ``[R, U m]``."""
+        """Solve the systems of ``rows``; stores their ``v, w``; returns ``w`` ``[R, U m]``."""
         self.flush()
         x = lstdq_solve(self.A[rows], self.b[rows], self.ridge).to(self.dtype)
         m = self.n_state_features
@@ -334,7 +334,7 @@ class NaturalActorCritic(torch.nn.Module):
         return x[:, m:]
 
     def natural_gradient(self) -> torch.Tensor:
-        """The current estimate ``w`` ``[B, U, m]`` for every replica (solves, changes no policy)."""
+        """The current estimate ``w`` ``[B, U, m]`` of every replica (a solve; no policy change)."""
         rows = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         return self._solve(rows).view(self.policy.weight.shape)
 

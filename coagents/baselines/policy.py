@@ -45,7 +45,9 @@ def parse_basis(basis: str, order: int) -> tuple[str, int]:
         except ValueError:
             raise ValueError(f"basis {basis!r}: the order after ':' must be an integer") from None
     if kind not in KINDS:
-        raise ValueError(f"basis kind must be one of {list(KINDS)} (e.g. 'fourier:2'), got {basis!r}")
+        raise ValueError(
+            f"basis kind must be one of {list(KINDS)} (e.g. 'fourier:2'), got {basis!r}"
+        )
     if isinstance(order, bool) or not isinstance(order, int) or order < 0:
         raise ValueError(f"basis order must be an int >= 0, got {order!r}")
     return kind, order
@@ -145,7 +147,7 @@ class BernoulliLogisticPolicy(torch.nn.Module):
         return self.basis(obs.reshape(self.batch_size, -1).to(self.dtype))
 
     def probabilities(self, phi: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
-        """``p`` ``[B, U]`` for features ``phi`` ``[B, m]`` (``weight`` defaults to ``self.weight``)."""
+        """``p`` ``[B, U]`` for features ``phi`` ``[B, m]`` (default weights: ``self.weight``)."""
         weight = self.weight if weight is None else weight
         return torch.sigmoid(torch.bmm(weight, phi.unsqueeze(-1)).squeeze(-1))
 
