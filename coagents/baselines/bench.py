@@ -11,7 +11,8 @@ what ``train.py`` runs) it reports
   ``act``, ``learn``), trial-steps per second (times the number of trials)
   and the learner's share of the time;
 - arithmetic per trial-step, counted by intercepting every tensor operation
-  (a ``TorchDispatchMode``) over ``--count-steps`` steps: multiply-adds of
+  (a ``TorchDispatchMode``) over ``--count-steps`` steps (for NAC a whole
+  number of its blocked updates of ``A``): multiply-adds of
   matrix products (``mm``, ``bmm``, ``addmm``, ``baddbmm``, ``mv``, ...) and
   element-wise operations (one per output element, or per input element for
   reductions; copies, views, allocation and random-number generation are not
@@ -174,7 +175,12 @@ def bench_one(which: str, trials: int, steps: int, warmup: int, count_steps: int
         "learner_share": learner_time / wall,
         "learner_ms_per_batch_step": 1e3 * learner_time / steps,
     }
-    # arithmetic of act + learn, per trial-step, over count_steps steps
+    # arithmetic of act + learn, per trial-step, over count_steps steps; for NAC a whole
+    # number of its block updates of A (starting right after one), so they are amortised
+    if hasattr(learner, "flush"):
+        learner.flush()
+        block = learner.flush_every
+        count_steps = block * math.ceil(count_steps / block)
     counter = OpCounter()
     for _ in range(count_steps):
         obs, reward, terminated, truncated = env.step(action)
@@ -185,6 +191,7 @@ def bench_one(which: str, trials: int, steps: int, warmup: int, count_steps: int
     result["macs_per_step"] = counter.total / per
     result["matmul_macs_per_step"] = counter.matmul / per
     result["elementwise_per_step"] = counter.elementwise / per
+    result["counted_steps"] = count_steps
     result["top_ops"] = dict(sorted(counter.by_op.items(), key=lambda kv: -kv[1])[:6])
     if which == "nac":
         update = OpCounter()

@@ -167,7 +167,6 @@ class KohlStone(torch.nn.Module):
         self.generator: torch.Generator | None = None
         self.nodes = torch.nn.ModuleDict()
         self._acts = 0
-        self._eval_weight: torch.Tensor | None = None
         self._last_phi: torch.Tensor | None = None
         self._last_action: torch.Tensor | None = None
 
@@ -225,14 +224,11 @@ class KohlStone(torch.nn.Module):
             -1, 2, self.signs.shape, generator=self.generator, device=self.device
         ).to(torch.int8)
         self.signs.copy_(torch.where(rows.unsqueeze(-1), draws, self.signs))
-        self._eval_weight = None
 
     def evaluation_weight(self) -> torch.Tensor:
         """The weights of the policies under evaluation, ``theta + epsilon s`` ``[B, U, m]``."""
-        if self._eval_weight is None:
-            w = self.policy.weight
-            self._eval_weight = w + self.epsilon * self.signs.view(w.shape).to(w.dtype)
-        return self._eval_weight
+        w = self.policy.weight
+        return w + self.epsilon * self.signs.view(w.shape).to(w.dtype)
 
     # -- the learner protocol ---------------------------------------------------------
     @torch.no_grad()
@@ -318,7 +314,6 @@ class KohlStone(torch.nn.Module):
         self.group_sum.masked_fill_(finished.view(-1, 1, 1), 0.0)
         self.group_count.masked_fill_(finished.view(-1, 1, 1), 0)
         self.evaluated.masked_fill_(finished, 0)
-        self._eval_weight = None
 
     def _redraw(self, rows: torch.Tensor) -> None:
         """Redraw the last action of ``rows`` from their new policies, in place."""
@@ -345,10 +340,6 @@ class KohlStone(torch.nn.Module):
         self._acts = int(state["acts"])
         if "generator" in state and self.generator is not None:
             self.generator.set_state(state["generator"])
-
-    def _load_from_state_dict(self, *args, **kwargs):
-        self._eval_weight = None
-        return super()._load_from_state_dict(*args, **kwargs)
 
     def extra_repr(self) -> str:
         return (

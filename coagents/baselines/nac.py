@@ -44,8 +44,6 @@ it as ``td_abs/td``.
 
 from __future__ import annotations
 
-import math
-
 import torch
 
 from coagents.baselines.policy import (
@@ -232,7 +230,9 @@ class NaturalActorCritic(torch.nn.Module):
         self.register_buffer("has_check", torch.zeros(B, device=device, dtype=torch.bool))
         self.register_buffer("steps_since_update", torch.zeros(B, **longs))
         self.register_buffer("updates", torch.zeros(B, **longs))
-        self.register_buffer("last_angle", torch.full((B,), math.nan, **real))
+        # degrees between the last two estimates (update="angle"); -1: none yet (not NaN:
+        # the trainer reads a non-finite state tensor as divergence)
+        self.register_buffer("last_angle", torch.full((B,), -1.0, **real))
         self._acts = 0
         return self
 
@@ -354,11 +354,11 @@ class NaturalActorCritic(torch.nn.Module):
         previous, had = self.w_check[rows], self.has_check[rows]
         cos = torch.nn.functional.cosine_similarity(w, previous, dim=-1, eps=1e-30)
         angle = torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0)))
-        angle = torch.where(had, angle, math.nan)
+        angle = torch.where(had & torch.isfinite(angle), angle, -1.0)
         self.last_angle[rows] = angle
         self.w_check[rows] = w
         self.has_check[rows] = True
-        go = had & (angle <= self.angle_threshold) & (w.abs().sum(-1) > 0)
+        go = had & (angle >= 0) & (angle <= self.angle_threshold) & (w.abs().sum(-1) > 0)
         if bool(go.any()):
             index = rows.nonzero().flatten()[go]
             selected = torch.zeros_like(rows)

@@ -100,8 +100,8 @@ def make_basis(
                 "obs_high (the bounds the basis scales by; values outside are clipped)"
             )
     else:
-        low = np.broadcast_to(np.asarray(obs_low, dtype=np.float64).flatten(), (d,))
-        high = np.broadcast_to(np.asarray(obs_high, dtype=np.float64).flatten(), (d,))
+        low = np.broadcast_to(np.asarray(obs_low, dtype=np.float64).flatten(), (d,)).copy()
+        high = np.broadcast_to(np.asarray(obs_high, dtype=np.float64).flatten(), (d,)).copy()
     return Basis(
         kind,
         low,
