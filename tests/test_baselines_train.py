@@ -75,6 +75,13 @@ def test_the_grids_are_the_papers():
     assert nac.baseline.basis == "identity" and nac.trainer.failure_steps == 1_000_000
     for name in ("ks_grid_small", "nac_grid_small"):
         assert composed(f"+experiment={name}").hydra.sweeper.params
+    for name in ("ks_grid", "nac_grid"):  # both launcher presets take the grids
+        slurm = composed(f"+experiment={name}", "hydra/launcher=slurm")
+        assert "submitit" in slurm.hydra.launcher._target_ and slurm.hydra.sweeper.params
+        assert (
+            "joblib"
+            in composed(f"+experiment={name}", "hydra/launcher=local").hydra.launcher["_target_"]
+        )
 
 
 @pytest.mark.parametrize(("name", "cls"), [("ks", KohlStone), ("nac", NaturalActorCritic)])
@@ -207,7 +214,7 @@ def test_a_small_sweep_runs_and_is_ranked(tmp_path):
         "-m", "+experiment=ks_grid_small", "baseline.t=3", "baseline.eta=0.1",
         "baseline.epsilon=0.5", "baseline.basis=identity,fourier:1", "trainer.trials=2",
         "trainer.episodes=2", "trainer.episode_step_cap=null", "trainer.failure_steps=40",
-        f"hydra.sweep.dir={root}",
+        "hydra/launcher=local", "hydra.launcher.n_jobs=1", f"hydra.sweep.dir={root}",
     )  # fmt: skip
     rows = sweep.main([str(root), "--last", "1"])
     assert len(rows) == 2 and {r["params"]["baseline.basis"] for r in rows} == {
