@@ -80,8 +80,17 @@ class Config:
     name: str = "run"
 
 
+def _run_name(network: str, baseline, env: str) -> str:
+    """``<learner>-<env>``: the baseline's name when one is trained, else the network's."""
+    learner = baseline if baseline not in (None, "null", "None") else network
+    return f"{learner}-{env}"
+
+
 def register_configs() -> None:
+    """Register the schema and the ``run_name`` resolver (idempotent)."""
     ConfigStore.instance().store(name="base_config", node=Config)
+    if not OmegaConf.has_resolver("run_name"):
+        OmegaConf.register_new_resolver("run_name", _run_name)
 
 
 # -- checks -------------------------------------------------------------------------------

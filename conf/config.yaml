@@ -9,7 +9,7 @@ defaults:
   - logger: default
   - _self_
 
-name: ${hydra:runtime.choices.network}-${hydra:runtime.choices.env}
+name: ${run_name:${hydra:runtime.choices.network},${hydra:runtime.choices.baseline},${hydra:runtime.choices.env}}
 seed: 0
 device: cpu
 # torch intra-op threads; 1 is fastest for the small tensors of one trial and

@@ -37,6 +37,7 @@ nodes:
       gamma: 0.99
       lam: {_target_: coagents.hyper.Uniform, low: 0.0, high: 0.95}
       epsilon: {_target_: coagents.hyper.LogUniform, low: 0.001, high: 0.1}
+      normalize_step: true
       init_std: 1.0
       tie_break: first
     inputs: [lidar]

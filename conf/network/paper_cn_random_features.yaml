@@ -48,6 +48,7 @@ nodes:
       lam: 0.9
       epsilon: 0.05
       normalize_step: true
+      init_value: 2.0
     inputs: [features]
   primitives:
     module:

@@ -1,0 +1,161 @@
+"""The paper's case-study figures and numbers, regenerated from run directories.
+
+    python -m coagents.report --original RUN_CN --modified RUN_CN_MOD \\
+        --control RUN_RANDOM [--baseline K&S=RUN_KS --baseline NAC=RUN_NAC] --out docs/results
+
+Writes, into ``--out``:
+
+- ``figure2.png``: steps to goal against episode, mean +- standard error
+  across trials, log y (the paper's Figure 2), for every run given;
+- ``figure3_original.png`` / ``figure3_modified.png``: the learned motor
+  primitives of one trial of each task (the paper's Figure 3);
+- ``results.md``: the table of average movement speeds next to the paper's,
+  steps to goal next to the straight-line optimum, the control's ratio, the
+  trials that failed or hit a step cap, and each experiment's wall time.
+
+Definitions used in the table (also in docs/paper_network.md):
+
+- **average movement speed**: the noise-free speed of the actuator pattern the
+  agent executed, averaged over every step of the last 100 episodes of each
+  trial, then over trials (the speed the agent actually moved at; walls
+  ignored). Also reported: the mean expected speed of the ten primitives (each
+  the mean speed of its Bernoulli draws), unweighted.
+- **steps to goal**: mean episode length over the last 100 episodes, next to
+  the mean of ``ceil((|p0 - (5, 5)| - 1) / 0.398)`` over the same episodes: the
+  steps an agent moving straight at the maximum speed 3.98 would need from the
+  same start states.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from coagents.metrics import read_metrics
+from coagents.plot import episode_matrix, plot_primitives, plot_steps
+
+PAPER_SPEED = {"original": 2.91, "modified": 3.03}
+RANDOM_SPEED = {"original": 0.78, "modified": 1.02}
+MAX_SPEED = 3.98
+
+
+def last_episodes(rows: list[dict], count: int = 100) -> list[dict]:
+    """Each trial's last ``count`` episodes."""
+    last = {}
+    for row in rows:
+        last[row["trial"]] = max(last.get(row["trial"], -1), row["episode"])
+    return [r for r in rows if r["episode"] > last[r["trial"]] - count]
+
+
+def run_numbers(run: Path, count: int = 100) -> dict:
+    rows = read_metrics(run)
+    tail = last_episodes(rows, count)
+    summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() \
+        else {}
+    steps = np.array([r["steps"] for r in tail], dtype=float)
+    out = {
+        "trials": 1 + max(r["trial"] for r in rows),
+        "episodes": 1 + max(r["episode"] for r in rows),
+        "steps_last": float(steps.mean()),
+        "failed": summary.get("failed_trials", []),
+        "step_capped": summary.get("step_capped_trials", []),
+        "wall_seconds": summary.get("wall_seconds"),
+        "steps_per_trial": float(np.nansum(episode_matrix(rows), axis=1).mean()),
+    }
+    if "speed" in tail[0]:
+        # step-weighted: every executed step of the window counts once
+        speed_sum = sum(r["speed"] * r["steps"] for r in tail)
+        out["speed"] = speed_sum / max(steps.sum(), 1.0)
+        out["straight_last"] = float(np.mean([r["straight_steps"] for r in tail]))
+    if "primitive_speeds" in summary:
+        out["primitive_speed_mean"] = float(np.mean(summary["primitive_speeds"]))
+        out["primitive_speed_best"] = float(np.mean(np.max(summary["primitive_speeds"], 1)))
+    return out
+
+
+def _fmt(value, digits: int = 2) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def table(numbers: dict[str, dict], control_ratio: float | None) -> str:
+    """The results table (markdown)."""
+    lines = [
+        "| run | trials x episodes | avg speed, last 100 ep. | paper | random | mean primitive "
+        "speed | steps to goal, last 100 ep. | straight-line steps | ratio | failed / capped "
+        "trials | wall time |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for label, n in numbers.items():
+        task = "modified" if "modified" in label.lower() else "original"
+        paper = PAPER_SPEED[task] if label.startswith("CN") else None
+        straight = n.get("straight_last")
+        ratio = n["steps_last"] / straight if straight else None
+        wall = n["wall_seconds"] / 60 if n.get("wall_seconds") else None
+        cells = [
+            label, f"{n['trials']} x {n['episodes']}", _fmt(n.get("speed")), _fmt(paper),
+            _fmt(RANDOM_SPEED[task]), _fmt(n.get("primitive_speed_mean")),
+            _fmt(n["steps_last"], 1), _fmt(straight, 1), _fmt(ratio),
+            f"{len(n['failed'])} / {len(n['step_capped'])}",
+            "-" if wall is None else f"{wall:.1f} min",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(f"Maximum possible speed: {MAX_SPEED} (both tasks).")
+    if control_ratio is not None:
+        lines.append(
+            f"Control: final steps to goal {control_ratio:.1f}x the coagent network's "
+            "(the paper: the agent failed to learn)."
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> str:
+    parser = argparse.ArgumentParser(prog="python -m coagents.report", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--original", type=Path, required=True, help="CN on LidarRoom-v0")
+    parser.add_argument("--modified", type=Path, help="CN on LidarRoomModified-v0")
+    parser.add_argument("--control", type=Path, help="random fixed features, original task")
+    parser.add_argument("--baseline", action="append", default=[], metavar="LABEL=RUN",
+                        help="a baseline run to overlay (repeatable)")
+    parser.add_argument("--out", type=Path, default=Path("docs/results"))
+    parser.add_argument("--smooth", type=int, default=10)
+    args = parser.parse_args(argv)
+
+    runs = {"CN": args.original}
+    if args.modified:
+        runs["CN' (modified)"] = args.modified
+    if args.control:
+        runs["random features"] = args.control
+    for item in args.baseline:
+        label, _, path = item.partition("=")
+        if not path:
+            parser.error(f"--baseline wants LABEL=RUN, got {item!r}")
+        runs[label] = Path(path)
+    for label, path in runs.items():
+        if not (path / "metrics.jsonl").is_file():
+            parser.error(f"{label}: no metrics.jsonl in {path}")
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    plot_steps([(label, read_metrics(path)) for label, path in runs.items()],
+               args.out / "figure2.png", window=args.smooth)
+    plot_primitives(args.original, "original task", args.out).rename(
+        args.out / "figure3_original.png")
+    if args.modified:
+        plot_primitives(args.modified, "modified task", args.out).rename(
+            args.out / "figure3_modified.png")
+    numbers = {label: run_numbers(path) for label, path in runs.items()}
+    ratio = None
+    if args.control:
+        ratio = numbers["random features"]["steps_last"] / numbers["CN"]["steps_last"]
+    text = table(numbers, ratio)
+    (args.out / "results.md").write_text(text)
+    (args.out / "results.json").write_text(json.dumps(numbers, indent=2) + "\n")
+    print(text)
+    return text
+
+
+if __name__ == "__main__":
+    main()
