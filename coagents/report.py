@@ -53,8 +53,9 @@ def last_episodes(rows: list[dict], count: int = 100) -> list[dict]:
 def run_numbers(run: Path, count: int = 100) -> dict:
     rows = read_metrics(run)
     tail = last_episodes(rows, count)
-    summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() \
-        else {}
+    summary = (
+        json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}
+    )
     steps = np.array([r["steps"] for r in tail], dtype=float)
     out = {
         "trials": 1 + max(r["trial"] for r in rows),
@@ -95,9 +96,15 @@ def table(numbers: dict[str, dict], control_ratio: float | None) -> str:
         ratio = n["steps_last"] / straight if straight else None
         wall = n["wall_seconds"] / 60 if n.get("wall_seconds") else None
         cells = [
-            label, f"{n['trials']} x {n['episodes']}", _fmt(n.get("speed")), _fmt(paper),
-            _fmt(RANDOM_SPEED[task]), _fmt(n.get("primitive_speed_mean")),
-            _fmt(n["steps_last"], 1), _fmt(straight, 1), _fmt(ratio),
+            label,
+            f"{n['trials']} x {n['episodes']}",
+            _fmt(n.get("speed")),
+            _fmt(paper),
+            _fmt(RANDOM_SPEED[task]),
+            _fmt(n.get("primitive_speed_mean")),
+            _fmt(n["steps_last"], 1),
+            _fmt(straight, 1),
+            _fmt(ratio),
             f"{len(n['failed'])} / {len(n['step_capped'])}",
             "-" if wall is None else f"{wall:.1f} min",
         ]
@@ -113,13 +120,21 @@ def table(numbers: dict[str, dict], control_ratio: float | None) -> str:
 
 
 def main(argv: list[str] | None = None) -> str:
-    parser = argparse.ArgumentParser(prog="python -m coagents.report", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m coagents.report",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--original", type=Path, required=True, help="CN on LidarRoom-v0")
     parser.add_argument("--modified", type=Path, help="CN on LidarRoomModified-v0")
     parser.add_argument("--control", type=Path, help="random fixed features, original task")
-    parser.add_argument("--baseline", action="append", default=[], metavar="LABEL=RUN",
-                        help="a baseline run to overlay (repeatable)")
+    parser.add_argument(
+        "--baseline",
+        action="append",
+        default=[],
+        metavar="LABEL=RUN",
+        help="a baseline run to overlay (repeatable)",
+    )
     parser.add_argument("--out", type=Path, default=Path("docs/results"))
     parser.add_argument("--smooth", type=int, default=10)
     args = parser.parse_args(argv)
@@ -139,13 +154,18 @@ def main(argv: list[str] | None = None) -> str:
             parser.error(f"{label}: no metrics.jsonl in {path}")
 
     args.out.mkdir(parents=True, exist_ok=True)
-    plot_steps([(label, read_metrics(path)) for label, path in runs.items()],
-               args.out / "figure2.png", window=args.smooth)
+    plot_steps(
+        [(label, read_metrics(path)) for label, path in runs.items()],
+        args.out / "figure2.png",
+        window=args.smooth,
+    )
     plot_primitives(args.original, "original task", args.out).rename(
-        args.out / "figure3_original.png")
+        args.out / "figure3_original.png"
+    )
     if args.modified:
         plot_primitives(args.modified, "modified task", args.out).rename(
-            args.out / "figure3_modified.png")
+            args.out / "figure3_modified.png"
+        )
     numbers = {label: run_numbers(path) for label, path in runs.items()}
     ratio = None
     if args.control:

@@ -13,12 +13,20 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_network_benchmark_prints_json_with_the_documented_keys():
     result = subprocess.run(
         [sys.executable, "-m", "coagents.bench", "--json", "--steps", "8", "--loop-steps", "1"],
-        cwd=ROOT, capture_output=True, text=True, timeout=600,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert result.returncode == 0, result.stderr
     figures = json.loads(result.stdout.strip().splitlines()[-1])
-    for key in ("steps_per_s_1", "trial_steps_per_s_32", "speedup_vs_unit_loop",
-                "peak_rss_mib_32", "unit_loop_steps_per_s"):
+    for key in (
+        "steps_per_s_1",
+        "trial_steps_per_s_32",
+        "speedup_vs_unit_loop",
+        "peak_rss_mib_32",
+        "unit_loop_steps_per_s",
+    ):
         assert figures[key] > 0, key
     # the vectorised network beats 1500 single-unit modules stepped one by one
     assert figures["speedup_vs_unit_loop"] > 1
