@@ -63,9 +63,9 @@ nodes:
       _target_: coagents.units.BernoulliActor
       n_units: [10, 50]
       state_independent: true
-      alpha: 1.0
+      alpha: 5.0
       gamma: 0.99
-      lam: 0.9
+      lam: 0.0
     inputs: [features]
     critic: critic
   action:

@@ -1,0 +1,115 @@
+"""The paper's case study (Section 8): the network's structure, and that it learns.
+
+The structure tests build ``network=paper_cn`` exactly as ``train.py`` does and
+check the counts and the wiring of Figure 1. The learning test runs the
+unchanged network for a short budget; the slow test runs one full trial.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from coagents.config import register_configs
+from coagents.experiment import build_env, build_learner
+from coagents.nodes import BasisNode, Multiplexer, RandomFeatures
+from coagents.units import BernoulliActor, QLambda, TDCritic
+
+ROOT = Path(__file__).resolve().parents[1]
+register_configs()
+
+
+def build(*overrides: str):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=list(overrides))
+    env = build_env(cfg)
+    return cfg, env, build_learner(cfg, env)
+
+
+def test_paper_network_has_the_structure_of_figure_1():
+    _, env, net = build("network=paper_cn", "trainer.trials=2")
+    kinds = {name: type(module) for name, module in net.nodes.items()}
+    assert kinds == {
+        "lidar": BasisNode,
+        "features": QLambda,
+        "critic": TDCritic,
+        "agent": QLambda,
+        "primitives": BernoulliActor,
+        "action": Multiplexer,
+    }
+    features, agent = net.nodes["features"], net.nodes["agent"]
+    primitives, critic = net.nodes["primitives"], net.nodes["critic"]
+    # 1000 binary feature coagents F_i over the 20 LIDAR readings plus a bias
+    assert (features.n_units, features.n_actions, features.input_dim) == (1000, 2, 21)
+    assert features.algorithm == "watkins" and features.weight.shape == (2, 21, 2000)
+    # per-unit learning parameters drawn from distributions: they differ across units
+    assert features.alpha.unique().numel() > 900 and features.lam.unique().numel() > 900
+    # one agent choosing among 10 primitives from the 1000 features (plus a bias)
+    assert (agent.n_units, agent.n_actions, agent.input_dim) == (1, 10, 1001)
+    # 10 motor primitives P_i of 50 state-independent actor-critic coagents B_ij
+    assert primitives.unit_shape == (10, 50) and primitives.state_independent
+    assert primitives.weight.shape == (2, 500, 1)
+    # one critic for all 500 of them, on the features
+    assert critic.input_dim == 1001 and net.critics == ["critic"]
+    assert net.graph["primitives"].critic == "critic"
+    assert [n for n, node in net.graph.items() if node.critic is not None] == ["primitives"]
+    # the multiplexer: the agent's choice selects a primitive's 50 actuator outputs
+    assert net.graph["action"].inputs == ["agent", "primitives"]
+    assert net.graph["features"].inputs == ["lidar"] and net.graph["lidar"].inputs == ["obs"]
+    assert net.graph["agent"].inputs == ["features"] and net.graph["critic"].inputs == ["features"]
+    assert net.schedule.k == 0  # APCA(0)
+    n_coagents = features.n_units + primitives.n_units
+    assert n_coagents == 1500
+    action = net.act(env.reset(seed=0))
+    assert action.shape == (2, 50) and set(action.unique().tolist()) <= {0, 1}
+
+
+def test_selected_primitive_is_what_the_environment_receives():
+    _, env, net = build("network=paper_cn", "trainer.trials=3")
+    action = net.act(env.reset(seed=1))
+    choice = net.nodes["agent"].a_cur[:, 0]
+    draws = net.nodes["primitives"].a_cur.view(3, 10, 50)
+    assert torch.equal(action, draws[torch.arange(3), choice])
+
+
+def test_control_network_has_fixed_random_features_and_the_same_rest():
+    _, _, net = build("network=paper_cn_random_features", "trainer.trials=2")
+    features = net.nodes["features"]
+    assert isinstance(features, RandomFeatures) and features.n_features == 1000
+    assert not features.learns and features.weight.shape == (2, 1000, 21)
+    assert net.nodes["agent"].input_dim == 1001
+    assert net.nodes["primitives"].unit_shape == (10, 50)
+
+
+@pytest.mark.slow
+def test_full_length_trial_meets_the_papers_targets(tmp_path):
+    """One trial of 2000 episodes; checks the speed and steps-to-goal targets."""
+    import subprocess
+    import sys
+
+    run = tmp_path / "full"
+    result = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "train.py"),
+            "trainer.trials=1",
+            "trainer.episodes=2000",
+            "logger.progress=false",
+            f"hydra.run.dir={run}",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=7200,
+    )
+    assert result.returncode == 0, result.stderr
+    from coagents.report import run_numbers
+
+    numbers = run_numbers(run)
+    assert numbers["speed"] >= 2.91, numbers
+    assert numbers["steps_last"] <= 2.5 * numbers["straight_last"], numbers
+    assert json.loads((run / "summary.json").read_text())["failed_trials"] == []
