@@ -89,6 +89,14 @@ def run_experiment(cfg: DictConfig, run_dir: str | Path, resume: bool = False) -
         flush_secs=cfg.logger.flush_secs,
     )
     try:
-        return trainer.run(resume=resume, config_text=OmegaConf.to_yaml(cfg))
+        hparams = {
+            "env": cfg.env.id,
+            "learner": cfg.name,
+            "seed": cfg.seed,
+            "trials": cfg.trainer.trials,
+            "episodes": cfg.trainer.episodes,
+            "apca_k": cfg.trainer.k,
+        }
+        return trainer.run(resume=resume, config_text=OmegaConf.to_yaml(cfg), hparams=hparams)
     finally:
         env.close()

@@ -174,11 +174,16 @@ class Trainer:
         return save_atomic(self._state_dict(action), self.run_dir / CHECKPOINT_NAME)
 
     # -- the loop -----------------------------------------------------------------------
-    def run(self, resume: bool = False, config_text: str | None = None) -> dict[str, Any]:
+    def run(
+        self, resume: bool = False, config_text: str | None = None, hparams: dict | None = None
+    ) -> dict[str, Any]:
         """Train until every trial has stopped; returns the summary (also in summary.json).
 
-        ``config_text`` (the run's YAML config) is logged to TensorBoard as text.
+        ``config_text`` (the run's YAML config) is logged to TensorBoard as text;
+        ``hparams`` (flat scalars) go to TensorBoard's HParams tab with the final
+        metrics.
         """
+        self._hparams = hparams
         self._fresh_state()
         self._t0 = time.monotonic()
         if resume:
@@ -206,7 +211,7 @@ class Trainer:
             dynamic_ncols=True,
             leave=True,
         )
-        self._bar, self._recent = bar, []
+        self._bar, self._recent, self._recent_rows = bar, [], []
         start_step, start_time = self.step, time.monotonic()
         stop_at = self.settings.stop_after_episodes
         self._last_checkpoint = self._progress()
@@ -357,6 +362,8 @@ class Trainer:
     # -- logging ------------------------------------------------------------------------
     def _log_rows(self, rows: list[dict]) -> None:
         log, step = self.logger, self.step
+        self._recent_rows.extend(rows)
+        self._recent_rows = self._recent_rows[-self.trials * max(self.settings.episodes // 10, 1) :]
         for row in rows:
             trial = f"{row['trial']:02d}"
             log.scalar(f"trials/episode_steps/{trial}", row["steps"], step)
@@ -435,6 +442,17 @@ class Trainer:
             self.logger.image("images/environment", self.env.render(0), self.step)
 
     # -- the end --------------------------------------------------------------------------
+    def _final_metrics(self) -> dict[str, float]:
+        """Mean steps (and speed) over each trial's last 10% of episodes, for HParams."""
+        window = max(self.settings.episodes // 10, 1)
+        rows = [r for r in self._recent_rows if r["episode"] >= self.settings.episodes - window]
+        if not rows:
+            return {"hparams/final_episode_steps": float("nan")}
+        out = {"hparams/final_episode_steps": sum(r["steps"] for r in rows) / len(rows)}
+        if self.lidar:
+            out["hparams/final_movement_speed"] = sum(r["speed"] for r in rows) / len(rows)
+        return out
+
     def _finish(self, start_step: int, start_time: float, interrupted: bool) -> dict[str, Any]:
         self.table.flush()
         seconds = time.monotonic() - start_time
@@ -458,6 +476,8 @@ class Trainer:
             self.check_parameters()
             self.log_histograms()
             self.log_images()
+            if self._hparams:
+                self.logger.hparams(self._hparams, self._final_metrics())
         write_text_atomic(json.dumps(summary, indent=2) + "\n", self.run_dir / SUMMARY_NAME)
         self.logger.flush(force=True)
         self.table.close()

@@ -63,6 +63,7 @@ def test_tiny_cartpole_run_writes_events_table_checkpoint_and_plot(tmp_path):
         assert tag in found["scalars"], tag
     assert any(t.startswith("coagents/agent/") for t in found["histograms"])
     assert "config/text_summary" in found["tensors"]
+    assert "hparams/final_episode_steps" in found["scalars"]
     checkpoint = torch.load(run / "checkpoint.pt", weights_only=True)
     assert (
         checkpoint["trainer"]["step"]

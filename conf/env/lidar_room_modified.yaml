@@ -4,3 +4,4 @@ kwargs:
   shaping_scale: 0.01
   gamma: 0.99
   noise: 0.1
+render: true          # periodic frames of room 0 in TensorBoard (drawn only then)
