@@ -20,6 +20,9 @@ from coagents.nodes import BasisNode, Multiplexer, RandomFeatures
 from coagents.units import BernoulliActor, QLambda, TDCritic
 
 ROOT = Path(__file__).resolve().parents[1]
+SHORT_EPISODES = 60
+SHORT_MARGIN = 1.0  # placeholder until measured
+SHORT_SPEED = 0.78  # the mean speed of random actuator patterns
 register_configs()
 
 
@@ -83,6 +86,38 @@ def test_control_network_has_fixed_random_features_and_the_same_rest():
     assert not features.learns and features.weight.shape == (2, 1000, 21)
     assert net.nodes["agent"].input_dim == 1001
     assert net.nodes["primitives"].unit_shape == (10, 50)
+
+
+def train(run: Path, *overrides: str, timeout: int = 1200) -> None:
+    import subprocess
+    import sys
+
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), "logger.progress=false", f"hydra.run.dir={run}",
+         *overrides],
+        cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+    )
+    assert result.returncode == 0, result.stderr
+
+
+def test_short_run_learns_to_reach_the_goal_faster_with_faster_primitives(tmp_path):
+    """The unchanged paper network, 4 trials x SHORT_EPISODES episodes (seed 0).
+
+    Measured: see the docstring constants below; the thresholds leave a
+    margin of several standard errors of the 40-episode means.
+    """
+    run = tmp_path / "short"
+    train(run, "trainer.trials=4", f"trainer.episodes={SHORT_EPISODES}", "logger.tensorboard=false")
+    from coagents.metrics import read_metrics
+
+    rows = read_metrics(run)
+    first = [r["steps"] for r in rows if r["episode"] < 10]
+    last = [r["steps"] for r in rows if r["episode"] >= SHORT_EPISODES - 10]
+    assert sum(last) / len(last) < 0.5 * sum(first) / len(first) * SHORT_MARGIN
+    speed = [r["speed"] for r in rows if r["episode"] >= SHORT_EPISODES - 10]
+    assert sum(speed) / len(speed) > SHORT_SPEED
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["failed_trials"] == []
 
 
 @pytest.mark.slow

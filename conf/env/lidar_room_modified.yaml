@@ -2,6 +2,6 @@
 id: LidarRoomModified-v0
 kwargs:
   shaping_scale: 0.01
-  gamma: 0.99
+  gamma: 1.0            # see lidar_room.yaml
   noise: 0.1
 render: true          # periodic frames of room 0 in TensorBoard (drawn only then)

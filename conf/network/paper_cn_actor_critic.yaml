@@ -44,7 +44,7 @@ nodes:
   critic:
     module:
       _target_: coagents.units.TDCritic
-      alpha: 0.1
+      alpha: 0.03
       gamma: 0.99
       lam: 0.9
       normalize_step: true
@@ -65,7 +65,7 @@ nodes:
       _target_: coagents.units.BernoulliActor
       n_units: [10, 50]
       state_independent: true
-      alpha: 5.0
+      alpha: 3.0
       gamma: 0.99
       lam: 0.0
     inputs: [features]
