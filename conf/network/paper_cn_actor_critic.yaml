@@ -34,7 +34,7 @@ nodes:
       n_actions: 2
       algorithm: watkins
       alpha: {_target_: coagents.hyper.LogUniform, low: 0.001, high: 0.1}
-      gamma: 0.99
+      gamma: 0.97
       lam: {_target_: coagents.hyper.Uniform, low: 0.0, high: 0.95}
       epsilon: {_target_: coagents.hyper.LogUniform, low: 0.001, high: 0.1}
       normalize_step: true
@@ -45,7 +45,7 @@ nodes:
     module:
       _target_: coagents.units.TDCritic
       alpha: 0.03
-      gamma: 0.99
+      gamma: 0.97
       lam: 0.9
       normalize_step: true
     inputs: [features]
@@ -65,8 +65,8 @@ nodes:
       _target_: coagents.units.BernoulliActor
       n_units: [10, 50]
       state_independent: true
-      alpha: 3.0
-      gamma: 0.99
+      alpha: 2.0
+      gamma: 0.97
       lam: 0.0
     inputs: [features]
     critic: critic

@@ -33,7 +33,7 @@ nodes:
     module:
       _target_: coagents.units.TDCritic
       alpha: 0.03
-      gamma: 0.99
+      gamma: 0.97
       lam: 0.9
       normalize_step: true
     inputs: [features]
@@ -44,7 +44,7 @@ nodes:
       n_actions: 10
       algorithm: watkins
       alpha: 0.3
-      gamma: 0.99
+      gamma: 0.97
       lam: 0.9
       epsilon: 0.05
       normalize_step: true
@@ -55,8 +55,8 @@ nodes:
       _target_: coagents.units.BernoulliActor
       n_units: [10, 50]
       state_independent: true
-      alpha: 3.0
-      gamma: 0.99
+      alpha: 2.0
+      gamma: 0.97
       lam: 0.0
     inputs: [features]
     critic: critic
