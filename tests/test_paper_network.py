@@ -93,9 +93,17 @@ def train(run: Path, *overrides: str, timeout: int = 1200) -> None:
     import sys
 
     result = subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), "logger.progress=false", f"hydra.run.dir={run}",
-         *overrides],
-        cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+        [
+            sys.executable,
+            str(ROOT / "train.py"),
+            "logger.progress=false",
+            f"hydra.run.dir={run}",
+            *overrides,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
     assert result.returncode == 0, result.stderr
 
