@@ -29,6 +29,18 @@ from coagents.checkpoint import load_checkpoint  # noqa: E402
 from coagents.metrics import read_metrics  # noqa: E402
 
 
+def save_figure(fig, out: Path) -> Path:
+    """Save ``fig`` as ``out`` atomically (a temporary file renamed over it) and close it."""
+    tmp = out.with_name(f".{out.name}.tmp{out.suffix}")
+    try:
+        fig.savefig(tmp, dpi=150)
+        tmp.replace(out)
+    finally:
+        tmp.unlink(missing_ok=True)
+        plt.close(fig)
+    return out
+
+
 def episode_matrix(rows: list[dict], key: str = "steps") -> np.ndarray:
     """``[trials, episodes]`` of ``key``, NaN where a trial has no such episode."""
     trials = 1 + max(r["trial"] for r in rows)
@@ -80,9 +92,7 @@ def plot_steps(runs: list[tuple[str, list[dict]]], out: Path, window: int = 1) -
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out, dpi=150)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def run_config(run_dir: Path):
@@ -120,9 +130,7 @@ def plot_primitives(run_dir: Path, label: str, out_dir: Path, trial: int = 0) ->
         probs[trial].numpy(), modified=modified, title=f"{label}: motor primitives of trial {trial}"
     )
     out = out_dir / f"primitives_{_slug(label)}.png"
-    fig.savefig(out, dpi=150)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def _slug(label: str) -> str:

@@ -1,7 +1,8 @@
 """The paper's case-study figures and numbers, regenerated from run directories.
 
     python -m coagents.report --original RUN_CN --modified RUN_CN_MOD \\
-        --control RUN_RANDOM [--baseline K&S=RUN_KS --baseline NAC=RUN_NAC] --out docs/results
+        --control RUN_COIN [--hyperplanes RUN_HYPERPLANES] \\
+        [--baseline K&S=RUN_KS --baseline NAC=RUN_NAC] --out docs/results
 
 Writes, into ``--out``:
 
@@ -18,8 +19,9 @@ Definitions used in the table (also in docs/paper_network.md):
 - **average movement speed**: the noise-free speed of the actuator pattern the
   agent executed, averaged over every step of the last 100 episodes of each
   trial, then over trials (the speed the agent actually moved at; walls
-  ignored). Also reported: the mean expected speed of the ten primitives (each
-  the mean speed of its Bernoulli draws), unweighted.
+  ignored), with the standard error across trials; also the episode-weighted
+  mean (each episode's mean speed, averaged), and the mean expected speed of
+  the ten primitives (each the mean speed of its Bernoulli draws), unweighted.
 - **steps to goal**: mean episode length over the last 100 episodes, next to
   the mean of ``ceil((|p0 - (5, 5)| - 1) / 0.398)`` over the same episodes: the
   steps an agent moving straight at the maximum speed 3.98 would need from the
@@ -34,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from coagents.checkpoint import write_text_atomic
 from coagents.metrics import read_metrics
 from coagents.plot import episode_matrix, plot_primitives, plot_steps
 
@@ -50,26 +53,43 @@ def last_episodes(rows: list[dict], count: int = 100) -> list[dict]:
     return [r for r in rows if r["episode"] > last[r["trial"]] - count]
 
 
+def _mean_sem(values: list[float]) -> tuple[float, float]:
+    """Mean and standard error of the mean (0 for a single value)."""
+    a = np.asarray(values, dtype=float)
+    sem = float(a.std(ddof=1) / np.sqrt(len(a))) if len(a) > 1 else 0.0
+    return float(a.mean()), sem
+
+
 def run_numbers(run: Path, count: int = 100) -> dict:
+    """The table's figures for one run directory (see the module docstring)."""
     rows = read_metrics(run)
     tail = last_episodes(rows, count)
     summary = (
         json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}
     )
-    steps = np.array([r["steps"] for r in tail], dtype=float)
+    trials = sorted({r["trial"] for r in rows})
+    per_trial = {t: [r for r in tail if r["trial"] == t] for t in trials}
+    steps, steps_sem = _mean_sem([np.mean([r["steps"] for r in rs]) for rs in per_trial.values()])
     out = {
-        "trials": 1 + max(r["trial"] for r in rows),
+        "trials": len(trials),
         "episodes": 1 + max(r["episode"] for r in rows),
-        "steps_last": float(steps.mean()),
+        "episodes_min": min(1 + max(r["episode"] for r in rs) for rs in per_trial.values()),
+        "steps_last": steps,
+        "steps_last_sem": steps_sem,
         "failed": summary.get("failed_trials", []),
         "step_capped": summary.get("step_capped_trials", []),
         "wall_seconds": summary.get("wall_seconds"),
         "steps_per_trial": float(np.nansum(episode_matrix(rows), axis=1).mean()),
     }
     if "speed" in tail[0]:
-        # step-weighted: every executed step of the window counts once
-        speed_sum = sum(r["speed"] * r["steps"] for r in tail)
-        out["speed"] = speed_sum / max(steps.sum(), 1.0)
+        # step-weighted within a trial (every executed step counts once), then
+        # the mean over trials; the episode-weighted figure for comparison
+        speeds = [
+            sum(r["speed"] * r["steps"] for r in rs) / max(sum(r["steps"] for r in rs), 1)
+            for rs in per_trial.values()
+        ]
+        out["speed"], out["speed_sem"] = _mean_sem(speeds)
+        out["speed_per_episode"] = float(np.mean([r["speed"] for r in tail]))
         out["straight_last"] = float(np.mean([r["straight_steps"] for r in tail]))
     if "primitive_speeds" in summary:
         out["primitive_speed_mean"] = float(np.mean(summary["primitive_speeds"]))
@@ -81,13 +101,19 @@ def _fmt(value, digits: int = 2) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
-def table(numbers: dict[str, dict], control_ratio: float | None) -> str:
+CONTROLS = {
+    "random features (coin)": "the paper: the agent failed to learn",
+    "random hyperplanes": "fixed informative random projections",
+}
+
+
+def table(numbers: dict[str, dict]) -> str:
     """The results table (markdown)."""
     lines = [
-        "| run | trials x episodes | avg speed, last 100 ep. | paper | random | mean primitive "
-        "speed | steps to goal, last 100 ep. | straight-line steps | ratio | failed / capped "
-        "trials | wall time |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| run | trials x episodes | avg speed, last 100 ep. (± s.e.) | episode-weighted | paper "
+        "| random | mean primitive speed | steps to goal, last 100 ep. (± s.e.) | straight-line "
+        "steps | ratio | failed / capped trials | wall time |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, n in numbers.items():
         task = "modified" if "modified" in label.lower() else "original"
@@ -95,14 +121,24 @@ def table(numbers: dict[str, dict], control_ratio: float | None) -> str:
         straight = n.get("straight_last")
         ratio = n["steps_last"] / straight if straight else None
         wall = n["wall_seconds"] / 60 if n.get("wall_seconds") else None
+        episodes = f"{n['episodes']}"
+        if n.get("episodes_min", n["episodes"]) < n["episodes"]:
+            episodes = f"{n['episodes_min']}-{n['episodes']}"
+        speed = _fmt(n.get("speed"))
+        if n.get("speed_sem"):
+            speed += f" ± {n['speed_sem']:.2f}"
+        steps = _fmt(n["steps_last"], 1)
+        if n.get("steps_last_sem"):
+            steps += f" ± {n['steps_last_sem']:.1f}"
         cells = [
             label,
-            f"{n['trials']} x {n['episodes']}",
-            _fmt(n.get("speed")),
+            f"{n['trials']} x {episodes}",
+            speed,
+            _fmt(n.get("speed_per_episode")),
             _fmt(paper),
             _fmt(RANDOM_SPEED[task]),
             _fmt(n.get("primitive_speed_mean")),
-            _fmt(n["steps_last"], 1),
+            steps,
             _fmt(straight, 1),
             _fmt(ratio),
             f"{len(n['failed'])} / {len(n['step_capped'])}",
@@ -111,11 +147,13 @@ def table(numbers: dict[str, dict], control_ratio: float | None) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(f"Maximum possible speed: {MAX_SPEED} (both tasks).")
-    if control_ratio is not None:
-        lines.append(
-            f"Control: final steps to goal {control_ratio:.1f}x the coagent network's "
-            "(the paper: the agent failed to learn)."
-        )
+    for label, note in CONTROLS.items():
+        if label in numbers and "CN" in numbers:
+            ratio = numbers[label]["steps_last"] / numbers["CN"]["steps_last"]
+            lines.append(
+                f"Control '{label}': final steps to goal {ratio:.1f}x the coagent network's "
+                f"({note})."
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -127,7 +165,10 @@ def main(argv: list[str] | None = None) -> str:
     )
     parser.add_argument("--original", type=Path, required=True, help="CN on LidarRoom-v0")
     parser.add_argument("--modified", type=Path, help="CN on LidarRoomModified-v0")
-    parser.add_argument("--control", type=Path, help="random fixed features, original task")
+    parser.add_argument("--control", type=Path, help="coin random features, original task")
+    parser.add_argument(
+        "--hyperplanes", type=Path, help="fixed random hyperplane features, original task"
+    )
     parser.add_argument(
         "--baseline",
         action="append",
@@ -143,7 +184,9 @@ def main(argv: list[str] | None = None) -> str:
     if args.modified:
         runs["CN' (modified)"] = args.modified
     if args.control:
-        runs["random features"] = args.control
+        runs["random features (coin)"] = args.control
+    if args.hyperplanes:
+        runs["random hyperplanes"] = args.hyperplanes
     for item in args.baseline:
         label, _, path = item.partition("=")
         if not path:
@@ -167,12 +210,9 @@ def main(argv: list[str] | None = None) -> str:
             args.out / "figure3_modified.png"
         )
     numbers = {label: run_numbers(path) for label, path in runs.items()}
-    ratio = None
-    if args.control:
-        ratio = numbers["random features"]["steps_last"] / numbers["CN"]["steps_last"]
-    text = table(numbers, ratio)
-    (args.out / "results.md").write_text(text)
-    (args.out / "results.json").write_text(json.dumps(numbers, indent=2) + "\n")
+    text = table(numbers)
+    write_text_atomic(text, args.out / "results.md")
+    write_text_atomic(json.dumps(numbers, indent=2) + "\n", args.out / "results.json")
     print(text)
     return text
 

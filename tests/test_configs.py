@@ -71,12 +71,17 @@ def test_paper_network_variants_differ_only_where_intended():
         return OmegaConf.to_container(make_cfg(f"network={name}").network.nodes)
 
     paper = nodes("paper_cn")
-    control = nodes("paper_cn_random_features")
     actor_critic = nodes("paper_cn_actor_critic")
-    assert control["features"]["module"]["_target_"] == "coagents.nodes.RandomFeatures"
-    assert {k: v for k, v in control.items() if k != "features"} == {
-        k: v for k, v in paper.items() if k != "features"
-    }
+    for name, kind in (
+        ("paper_cn_random_features", "coin"),
+        ("paper_cn_random_hyperplanes", "hyperplane"),
+    ):
+        control = nodes(name)
+        assert control["features"]["module"]["_target_"] == "coagents.nodes.RandomFeatures"
+        assert control["features"]["module"]["kind"] == kind
+        assert {k: v for k, v in control.items() if k != "features"} == {
+            k: v for k, v in paper.items() if k != "features"
+        }
     assert actor_critic["agent"]["critic"] == "critic"
     assert {k: v for k, v in actor_critic.items() if k != "agent"} == {
         k: v for k, v in paper.items() if k != "agent"

@@ -322,3 +322,16 @@ def test_unknown_node_keys_and_module_types():
         build({"x": {"module": QLambda(1, 2), "input": ["obs"]}}, output="x")
     with pytest.raises(TypeError, match="node 'x': module must be a coagents node"):
         build({"x": {"module": torch.nn.Linear(2, 2), "inputs": ["obs"]}}, output="x")
+
+
+def test_random_features_kinds():
+    with pytest.raises(ValueError, match="kind must be one of"):
+        RandomFeatures(10, kind="gaussian")
+    assert RandomFeatures(10, kind="coin").stochastic
+    assert not RandomFeatures(10).stochastic
+    coin = RandomFeatures(4, kind="coin")
+    net = CoagentNetwork({"f": Node(coin, ["obs"])}, output="f")
+    net.setup(spaces.Box(0.0, 1.0, (3,)), spaces.MultiBinary(4), batch_size=2)
+    noise = torch.tensor([[0.1, 0.6, 0.49, 0.5], [0.9, 0.0, 0.7, 0.2]])
+    out = net.act(torch.zeros(2, 3), noise={"f": noise})
+    assert out.tolist() == [[1, 0, 1, 0], [0, 1, 0, 1]]

@@ -20,9 +20,16 @@ from coagents.nodes import BasisNode, Multiplexer, RandomFeatures
 from coagents.units import BernoulliActor, QLambda, TDCritic
 
 ROOT = Path(__file__).resolve().parents[1]
+# The short learning test: 4 trials x 60 episodes (~20,000 steps per trial).
+# Measured on the 30-trial paper_fig2 run, split into seven disjoint groups of
+# four trials: steps(last 10) / steps(first 10) = 0.037 ... 0.084 and the speed
+# over the last 10 episodes 1.30 ... 1.44 (this test's own 4 trials, seed 0:
+# 0.075 and 1.42). The thresholds below sit well outside that spread (the
+# issue's "under half of the first 10" tightened to a quarter; random actuators
+# move at 0.78).
 SHORT_EPISODES = 60
-SHORT_MARGIN = 1.0  # placeholder until measured
-SHORT_SPEED = 0.78  # the mean speed of random actuator patterns
+SHORT_STEPS_RATIO = 0.25
+SHORT_SPEED = 1.0
 register_configs()
 
 
@@ -79,13 +86,28 @@ def test_selected_primitive_is_what_the_environment_receives():
     assert torch.equal(action, draws[torch.arange(3), choice])
 
 
-def test_control_network_has_fixed_random_features_and_the_same_rest():
-    _, _, net = build("network=paper_cn_random_features", "trainer.trials=2")
+def test_control_networks_have_fixed_random_features_and_the_same_rest():
+    _, env, net = build("network=paper_cn_random_features", "trainer.trials=2")
     features = net.nodes["features"]
     assert isinstance(features, RandomFeatures) and features.n_features == 1000
-    assert not features.learns and features.weight.shape == (2, 1000, 21)
+    assert features.kind == "coin" and not features.learns
     assert net.nodes["agent"].input_dim == 1001
     assert net.nodes["primitives"].unit_shape == (10, 50)
+    # coin features ignore the state: about half are on, fresh at every step
+    obs = env.reset(seed=0)
+    net.act(obs)
+    first = net.nodes["agent"].x_cur[:, :1000].clone()
+    net.act(obs)
+    second = net.nodes["agent"].x_cur[:, :1000]
+    assert 0.45 < first.mean() < 0.55 and 0.4 < (first != second).float().mean() < 0.6
+
+    _, env, net = build("network=paper_cn_random_hyperplanes", "trainer.trials=2")
+    features = net.nodes["features"]
+    assert features.kind == "hyperplane" and features.weight.shape == (2, 1000, 21)
+    obs = env.reset(seed=0)
+    assert torch.equal(
+        features.act(net.nodes["lidar"].act(obs)), features.act(net.nodes["lidar"].act(obs))
+    )
 
 
 def train(run: Path, *overrides: str, timeout: int = 1200) -> None:
@@ -111,8 +133,7 @@ def train(run: Path, *overrides: str, timeout: int = 1200) -> None:
 def test_short_run_learns_to_reach_the_goal_faster_with_faster_primitives(tmp_path):
     """The unchanged paper network, 4 trials x SHORT_EPISODES episodes (seed 0).
 
-    Measured: see the docstring constants below; the thresholds leave a
-    margin of several standard errors of the 40-episode means.
+    Thresholds and their measured spread: see ``SHORT_*`` at the top.
     """
     run = tmp_path / "short"
     train(run, "trainer.trials=4", f"trainer.episodes={SHORT_EPISODES}", "logger.tensorboard=false")
@@ -121,7 +142,7 @@ def test_short_run_learns_to_reach_the_goal_faster_with_faster_primitives(tmp_pa
     rows = read_metrics(run)
     first = [r["steps"] for r in rows if r["episode"] < 10]
     last = [r["steps"] for r in rows if r["episode"] >= SHORT_EPISODES - 10]
-    assert sum(last) / len(last) < 0.5 * sum(first) / len(first) * SHORT_MARGIN
+    assert sum(last) / len(last) < SHORT_STEPS_RATIO * sum(first) / len(first)
     speed = [r["speed"] for r in rows if r["episode"] >= SHORT_EPISODES - 10]
     assert sum(speed) / len(speed) > SHORT_SPEED
     summary = json.loads((run / "summary.json").read_text())

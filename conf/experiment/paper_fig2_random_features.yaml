@@ -1,7 +1,9 @@
 # @package _global_
-# The paper's control: 1000 fixed random features, original task, 30 trials.
-# It does not learn, so its episodes stay long; each trial stops after
-# trial_step_cap steps (recorded in summary.json as status "step_cap").
+# The paper's control: 1000 random fixed features (fair coins, independent of
+# the state; see conf/network/paper_cn_random_features.yaml), original task,
+# 30 trials. It does not learn, so its episodes stay ~1,800 steps long; each
+# trial stops after trial_step_cap steps (~110 episodes; recorded in
+# summary.json as status "step_cap").
 #   python train.py +experiment=paper_fig2_random_features
 defaults:
   - override /env: lidar_room
@@ -13,5 +15,5 @@ trainer:
   k: 0
   trials: 30
   episodes: 2000
-  trial_step_cap: 300000
+  trial_step_cap: 200000
   checkpoint_every: 500

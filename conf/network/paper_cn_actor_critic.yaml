@@ -12,8 +12,10 @@
 # - inputs: the 20 LIDAR readings scaled to [0, 1] by their range [0, sqrt(200)],
 #   plus a bias, for every F_i;
 # - F_i: Watkins's Q(lambda), two actions (the feature's value), epsilon-greedy,
-#   with learning parameters drawn per unit from the distributions below, and
-#   random initial weights, so that each feature starts as a random hyperplane;
+#   with learning parameters drawn per unit from the distributions below (small
+#   step sizes over two decades and rare exploration: slow, rarely exploring
+#   features did best in our tuning), and random initial weights, so that each
+#   feature starts as a random hyperplane;
 # - the agent: Watkins's Q(lambda) over the 1000 binary features plus a bias, with a
 #   normalised step size (alpha / |x|^2), since how many features are on varies;
 #   network=paper_cn_actor_critic makes it a softmax actor on the Critic instead;
@@ -33,10 +35,10 @@ nodes:
       n_units: 1000
       n_actions: 2
       algorithm: watkins
-      alpha: {_target_: coagents.hyper.LogUniform, low: 0.001, high: 0.1}
+      alpha: {_target_: coagents.hyper.LogUniform, low: 0.00001, high: 0.001}
       gamma: 0.97
       lam: {_target_: coagents.hyper.Uniform, low: 0.0, high: 0.95}
-      epsilon: {_target_: coagents.hyper.LogUniform, low: 0.001, high: 0.1}
+      epsilon: {_target_: coagents.hyper.LogUniform, low: 0.0001, high: 0.01}
       normalize_step: true
       init_std: 1.0
       tie_break: first

@@ -1,8 +1,11 @@
 # The paper's control experiment: the network of paper_cn.yaml with its 1000
-# learning feature coagents replaced by 1000 fixed random features, which never
-# learn: each is a fixed random threshold 1[w . x > 0] of the scaled LIDAR
-# readings plus a bias, with w ~ N(0, 1) (the hyperplanes the feature coagents
-# start from). Everything else is paper_cn.yaml's; a test keeps them in step.
+# learning feature coagents replaced by 1000 random fixed features that never
+# learn. Our reading of the paper's control (coagents/nodes/random_features.py):
+# each feature is a fair coin flipped at every step, independent of the state,
+# which is what feature coagents with policies fixed at a zero-initialised start
+# (all Q values tied, ties broken at random) output. The alternative reading,
+# fixed random hyperplanes of the state, is network=paper_cn_random_hyperplanes.
+# Everything else is paper_cn.yaml's; a test keeps them in step.
 #
 # Where the paper is silent (see docs/paper_network.md for the reasoning):
 # - inputs: the 20 LIDAR readings scaled to [0, 1] by their range [0, sqrt(200)],
@@ -27,7 +30,7 @@ nodes:
     module:
       _target_: coagents.nodes.RandomFeatures
       n_features: 1000
-      std: 1.0
+      kind: coin
     inputs: [lidar]
   critic:
     module:

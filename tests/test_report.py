@@ -1,0 +1,62 @@
+"""The results table's figures, against hand-computed values on a made-up run."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from coagents.report import main, run_numbers, table
+
+
+def write_run(path, episodes):
+    """``episodes``: {trial: [(steps, speed, straight_steps), ...]}."""
+    path.mkdir()
+    rows = [
+        {"trial": t, "episode": e, "steps": s, "speed": v, "straight_steps": st}
+        for t, eps in episodes.items()
+        for e, (s, v, st) in enumerate(eps)
+    ]
+    (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    summary = {"failed_trials": [], "step_capped_trials": [1], "wall_seconds": 120.0}
+    (path / "summary.json").write_text(json.dumps(summary))
+    return path
+
+
+def test_speed_is_step_weighted_per_trial_then_averaged(tmp_path):
+    run = write_run(
+        tmp_path / "cn",
+        {
+            0: [(100, 1.0, 9.0), (10, 3.0, 5.0), (30, 2.0, 7.0)],
+            1: [(20, 2.5, 6.0), (20, 3.5, 8.0)],
+        },
+    )
+    n = run_numbers(run, count=2)  # the last two episodes of each trial
+    trial0 = (10 * 3.0 + 30 * 2.0) / 40  # 2.25
+    trial1 = (20 * 2.5 + 20 * 3.5) / 40  # 3.0
+    assert n["speed"] == pytest.approx((trial0 + trial1) / 2)
+    assert n["speed_sem"] == pytest.approx(abs(trial0 - trial1) / 2)  # s.e. of two values
+    assert n["speed_per_episode"] == pytest.approx((3.0 + 2.0 + 2.5 + 3.5) / 4)
+    assert n["steps_last"] == pytest.approx((20 + 20) / 2)  # trial means 20 and 20
+    assert n["straight_last"] == pytest.approx((5 + 7 + 6 + 8) / 4)
+    assert (n["episodes"], n["episodes_min"], n["step_capped"]) == (3, 2, [1])
+    assert n["steps_per_trial"] == pytest.approx((140 + 40) / 2)
+
+
+def test_table_reports_the_control_ratio_and_the_papers_figures(tmp_path):
+    cn = run_numbers(write_run(tmp_path / "cn", {0: [(10, 3.0, 5.0)], 1: [(30, 2.8, 5.0)]}))
+    coin = run_numbers(write_run(tmp_path / "coin", {0: [(1000, 0.9, 5.0)], 1: [(2000, 0.8, 5.0)]}))
+    text = table({"CN": cn, "random features (coin)": coin})
+    assert "| 2.91 |" in text  # the paper's speed next to CN's
+    assert "75.0x the coagent network's" in text  # 1500 / 20
+    assert "2.0 min" in text
+    assert math.isclose(cn["steps_last"], 20.0)
+
+
+def test_command_rejects_a_directory_without_metrics(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit):
+        main(["--original", str(tmp_path / "empty"), "--out", str(tmp_path / "out")])
+    assert "no metrics.jsonl" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
