@@ -56,8 +56,10 @@ def mean_and_sem(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-episode mean and standard error over trials (NaN-aware)."""
     count = np.sum(~np.isnan(matrix), axis=0)
     mean = np.nanmean(matrix, axis=0)
-    std = np.nanstd(matrix, axis=0, ddof=1) if matrix.shape[0] > 1 else np.zeros_like(mean)
-    sem = np.where(count > 1, std / np.sqrt(np.maximum(count, 1)), 0.0)
+    std = np.zeros_like(mean)
+    several = count > 1  # episodes only one trial reached have no spread
+    std[several] = np.nanstd(matrix[:, several], axis=0, ddof=1)
+    sem = np.where(several, std / np.sqrt(np.maximum(count, 1)), 0.0)
     return mean, sem
 
 
