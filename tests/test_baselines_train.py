@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -18,24 +17,10 @@ from coagents.baselines import KohlStone, NaturalActorCritic, bench, sweep
 from coagents.config import register_configs, validate
 from coagents.experiment import build_env, build_learner
 from coagents.metrics import read_metrics
+from tests.helpers import train
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ["logger.progress=false", "trainer.trials=2", "trainer.episode_step_cap=60"]
-
-
-def train(*overrides: str) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONUNBUFFERED="1", HYDRA_FULL_ERROR="0")
-    result = subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), *overrides],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-    )
-    if result.returncode != 0:
-        raise AssertionError(f"train.py failed:\n{result.stdout}\n{result.stderr}")
-    return result
 
 
 def composed(*overrides: str):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -13,24 +12,10 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from coagents.metrics import read_metrics
+from tests.helpers import train
 
 ROOT = Path(__file__).resolve().parents[1]
 CARTPOLE = ["env=cartpole", "network=generic", "logger.progress=false"]
-
-
-def train(*overrides: str, check: bool = True) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONUNBUFFERED="1", HYDRA_FULL_ERROR="0")
-    result = subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), *overrides],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=600,
-    )
-    if check and result.returncode != 0:
-        raise AssertionError(f"train.py failed:\n{result.stdout}\n{result.stderr}")
-    return result
 
 
 def without_wall_time(rows):
