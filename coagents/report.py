@@ -101,9 +101,10 @@ def _fmt(value, digits: int = 2) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
+COIN, HYPERPLANES = "random features (coin)", "random hyperplanes"
 CONTROLS = {
-    "random features (coin)": "the paper: the agent failed to learn",
-    "random hyperplanes": "fixed informative random projections",
+    COIN: "the paper: the agent failed to learn",
+    HYPERPLANES: "fixed informative random projections",
 }
 
 
@@ -184,9 +185,9 @@ def main(argv: list[str] | None = None) -> str:
     if args.modified:
         runs["CN' (modified)"] = args.modified
     if args.control:
-        runs["random features (coin)"] = args.control
+        runs[COIN] = args.control
     if args.hyperplanes:
-        runs["random hyperplanes"] = args.hyperplanes
+        runs[HYPERPLANES] = args.hyperplanes
     for item in args.baseline:
         label, _, path = item.partition("=")
         if not path:
