@@ -13,7 +13,8 @@
 #   features did best in our tuning), and random initial weights, so that each
 #   feature starts as a random hyperplane;
 # - the agent: Watkins's Q(lambda) over the 1000 binary features plus a bias, with a
-#   normalised step size (alpha / |x|^2), since how many features are on varies;
+#   normalised step size (alpha / |x|^2), since how many features are on varies,
+#   optimistic initial values and rare epsilon-greedy exploration (0.01);
 #   network=paper_cn_actor_critic makes it a softmax actor on the Critic instead;
 # - the Critic: TD(lambda) over the features plus a bias, normalised step size.
 _target_: coagents.network.CoagentNetwork
@@ -56,7 +57,7 @@ nodes:
       alpha: 0.3
       gamma: 0.97
       lam: 0.9
-      epsilon: 0.05
+      epsilon: 0.01
       normalize_step: true
       init_value: 2.0
     inputs: [features]
