@@ -1,6 +1,7 @@
 """Benchmark: full learning steps per second of the paper-sized coagent network.
 
     python -m coagents.bench [--json] [--steps N] [--threads T] [--device cpu|cuda]
+    python -m coagents.bench --breakdown [--trials B ...]
 
 Builds the network of ``conf/network/paper_cn.yaml`` (1000 Q(lambda) binary
 feature units over the 20 LIDAR inputs plus a bias, an agent over 10 motor
@@ -13,6 +14,15 @@ and reports peak resident memory for 32 trials.
 
 Timings are the best of several repeats (other work on the machine only
 slows a repeat down).
+
+``--breakdown`` instead prints where a step's time goes, for each batch size
+given by ``--trials``: the environment step, every node's ``act`` and
+``learn``, the network's own bookkeeping (random draws, credit gates, the APCA
+schedule), and three reference figures: the number of ATen operations a
+step calls (from the profiler), one pass over the feature units'
+weights (a copy of ``32 x 21 x 2000`` floats for 32 trials: the memory
+bandwidth that bounds the batched step) and one trivial tensor operation (the
+per-operation overhead that bounds a single trial).
 """
 
 from __future__ import annotations
@@ -21,6 +31,7 @@ import argparse
 import json
 import resource
 import time
+from collections import Counter
 from pathlib import Path
 
 import torch
@@ -68,6 +79,86 @@ def time_steps(env, learner, steps: int, repeats: int = 5) -> float:
     return best
 
 
+def _timed(obj, method: str, key: str, totals: Counter) -> None:
+    """Wrap ``obj.method`` so that its wall time accumulates in ``totals[key]``."""
+    inner = getattr(obj, method)
+
+    def wrapper(*args, **kwargs):
+        start = time.perf_counter()
+        out = inner(*args, **kwargs)
+        totals[key] += time.perf_counter() - start
+        return out
+
+    setattr(obj, method, wrapper)
+
+
+def breakdown(trials: int, device: str, steps: int) -> dict[str, float]:
+    """Microseconds per learning step spent in each part, for ``trials`` batched trials."""
+    env, net = paper_setup(trials, device)
+    totals: Counter = Counter()
+    _timed(env, "step", "env.step", totals)
+    for name, node in net.graph.items():
+        _timed(node.module, "act", f"{name}.act", totals)
+        if node.module.learns:
+            _timed(node.module, "learn", f"{name}.learn", totals)
+    _timed(net, "act", "network.act", totals)
+    _timed(net, "learn", "network.learn", totals)
+    action = net.act(env.reset(seed=0))
+    for warm_up in (True, False):
+        totals.clear()
+        start = time.perf_counter()
+        for _ in range(max(steps // 10, 5) if warm_up else steps):
+            obs, reward, terminated, truncated = env.step(action)
+            action = net.act(obs)
+            net.learn(reward, terminated | truncated)
+        total = time.perf_counter() - start
+    per_step = {key: 1e6 * value / steps for key, value in totals.items()}
+    nodes = [k for k in per_step if not k.startswith(("network.", "env."))]
+    per_step["network bookkeeping"] = (
+        per_step.pop("network.act")
+        + per_step.pop("network.learn")
+        - sum(per_step[k] for k in nodes)
+    )
+    per_step["total"] = 1e6 * total / steps
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        for _ in range(10):
+            obs, reward, terminated, truncated = env.step(action)
+            action = net.act(obs)
+            net.learn(reward, terminated | truncated)
+    calls = sum(e.count for e in prof.key_averages() if e.key.startswith("aten::"))
+    per_step["ref: ATen calls per step (nested included)"] = calls / 10
+    weight = net.graph["features"].module.weight
+    copy = torch.empty_like(weight)
+    per_step["ref: one pass over the feature weights"] = 1e6 * _best_seconds(
+        lambda: copy.copy_(weight)
+    )
+    tiny = torch.zeros(8, device=weight.device)
+    per_step["ref: one trivial tensor op"] = 1e6 * _best_seconds(lambda: tiny.add_(tiny))
+    return per_step
+
+
+def _best_seconds(fn, calls: int = 200, repeats: int = 5) -> float:
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        best = min(best, (time.perf_counter() - start) / calls)
+    return best
+
+
+def print_breakdown(tables: dict[int, dict[str, float]]) -> None:
+    sizes = list(tables)
+    keys = sorted(
+        tables[sizes[0]], key=lambda k: (k.startswith("ref:"), k == "total", -tables[sizes[0]][k])
+    )
+    print("microseconds per learning step (paper network, batched LIDAR room):")
+    print(f"  {'part':42s}" + "".join(f"{f'{b} trial(s)':>16s}" for b in sizes))
+    for key in keys:
+        print(f"  {key:42s}" + "".join(f"{tables[b][key]:>16,.1f}" for b in sizes))
+
+
 class UnitLoop:
     """The paper network as 1500 single-unit modules stepped one by one (the reference)."""
 
@@ -113,9 +204,24 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--loop-steps", type=int, default=3, help="steps for the unit loop")
+    parser.add_argument(
+        "--breakdown", action="store_true", help="print where a step's time goes instead"
+    )
+    parser.add_argument(
+        "--trials", type=int, nargs="+", default=[1, 32], help="batch sizes for --breakdown"
+    )
     args = parser.parse_args(argv)
+    if any(b < 1 for b in args.trials):
+        parser.error(f"--trials must be positive batch sizes, got {args.trials}")
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
+    if args.breakdown:
+        tables = {b: breakdown(b, args.device, args.steps) for b in args.trials}
+        if args.json:
+            print(json.dumps({str(b): t for b, t in tables.items()}))
+        else:
+            print_breakdown(tables)
+        return tables
 
     env1, net1 = paper_setup(1, args.device)
     per_step_1 = time_steps(env1, net1, args.steps)

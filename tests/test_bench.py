@@ -30,3 +30,19 @@ def test_network_benchmark_prints_json_with_the_documented_keys():
         assert figures[key] > 0, key
     # the vectorised network beats 1500 single-unit modules stepped one by one
     assert figures["speedup_vs_unit_loop"] > 1
+
+
+def test_breakdown_accounts_for_the_whole_step():
+    from coagents.bench import breakdown
+
+    parts = breakdown(1, "cpu", steps=5)
+    nodes = ["lidar", "features", "critic", "agent", "primitives", "action"]
+    expected = [f"{n}.act" for n in nodes] + [
+        f"{n}.learn" for n in ("features", "critic", "agent", "primitives")
+    ]
+    assert set(expected) <= set(parts)
+    timed = sum(v for k, v in parts.items() if not k.startswith("ref:") and k != "total")
+    # environment + nodes + bookkeeping are the loop's whole work, less its own overhead
+    assert 0.5 * parts["total"] <= timed <= parts["total"] * 1.001
+    assert parts["network bookkeeping"] >= 0
+    assert parts["ref: one pass over the feature weights"] > 0
