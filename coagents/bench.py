@@ -58,34 +58,38 @@ def paper_setup(trials: int, device: str):
 def time_steps(env, learner, steps: int, repeats: int = 5) -> float:
     """Best seconds per full learning step."""
     action = learner.act(env.reset(seed=0))
-
-    def run(n: int) -> None:
-        nonlocal action
-        for _ in range(n):
-            obs, reward, terminated, truncated = env.step(action)
-            action = learner.act(obs)
-            learner.learn(reward, terminated | truncated)
-
-    run(max(steps // 10, 5))  # warm up
-    if env.device.type == "cuda":
-        torch.cuda.synchronize()
+    action = run_steps(env, learner, action, max(steps // 10, 5))  # warm up
     best = float("inf")
     for _ in range(repeats):
         start = time.perf_counter()
-        run(steps)
-        if env.device.type == "cuda":
-            torch.cuda.synchronize()
+        action = run_steps(env, learner, action, steps)
         best = min(best, (time.perf_counter() - start) / steps)
     return best
 
 
-def _timed(obj, method: str, key: str, totals: Counter) -> None:
+def run_steps(env, learner, action: torch.Tensor, n: int) -> torch.Tensor:
+    """``n`` full learning steps from ``action``; returns the next action."""
+    for _ in range(n):
+        obs, reward, terminated, truncated = env.step(action)
+        action = learner.act(obs)
+        learner.learn(reward, terminated | truncated)
+    _synchronize(env.device)
+    return action
+
+
+def _synchronize(device: torch.device) -> None:
+    if device.type == "cuda":  # kernels run asynchronously: wait before reading the clock
+        torch.cuda.synchronize()
+
+
+def _timed(obj, method: str, key: str, totals: Counter, device: torch.device) -> None:
     """Wrap ``obj.method`` so that its wall time accumulates in ``totals[key]``."""
     inner = getattr(obj, method)
 
     def wrapper(*args, **kwargs):
         start = time.perf_counter()
         out = inner(*args, **kwargs)
+        _synchronize(device)
         totals[key] += time.perf_counter() - start
         return out
 
@@ -96,22 +100,18 @@ def breakdown(trials: int, device: str, steps: int) -> dict[str, float]:
     """Microseconds per learning step spent in each part, for ``trials`` batched trials."""
     env, net = paper_setup(trials, device)
     totals: Counter = Counter()
-    _timed(env, "step", "env.step", totals)
+    _timed(env, "step", "env.step", totals, env.device)
     for name, node in net.graph.items():
-        _timed(node.module, "act", f"{name}.act", totals)
+        _timed(node.module, "act", f"{name}.act", totals, env.device)
         if node.module.learns:
-            _timed(node.module, "learn", f"{name}.learn", totals)
-    _timed(net, "act", "network.act", totals)
-    _timed(net, "learn", "network.learn", totals)
-    action = net.act(env.reset(seed=0))
-    for warm_up in (True, False):
-        totals.clear()
-        start = time.perf_counter()
-        for _ in range(max(steps // 10, 5) if warm_up else steps):
-            obs, reward, terminated, truncated = env.step(action)
-            action = net.act(obs)
-            net.learn(reward, terminated | truncated)
-        total = time.perf_counter() - start
+            _timed(node.module, "learn", f"{name}.learn", totals, env.device)
+    _timed(net, "act", "network.act", totals, env.device)
+    _timed(net, "learn", "network.learn", totals, env.device)
+    action = run_steps(env, net, net.act(env.reset(seed=0)), max(steps // 10, 5))  # warm up
+    totals.clear()
+    start = time.perf_counter()
+    action = run_steps(env, net, action, steps)
+    total = time.perf_counter() - start
     per_step = {key: 1e6 * value / steps for key, value in totals.items()}
     nodes = [k for k in per_step if not k.startswith(("network.", "env."))]
     per_step["network bookkeeping"] = (
@@ -121,10 +121,7 @@ def breakdown(trials: int, device: str, steps: int) -> dict[str, float]:
     )
     per_step["total"] = 1e6 * total / steps
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
-        for _ in range(10):
-            obs, reward, terminated, truncated = env.step(action)
-            action = net.act(obs)
-            net.learn(reward, terminated | truncated)
+        run_steps(env, net, action, 10)
     calls = sum(e.count for e in prof.key_averages() if e.key.startswith("aten::"))
     per_step["ref: ATen calls per step (nested included)"] = calls / 10
     weight = net.graph["features"].module.weight
