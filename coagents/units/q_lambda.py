@@ -43,8 +43,7 @@ EXPLORATION = ("epsilon_greedy", "softmax")
 def _pick(q: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     """``q[..., action]``: values ``[B, n, A]`` at actions ``[B, n]`` -> ``[B, n]``."""
     # gather, also for two actions: ``torch.where`` over the strided views
-    # q[..., 0] and q[..., 1] is several times slower (measured: 131 vs 48 us
-    # for 32 x 1000 units).
+    # q[..., 0] and q[..., 1] was several times slower for 32 x 1000 units.
     return q.gather(-1, action.unsqueeze(-1)).squeeze(-1)
 
 
