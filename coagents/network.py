@@ -54,6 +54,7 @@ from coagents.apca import APCASchedule
 from coagents.node import BuildContext, OutputSpec
 from coagents.node import Node as NodeBase
 from coagents.nodes.multiplexer import Multiplexer
+from coagents.noise import UniformNoise
 from coagents.spaces import check_action_space, spec_from_space
 
 INPUT = "obs"
@@ -168,7 +169,7 @@ class CoagentNetwork(NodeBase):
         self.nodes = torch.nn.ModuleDict({name: graph[name].module for name in self.order})
         self.schedule, self.groups = self._parse_apca(apca, graph)
         self.critics = [n for n in self.order if graph[n].module.is_critic]
-        self.generator: torch.Generator | None = None
+        self.noise: UniformNoise | None = None  # run-time draws, from setup()
         self._acts = 0  # act() calls since setup; learn() needs two (one transition)
         self.multiplexers = [n for n in self.order if isinstance(graph[n].module, Multiplexer)]
         self._group_was_learning = [True] * len(self.groups)
@@ -251,16 +252,16 @@ class CoagentNetwork(NodeBase):
         """Build every node for ``batch_size`` replicas reading ``observation_space``.
 
         Build-time draws (initial weights, per-unit hyperparameters) come from a
-        CPU generator seeded with ``seed``; run-time draws from a generator on
-        ``device`` seeded with ``seed + 1``. Checks the output against
+        CPU generator seeded with ``seed``; run-time draws from a
+        :class:`~coagents.noise.UniformNoise` seeded with ``seed + 1``. Checks the output against
         ``action_space`` when given.
         """
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
         device = torch.device(device)
         build_generator = torch.Generator().manual_seed(int(seed))
-        noise_generator = torch.Generator(device=device).manual_seed(int(seed) + 1)
-        ctx = BuildContext(batch_size, device, dtype, build_generator, "network", noise_generator)
+        noise = UniformNoise(int(seed) + 1, device, dtype)
+        ctx = BuildContext(batch_size, device, dtype, build_generator, "network", noise)
         self.build([spec_from_space(observation_space)], ctx)
         if action_space is not None:
             check_action_space(self.output, action_space, f"network output '{self.output_name}'")
@@ -270,7 +271,7 @@ class CoagentNetwork(NodeBase):
         self._begin_build(ctx)
         if len(inputs) != 1:
             raise ValueError(f"node '{ctx.name}' (CoagentNetwork) takes exactly one input")
-        self.generator = ctx.noise_generator
+        self.noise = ctx.noise
         self.device, self.dtype = ctx.device, ctx.dtype
         specs: dict[str, OutputSpec] = {INPUT: inputs[0]}
         prefix = "" if ctx.name == "network" else f"{ctx.name}."
@@ -282,11 +283,19 @@ class CoagentNetwork(NodeBase):
                 ctx.dtype,
                 ctx.generator,
                 prefix + name,
-                ctx.noise_generator,
+                ctx.noise,
             )
             specs[name] = node.module.build([specs[i] for i in node.inputs], child)
         self.specs = specs
         self.output = specs[self.output_name]
+        # the nodes whose act draws noise here (nested networks draw their own)
+        self._sampled = [
+            name
+            for name in self.order
+            if self.graph[name].module.stochastic
+            and not isinstance(self.graph[name].module, CoagentNetwork)
+        ]
+        self._sampled_modules = [self.graph[name].module for name in self._sampled]
         return self.output
 
     # -- the learner protocol ---------------------------------------------------------
@@ -300,19 +309,18 @@ class CoagentNetwork(NodeBase):
         if self.output is None:
             raise RuntimeError("the network is not set up; call setup(...) first")
         values: dict[str, torch.Tensor] = {INPUT: obs}
-        self._acts += 1
+        self.__dict__["_acts"] += 1  # (past nn.Module.__setattr__: this is the hot path)
+        shapes = [module.noise_shape() for module in self._sampled_modules]
+        if noise is None:
+            draws = dict(zip(self._sampled, self.noise.draw(shapes), strict=True))
+        else:
+            missing = [i for i, name in enumerate(self._sampled) if noise.get(name) is None]
+            drawn = self.noise.draw([shapes[i] for i in missing])
+            draws = {self._sampled[i]: d for i, d in zip(missing, drawn, strict=True)}
+            draws.update({k: v for k, v in noise.items() if v is not None})
         for name in self.order:
             node = self.graph[name]
-            module = node.module
-            draws = None if noise is None else noise.get(name)
-            if draws is None and module.stochastic and not isinstance(module, CoagentNetwork):
-                draws = torch.rand(
-                    module.noise_shape(),
-                    generator=self.generator,
-                    device=self.device,
-                    dtype=self.dtype,
-                )
-            values[name] = module.act(*(values[i] for i in node.inputs), noise=draws)
+            values[name] = node.module.act(*(values[i] for i in node.inputs), noise=draws.get(name))
         return values[self.output_name]
 
     def _credit_gates(self) -> dict[str, torch.Tensor]:
@@ -385,16 +393,16 @@ class CoagentNetwork(NodeBase):
             "group_was_learning": list(self._group_was_learning),
             "acts": self._acts,
         }
-        if self.generator is not None and self.node_name == "network":
-            state["noise_generator"] = self.generator.get_state()
+        if self.noise is not None and self.node_name == "network":
+            state["noise"] = self.noise.state_dict()
         return state
 
     def set_extra_state(self, state: dict) -> None:
         self.schedule.load_state_dict(state["apca"])
         self._group_was_learning = list(state["group_was_learning"])
         self._acts = int(state["acts"])
-        if "noise_generator" in state and self.generator is not None:
-            self.generator.set_state(state["noise_generator"])
+        if "noise" in state and self.noise is not None:
+            self.noise.load_state_dict(state["noise"])
 
     def extra_repr(self) -> str:
         return f"output={self.output_name}, apca_k={self.schedule.k}, groups={self.groups}"

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from coagents.noise import UniformNoise
+
 
 @dataclass(frozen=True)
 class OutputSpec:
@@ -79,7 +81,7 @@ class BuildContext:
     dtype: torch.dtype
     generator: torch.Generator  # CPU generator for build-time draws
     name: str  # the node's name in the network, for error messages
-    noise_generator: torch.Generator | None = None  # run-time draws (nested networks share it)
+    noise: UniformNoise | None = None  # run-time draws (nested networks share them)
 
 
 class Node(nn.Module):

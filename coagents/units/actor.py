@@ -31,6 +31,7 @@ from collections.abc import Sequence
 
 import torch
 
+from coagents.native import as_kernel_input, pointer
 from coagents.node import BuildContext, OutputSpec
 from coagents.units.base import Population
 
@@ -52,9 +53,14 @@ class _Actor(Population):
         bias: bool,
         in_features: int | None,
         init_std: float,
+        kernel: str = "auto",
     ) -> None:
         super().__init__(
-            n_units, bias=bias or state_independent, in_features=in_features, init_std=init_std
+            n_units,
+            bias=bias or state_independent,
+            in_features=in_features,
+            init_std=init_std,
+            kernel=kernel,
         )
         self.state_independent = bool(state_independent)
         self._specs = dict(alpha=alpha, gamma=gamma, lam=lam)
@@ -91,6 +97,8 @@ class _Actor(Population):
                 f"node '{self.node_name}' ({type(self).__name__}) needs a TD error from a "
                 "critic; wire it with critic=<critic node>"
             )
+        if self._native is not None:
+            return self._learn_native(reward, done, td_error, active, mask)
         b = self._buffers
         score = self._score()
         unit = (score.shape[0], self.n_units) + (1,) * (score.dim() - 2)  # broadcast per unit
@@ -118,7 +126,7 @@ class BernoulliActor(_Actor):
             long in ``{0, 1}``.
         alpha, gamma, lam: per-unit hyperparameters (number or distribution).
         state_independent: learn a bias only and ignore the inputs.
-        bias, in_features, init_std: see :class:`~coagents.units.base.Population`.
+        bias, in_features, init_std, kernel: see :class:`~coagents.units.base.Population`.
 
     Tensors: ``weight``/``trace`` ``[B, n, D]``; ``p_prev``/``p_cur`` ``[B, n]``
     (the firing probabilities the cached actions were drawn with).
@@ -135,6 +143,7 @@ class BernoulliActor(_Actor):
         bias: bool = True,
         in_features: int | None = None,
         init_std: float = 0.0,
+        kernel: str = "auto",
     ) -> None:
         super().__init__(
             n_units,
@@ -145,10 +154,12 @@ class BernoulliActor(_Actor):
             bias=bias,
             in_features=in_features,
             init_std=init_std,
+            kernel=kernel,
         )
 
     def build(self, inputs: list[OutputSpec], ctx: BuildContext) -> OutputSpec:
         self._build_common(inputs, ctx, per_unit=())
+        self._use_native(ctx)
         zeros = dict(device=ctx.device, dtype=ctx.dtype)
         self.register_buffer("p_prev", torch.zeros(ctx.batch_size, self.n_units, **zeros))
         self.register_buffer("p_cur", torch.zeros(ctx.batch_size, self.n_units, **zeros))
@@ -167,6 +178,8 @@ class BernoulliActor(_Actor):
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         x = self._read(inputs)
         weight = self._parameters["weight"]
+        if self._native is not None:
+            return self._act_native(x, weight, noise)
         if self.state_independent:
             p = torch.sigmoid(weight[..., 0])
         else:
@@ -178,6 +191,40 @@ class BernoulliActor(_Actor):
         b = self._buffers
         b["p_prev"], b["p_cur"] = b["p_cur"], p
         return action.view(-1, *self.unit_shape)
+
+    def _act_native(self, x, weight, noise) -> torch.Tensor:
+        """:meth:`act` by the fused kernel (same rule; see ``kernels.c``)."""
+        B, n, D = weight.shape
+        if noise is None:
+            noise = torch.rand(B, n, dtype=x.dtype)
+        elif tuple(noise.shape) != (B, n):
+            raise ValueError(f"node '{self.node_name}': noise must be {(B, n)}, got {noise.shape}")
+        noise = noise.to(x.dtype).contiguous()
+        p, action = torch.empty(B, n, dtype=x.dtype), torch.empty(B, n, dtype=torch.long)
+        self._native.bernoulli_act(
+            B, D, n, x.data_ptr(), weight.data_ptr(), noise.data_ptr(), p.data_ptr(),
+            action.data_ptr(),
+        )  # fmt: skip
+        self._shift_actions(action)
+        b = self._buffers
+        b["p_prev"], b["p_cur"] = b["p_cur"], p
+        return action.view(-1, *self.unit_shape)
+
+    def _learn_native(self, reward, done, td_error, active, mask) -> None:
+        """:meth:`learn` by the fused kernel (same rule; see ``kernels.c``)."""
+        b = self._buffers
+        weight = self._parameters["weight"]
+        B, n, D = weight.shape
+        reward, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
+        td_error = td_error.to(weight.dtype).contiguous()
+        if active is not None:
+            active = active.to(torch.bool).expand(B, *self.unit_shape).reshape(B, n).contiguous()
+        self._native.bernoulli_learn(
+            B, D, n, b["x_prev"].data_ptr(), weight.data_ptr(), b["trace"].data_ptr(),
+            b["p_prev"].data_ptr(), b["a_prev"].data_ptr(), pointer(active),
+            td_error.data_ptr(), done.data_ptr(), b["alpha"].data_ptr(), b["gamma"].data_ptr(),
+            b["lam"].data_ptr(), pointer(mask),
+        )  # fmt: skip
 
     def _score(self) -> torch.Tensor:
         b = self._buffers
@@ -197,6 +244,7 @@ class SoftmaxActor(_Actor):
         temperature: the softmax temperature ``tau`` per unit.
         alpha, gamma, lam, state_independent, bias, in_features, init_std: as
             for :class:`BernoulliActor`.
+        kernel: ``"auto"`` or ``"eager"`` (softmax actors have no native path).
 
     Tensors: ``weight``/``trace`` ``[B, n, A, D]``; ``pi_prev``/``pi_cur``
     ``[B, n, A]``.
@@ -215,6 +263,7 @@ class SoftmaxActor(_Actor):
         bias: bool = True,
         in_features: int | None = None,
         init_std: float = 0.0,
+        kernel: str = "auto",
     ) -> None:
         super().__init__(
             n_units,
@@ -225,6 +274,7 @@ class SoftmaxActor(_Actor):
             bias=bias,
             in_features=in_features,
             init_std=init_std,
+            kernel=kernel,
         )
         if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 2:
             raise ValueError(f"SoftmaxActor: n_actions must be an int >= 2, got {n_actions!r}")
@@ -233,6 +283,7 @@ class SoftmaxActor(_Actor):
 
     def build(self, inputs: list[OutputSpec], ctx: BuildContext) -> OutputSpec:
         self._build_common(inputs, ctx, per_unit=(self.n_actions,))
+        self._use_native(ctx, supported=False)
         self._hyper(self._specs["temperature"], ctx, "temperature", low=0.0, low_inclusive=False)
         shape = (ctx.batch_size, self.n_units, self.n_actions)
         zeros = dict(device=ctx.device, dtype=ctx.dtype)

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import torch
 
+from coagents import native
 from coagents.hyper import sample_hyper
 from coagents.node import BuildContext, Node, OutputSpec
 
@@ -34,6 +35,10 @@ class Population(Node):
         in_features: the expected input length (without the bias); ``None``
             infers it from the node's inputs at build time, an int is checked.
         init_std: initial weights are drawn ``N(0, init_std^2)`` (0: zeros).
+        kernel: ``"auto"``, ``"native"`` or ``"eager"``: whether ``act`` and
+            ``learn`` run the fused C kernels or the torch code (see
+            :mod:`coagents.native`); populations without a native path accept
+            ``"auto"`` and ``"eager"``.
 
     Buffers common to all populations (per replica ``b``; ``D`` = input
     length including the bias):
@@ -51,8 +56,11 @@ class Population(Node):
         bias: bool = True,
         in_features: int | None = None,
         init_std: float = 0.0,
+        kernel: str = "auto",
     ) -> None:
         super().__init__()
+        self.kernel = native.check_kernel(kernel, type(self).__name__)
+        self._native = None  # the kernel library once built with a native path
         self.unit_shape = _as_unit_shape(n_units, type(self).__name__)
         self.n_units = math.prod(self.unit_shape)
         self.bias = bool(bias)
@@ -85,6 +93,21 @@ class Population(Node):
             x[:, -1] = 1.0
         self.register_buffer("x_prev", x.clone())
         self.register_buffer("x_cur", x)
+
+    def _use_native(self, ctx: BuildContext, supported: bool = True) -> None:
+        """Decide at build time between the fused kernels and the torch code."""
+        self._native = native.resolve(self.kernel, ctx.device, ctx.dtype, ctx.name, supported)
+        self._native_supported = supported
+
+    def _apply(self, fn, recurse=True):
+        # moving the built population (``.to(...)``): the kernels only take CPU float32
+        out = super()._apply(fn, recurse)
+        weight = self._parameters.get("weight")
+        if self._native is not None and weight is not None:
+            self._native = native.resolve(
+                self.kernel, weight.device, weight.dtype, self.node_name, self._native_supported
+            )
+        return out
 
     def _hyper(self, spec, ctx: BuildContext, name: str, shape=None, **limits) -> torch.Tensor:
         """Draw a per-unit hyperparameter ``[B, n_units]`` (or ``shape``) and register it."""
@@ -135,4 +158,8 @@ class Population(Node):
         return alpha
 
     def extra_repr(self) -> str:
-        return f"units={self.unit_shape}, in_features={self.in_features}, bias={self.bias}"
+        kernel = "native" if self._native is not None else "eager"
+        return (
+            f"units={self.unit_shape}, in_features={self.in_features}, bias={self.bias}, "
+            f"kernel={kernel}"
+        )

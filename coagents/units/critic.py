@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import torch
 
+from coagents.native import as_kernel_input, pointer
 from coagents.node import BuildContext, OutputSpec
 from coagents.units.base import Population
 
@@ -31,7 +32,7 @@ class TDCritic(Population):
             per replica).
         traces: ``"accumulating"`` or ``"replacing"``.
         normalize_step: divide ``alpha`` by ``||x||^2`` (normalised LMS).
-        bias, in_features, init_std: see :class:`~coagents.units.base.Population`.
+        bias, in_features, init_std, kernel: see :class:`~coagents.units.base.Population`.
 
     Tensors: ``weight``/``trace`` ``[B, D]``; hyperparameters ``[B, 1]``.
     """
@@ -49,8 +50,9 @@ class TDCritic(Population):
         bias: bool = True,
         in_features: int | None = None,
         init_std: float = 0.0,
+        kernel: str = "auto",
     ) -> None:
-        super().__init__(1, bias=bias, in_features=in_features, init_std=init_std)
+        super().__init__(1, bias=bias, in_features=in_features, init_std=init_std, kernel=kernel)
         if traces not in ("accumulating", "replacing"):
             raise ValueError(
                 f"TDCritic: traces must be 'accumulating' or 'replacing', got {traces!r}"
@@ -69,6 +71,7 @@ class TDCritic(Population):
             self._hyper(self._specs[name], ctx, name, **limits)
         self.weight = self._init_weight((ctx.batch_size, self.input_dim), ctx)
         self.register_buffer("trace", torch.zeros_like(self.weight.data))
+        self._use_native(ctx)
         self.output = OutputSpec((1,))
         return self.output
 
@@ -77,9 +80,19 @@ class TDCritic(Population):
         return torch.bmm(x.unsqueeze(1), self.weight.unsqueeze(-1)).view(-1)
 
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
-        return self.value(self._read_inputs(inputs)).unsqueeze(-1)
+        x = self._read_inputs(inputs)
+        if self._native is None:
+            return self.value(x).unsqueeze(-1)
+        value = torch.empty(x.shape[0], 1, dtype=x.dtype)
+        weight = self._parameters["weight"]
+        self._native.linear_value(
+            x.shape[0], x.shape[1], x.data_ptr(), weight.data_ptr(), value.data_ptr()
+        )
+        return value
 
     def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> torch.Tensor:
+        if self._native is not None:
+            return self._learn_native(reward, done, mask)
         b = self._buffers
         x, trace, weight = b["x_prev"], b["trace"], self._parameters["weight"]
         both = torch.bmm(torch.stack((x, b["x_cur"]), 1), weight.unsqueeze(-1))  # [B, 2, 1]
@@ -93,6 +106,21 @@ class TDCritic(Population):
         step = self._step_size(b["alpha"], x, self.normalize_step, mask)[:, 0] * delta
         weight.addcmul_(trace, step.unsqueeze(-1))
         trace.mul_((discount * b["lam"][:, 0]).unsqueeze(-1))
+        return delta
+
+    def _learn_native(self, reward, done, mask) -> torch.Tensor:
+        """:meth:`learn` by the fused kernel (same rule; see ``kernels.c``)."""
+        b = self._buffers
+        reward, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
+        delta = torch.empty_like(reward)
+        x = b["x_prev"]
+        self._native.td_critic_learn(
+            x.shape[0], x.shape[1], x.data_ptr(), b["x_cur"].data_ptr(),
+            self._parameters["weight"].data_ptr(), b["trace"].data_ptr(), reward.data_ptr(),
+            done.data_ptr(), b["alpha"].data_ptr(), b["gamma"].data_ptr(), b["lam"].data_ptr(),
+            int(self.normalize_step), pointer(mask), int(self.traces == "replacing"),
+            delta.data_ptr(),
+        )  # fmt: skip
         return delta
 
     def reset(self, mask: torch.Tensor) -> None:

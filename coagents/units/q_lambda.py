@@ -34,6 +34,7 @@ from collections.abc import Sequence
 
 import torch
 
+from coagents.native import as_kernel_input, pointer
 from coagents.node import BuildContext, OutputSpec
 from coagents.units.base import Population
 
@@ -79,7 +80,9 @@ class QLambda(Population):
             random initial weights make ties improbable).
         init_value: initial value of every Q(s, a), through the bias weights
             (optimistic initial values drive exploration; Sutton & Barto 2.6).
-        bias, in_features, init_std: see :class:`~coagents.units.base.Population`.
+        bias, in_features, init_std, kernel: see
+            :class:`~coagents.units.base.Population` (the native kernels cover
+            epsilon-greedy exploration; softmax runs the torch code).
 
     Tensors (``D`` = input length with bias, ``A`` = ``n_actions``):
         ``weight`` and ``trace`` ``[B, D, n * A]`` (input-major; see
@@ -110,8 +113,11 @@ class QLambda(Population):
         bias: bool = True,
         in_features: int | None = None,
         init_std: float = 0.0,
+        kernel: str = "auto",
     ) -> None:
-        super().__init__(n_units, bias=bias, in_features=in_features, init_std=init_std)
+        super().__init__(
+            n_units, bias=bias, in_features=in_features, init_std=init_std, kernel=kernel
+        )
         self.tie_break = _check_choice(tie_break, ("random", "first"), "tie_break")
         if init_value != 0 and not bias:
             raise ValueError("QLambda: init_value sets the bias weights, so it needs bias=True")
@@ -152,6 +158,8 @@ class QLambda(Population):
         self.register_buffer("a_prev", torch.zeros(B, n, **index))
         self.register_buffer("a_cur", torch.zeros(B, n, **index))
         self.register_buffer("greedy_cur", torch.ones(B, n, device=ctx.device, dtype=torch.bool))
+        self._use_native(ctx, supported=self.exploration == "epsilon_greedy")
+        self._q_sa_next: torch.Tensor | None = None  # Q(x_cur, a_cur) from a native learn
         self.output = OutputSpec(self.unit_shape, n_actions=A)
         return self.output
 
@@ -181,6 +189,8 @@ class QLambda(Population):
 
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         x = self._read_inputs(inputs)
+        if self._native is not None:
+            return self._act_native(x, noise)
         b = self._buffers  # plain dict access: this is the per-step hot path
         B, n, A = x.shape[0], self.n_units, self.n_actions
         # One pass over the weights evaluates both Q(x_prev, .) and Q(x_cur, .):
@@ -214,7 +224,66 @@ class QLambda(Population):
         b["greedy_cur"] = _pick(q, action) >= q_max
         return action.view(-1, *self.unit_shape)
 
+    def _act_native(self, x: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
+        """:meth:`act` by the fused kernel (same rule; see ``kernels.c``)."""
+        b = self._buffers
+        B, n, A, D = x.shape[0], self.n_units, self.n_actions, self.input_dim
+        shape = self.noise_shape()
+        if noise is None:
+            noise = torch.rand(shape, dtype=x.dtype)
+        elif tuple(noise.shape) != shape:
+            raise ValueError(f"node '{self.node_name}': noise must be {shape}, got {noise.shape}")
+        noise = noise.to(x.dtype).contiguous()
+        a_prev = b["a_cur"]
+        # Q(x_prev, a_prev) under the current weights: computed by the last
+        # native learn in its pass over the weights, else here
+        q_sa_prev, known = self._q_sa_next, self._q_sa_next is not None
+        if not known:
+            q_sa_prev = torch.empty(B, n, dtype=x.dtype)
+        self._q_sa_next = None
+        action = torch.empty(B, n, dtype=torch.long)
+        q = torch.empty(B, n, A, dtype=x.dtype)
+        q_max = torch.empty(B, n, dtype=x.dtype)
+        greedy = torch.empty(B, n, dtype=torch.bool)
+        self._native.qlambda_act(
+            torch.get_num_threads(), B, D, n, A,
+            b["x_prev"].data_ptr(), x.data_ptr(), self._parameters["weight"].data_ptr(),
+            noise.data_ptr(), shape[-1], b["epsilon"].data_ptr(),
+            int(self.tie_break == "random"), int(known), a_prev.data_ptr(), action.data_ptr(),
+            q.data_ptr(), q_max.data_ptr(), q_sa_prev.data_ptr(), greedy.data_ptr(),
+        )  # fmt: skip
+        b["a_prev"], b["a_cur"] = a_prev, action
+        b["q_sa_prev"], b["q_cur"], b["q_max_cur"], b["greedy_cur"] = q_sa_prev, q, q_max, greedy
+        return action.view(-1, *self.unit_shape)
+
+    def _learn_native(self, reward, done, active, mask) -> torch.Tensor:
+        """:meth:`learn` by the fused kernel (same rule; see ``kernels.c``)."""
+        b = self._buffers
+        B, n, A, D = reward.shape[0], self.n_units, self.n_actions, self.input_dim
+        # contiguous inputs as locals: they must outlive the call that reads them
+        reward, done, mask = as_kernel_input(reward, done, mask)
+        if active is not None:
+            active = active.to(torch.bool).expand(B, *self.unit_shape).reshape(B, n).contiguous()
+        delta = torch.empty(B, n, dtype=reward.dtype)
+        q_sa_next = torch.empty(B, n, dtype=reward.dtype)
+        watkins = self.algorithm == "watkins"
+        self._native.qlambda_learn(
+            torch.get_num_threads(), B, D, n, A,
+            b["x_prev"].data_ptr(), b["x_cur"].data_ptr(), self._parameters["weight"].data_ptr(),
+            b["trace"].data_ptr(), reward.data_ptr(), done.data_ptr(), b["q_cur"].data_ptr(),
+            b["q_max_cur"].data_ptr(), b["q_sa_prev"].data_ptr(), b["a_prev"].data_ptr(),
+            b["a_cur"].data_ptr(), pointer(active), b["alpha"].data_ptr(),
+            b["gamma"].data_ptr(), b["lam"].data_ptr(), int(self.normalize_step), int(not watkins),
+            int(self.traces == "replacing"), pointer(mask),
+            b["greedy_cur"].data_ptr() if watkins else None, delta.data_ptr(),
+            q_sa_next.data_ptr(),
+        )  # fmt: skip
+        self._q_sa_next = q_sa_next
+        return delta
+
     def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> torch.Tensor:
+        if self._native is not None:
+            return self._learn_native(reward, done, active, mask)
         b = self._buffers
         x, weight, trace = b["x_prev"], self._parameters["weight"], b["trace"]
         B, D, _ = weight.shape
@@ -260,6 +329,14 @@ class QLambda(Population):
         """``[B, n]`` -> ``[B, 1, n * A]``, each unit's value repeated for its actions."""
         B, n, A = per_unit.shape[0], self.n_units, self.n_actions
         return per_unit.unsqueeze(-1).expand(B, n, A).reshape(B, 1, n * A)
+
+    def _load_from_state_dict(self, *args, **kwargs):
+        self._q_sa_next = None  # computed under the weights being replaced
+        super()._load_from_state_dict(*args, **kwargs)
+
+    def _apply(self, fn, recurse=True):
+        self._q_sa_next = None
+        return super()._apply(fn, recurse)
 
     def reset(self, mask: torch.Tensor) -> None:
         self.trace.mul_((~mask).to(self.trace.dtype).view(-1, 1, 1))

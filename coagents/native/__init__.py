@@ -1,0 +1,92 @@
+"""Fused CPU kernels for the unit populations, and the choice of when to use them.
+
+Every population with a native path (:class:`~coagents.units.QLambda` with
+epsilon-greedy exploration, :class:`~coagents.units.TDCritic`,
+:class:`~coagents.units.BernoulliActor`) takes ``kernel=``:
+
+- ``"auto"`` (default): the C kernels of :mod:`coagents.native.library` when
+  the population lives on the CPU in float32 and the kernels could be built,
+  else the eager torch code;
+- ``"native"``: the kernels, or a clear error at build time saying why not;
+- ``"eager"``: always the torch code (the reference the kernels are tested
+  against; it also runs on CUDA and in float64).
+
+Both paths compute the same rules; they differ only in the order of the
+sums inside dot products, i.e. in float rounding (the tests hold them to
+``1e-6``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import torch
+
+from coagents.native.library import disabled, library, unavailable_reason
+
+KERNELS = ("auto", "native", "eager")
+
+__all__ = [
+    "KERNELS",
+    "as_kernel_input",
+    "check_kernel",
+    "disabled",
+    "library",
+    "pointer",
+    "resolve",
+    "unavailable_reason",
+]
+
+
+def pointer(tensor: torch.Tensor | None) -> int | None:
+    """A kernel argument: the data pointer of a contiguous tensor, ``None`` for absent."""
+    return None if tensor is None else tensor.data_ptr()
+
+
+def as_kernel_input(
+    reward: torch.Tensor, done: torch.Tensor, mask: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """``learn``'s per-replica arguments as the kernels read them: contiguous
+    float32 rewards, bool ``done`` and ``mask``. Keep the results referenced
+    until the kernel returns (a temporary copy could be freed before)."""
+    reward = reward.to(torch.float32).contiguous()
+    done = done.to(torch.bool).contiguous()
+    if mask is not None:
+        mask = mask.to(torch.bool).contiguous()
+    return reward, done, mask
+
+
+def check_kernel(kernel: str, owner: str) -> str:
+    if kernel not in KERNELS:
+        raise ValueError(f"{owner}: kernel must be one of {list(KERNELS)}, got {kernel!r}")
+    return kernel
+
+
+def resolve(
+    kernel: str, device: torch.device, dtype: torch.dtype, node: str, supported: bool = True
+) -> ctypes.CDLL | None:
+    """The kernel library a population should call, or ``None`` for the eager code.
+
+    Args:
+        kernel: the population's ``kernel`` setting.
+        device, dtype: where its tensors live.
+        node: the node's name, for the error message.
+        supported: whether the population's configuration has a native path
+            (e.g. softmax exploration has none).
+    """
+    if kernel == "eager":
+        return None
+    if not supported:
+        problem = "its configuration has no native path"
+    elif device.type != "cpu":
+        problem = f"it runs on {device} (the kernels are CPU code)"
+    elif dtype != torch.float32:
+        problem = f"its dtype is {dtype} (the kernels are float32)"
+    else:
+        lib = library()
+        if lib is not None:
+            return lib
+        problem = f"the kernels are unavailable: {unavailable_reason()}"
+    if kernel == "native":
+        raise ValueError(f"node '{node}': kernel='native' but {problem}; use kernel='auto'")
+    return None

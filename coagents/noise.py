@@ -1,0 +1,72 @@
+"""The run-time uniform draws of a network's stochastic nodes.
+
+Every step, :meth:`CoagentNetwork.act <coagents.network.CoagentNetwork.act>`
+draws the uniform noise that each stochastic node turns into its sample
+(exploration, tie-breaking, Bernoulli firing), all nodes' draws in one call.
+
+Where they come from:
+
+- on the CPU in float32 with the native kernels available: a counter-based
+  SplitMix64 stream (``uniform_fill`` in :mod:`coagents.native`), keyed by
+  the network's seed. It is several times faster than torch's Mersenne
+  Twister, and its position (a count of draws) is the whole state, saved with
+  the network;
+- otherwise (CUDA, float64, ``COAGENTS_NATIVE=0``): ``torch.rand`` with a
+  ``torch.Generator`` on the device.
+
+The two sources give different (equally valid) draws for the same seed, so a
+run reproduces exactly on machines where the same source is used.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from coagents import native
+
+_MASK = (1 << 64) - 1
+
+
+def _mix(seed: int) -> int:
+    """SplitMix64's finaliser: nearby seeds give unrelated stream keys."""
+    z = (seed * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) & _MASK
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK
+    return z ^ (z >> 31)
+
+
+class UniformNoise:
+    """Uniform ``[0, 1)`` draws for a network, from ``seed``, on ``device``."""
+
+    def __init__(self, seed: int, device: torch.device, dtype: torch.dtype) -> None:
+        self.device, self.dtype = device, dtype
+        cpu32 = device.type == "cpu" and dtype == torch.float32
+        self.lib = native.library() if cpu32 else None
+        self.generator = torch.Generator(device=device).manual_seed(int(seed))
+        self.key = _mix(int(seed))
+        self.position = 0
+
+    @property
+    def source(self) -> str:
+        return "splitmix64" if self.lib is not None else "torch"
+
+    def draw(self, shapes: list[tuple[int, ...]]) -> list[torch.Tensor]:
+        """One tensor of fresh draws per shape (in one call to the source)."""
+        sizes = [math.prod(shape) for shape in shapes]
+        total = sum(sizes)
+        if self.lib is not None:
+            flat = torch.empty(total, dtype=self.dtype)
+            self.lib.uniform_fill(self.key, self.position, total, flat.data_ptr())
+            self.position += total
+        else:
+            flat = torch.rand(total, generator=self.generator, device=self.device, dtype=self.dtype)
+        return [part.view(shape) for part, shape in zip(flat.split(sizes), shapes, strict=True)]
+
+    def state_dict(self) -> dict:
+        return {"generator": self.generator.get_state(), "key": self.key, "position": self.position}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.generator.set_state(state["generator"])
+        self.key, self.position = int(state["key"]), int(state["position"])
