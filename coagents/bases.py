@@ -124,6 +124,7 @@ class Basis:
         self.kind, self.order, self.coupled = kind, order, bool(coupled)
         self.constant, self.out_of_bounds = bool(constant), out_of_bounds
         self.low, self.high = low, high
+        self.span = high - low
         self.d = low.numel()
         self.coefficients = (
             fourier_coefficients(self.d, order, self.coupled) if kind == "fourier" else None
@@ -133,13 +134,17 @@ class Basis:
     def to(self, device, dtype) -> Basis:
         self.low = self.low.to(device, dtype)
         self.high = self.high.to(device, dtype)
+        self.span = self.high - self.low
         if self.coefficients is not None:
             self.coefficients = self.coefficients.to(device, dtype)
         return self
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         """Features ``[..., m]`` of inputs ``x`` ``[..., d]``."""
-        unit = scale_to_unit(x, self.low, self.high, self.out_of_bounds)
+        if self.out_of_bounds == "clip":  # scale_to_unit, with the span computed once
+            unit = ((x - self.low) / self.span).clamp_(0.0, 1.0)
+        else:
+            unit = scale_to_unit(x, self.low, self.high, self.out_of_bounds)
         if self.kind == "identity":
             if not self.constant:
                 return unit

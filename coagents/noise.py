@@ -47,22 +47,33 @@ class UniformNoise:
         self.generator = torch.Generator(device=device).manual_seed(int(seed))
         self.key = _mix(int(seed))
         self.position = 0
+        self._shapes: list[tuple[int, ...]] | None = None  # of the native buffer's views
 
     @property
     def source(self) -> str:
         return "splitmix64" if self.lib is not None else "torch"
 
     def draw(self, shapes: list[tuple[int, ...]]) -> list[torch.Tensor]:
-        """One tensor of fresh draws per shape (in one call to the source)."""
-        sizes = [math.prod(shape) for shape in shapes]
-        total = sum(sizes)
-        if self.lib is not None:
-            flat = torch.empty(total, dtype=self.dtype)
-            self.lib.uniform_fill(self.key, self.position, total, flat.data_ptr())
-            self.position += total
-        else:
-            flat = torch.rand(total, generator=self.generator, device=self.device, dtype=self.dtype)
-        return [part.view(shape) for part, shape in zip(flat.split(sizes), shapes, strict=True)]
+        """One tensor of fresh draws per shape (in one call to the source).
+
+        On the native source the tensors are views of one buffer that the
+        next call refills: use them before drawing again.
+        """
+        if self.lib is None:
+            sizes = [math.prod(shape) for shape in shapes]
+            flat = torch.rand(
+                sum(sizes), generator=self.generator, device=self.device, dtype=self.dtype
+            )
+            return [part.view(shape) for part, shape in zip(flat.split(sizes), shapes, strict=True)]
+        if shapes != self._shapes:  # (re)allocate the buffer and its views
+            sizes = [math.prod(shape) for shape in shapes]
+            self._flat = torch.empty(sum(sizes), dtype=self.dtype)
+            self._views = [p.view(s) for p, s in zip(self._flat.split(sizes), shapes, strict=True)]
+            self._shapes = list(shapes)
+        total = self._flat.numel()
+        self.lib.uniform_fill(self.key, self.position, total, self._flat.data_ptr())
+        self.position += total
+        return self._views
 
     def state_dict(self) -> dict:
         return {"generator": self.generator.get_state(), "key": self.key, "position": self.position}

@@ -30,7 +30,9 @@ __all__ = [
     "KERNELS",
     "as_kernel_input",
     "check_kernel",
+    "contiguous_as",
     "disabled",
+    "gates_as_bytes",
     "library",
     "pointer",
     "resolve",
@@ -43,17 +45,30 @@ def pointer(tensor: torch.Tensor | None) -> int | None:
     return None if tensor is None else tensor.data_ptr()
 
 
+def contiguous_as(tensor: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``tensor`` as a contiguous ``dtype`` tensor (itself when it already is)."""
+    # checks first: a no-op ``.to()`` still costs a microsecond on this hot path
+    if tensor.dtype != dtype or not tensor.is_contiguous():
+        tensor = tensor.to(dtype).contiguous()
+    return tensor
+
+
+def gates_as_bytes(active: torch.Tensor | None, unit_shape: tuple[int, ...]) -> torch.Tensor | None:
+    """Credit gates (bool, broadcastable to ``[B, *unit_shape]``) as contiguous bool ``[B, n]``."""
+    if active is None:
+        return None
+    B = active.shape[0]
+    return contiguous_as(active, torch.bool).expand(B, *unit_shape).reshape(B, -1).contiguous()
+
+
 def as_kernel_input(
     reward: torch.Tensor, done: torch.Tensor, mask: torch.Tensor | None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """``learn``'s per-replica arguments as the kernels read them: contiguous
     float32 rewards, bool ``done`` and ``mask``. Keep the results referenced
     until the kernel returns (a temporary copy could be freed before)."""
-    reward = reward.to(torch.float32).contiguous()
-    done = done.to(torch.bool).contiguous()
-    if mask is not None:
-        mask = mask.to(torch.bool).contiguous()
-    return reward, done, mask
+    reward, done = contiguous_as(reward, torch.float32), contiguous_as(done, torch.bool)
+    return reward, done, None if mask is None else contiguous_as(mask, torch.bool)
 
 
 def check_kernel(kernel: str, owner: str) -> str:

@@ -60,6 +60,57 @@ static void restore_fp_mode(fp_mode saved)
 
 typedef int64_t i64;
 
+/* ----------------------------------------------------------------- helpers */
+
+/*
+ * Sums of products in LANES interleaved partial sums, added up at the end: a
+ * float sum in one running total is a chain of dependent additions that the
+ * compiler may not reorder (it would change the rounding), so it cannot use
+ * vector instructions. The order is fixed, so results are deterministic.
+ */
+#define LANES 16
+
+static float dot(const float *restrict a, const float *restrict b, i64 n)
+{
+    float part[LANES] = {0.0f};
+    i64 i = 0;
+    for (; i + LANES <= n; i += LANES)
+        for (int l = 0; l < LANES; l++) part[l] += a[i + l] * b[i + l];
+    for (int l = 0; i < n; i++, l++) part[l] += a[i] * b[i];
+    float sum = 0.0f;
+    for (int l = 0; l < LANES; l++) sum += part[l];
+    return sum;
+}
+
+/*
+ * exp(x) for float, written so that loops over it vectorise (libm's expf is
+ * a scalar call): x = n ln2 + r with |r| <= ln2 / 2, e^r by its degree-6
+ * Taylor polynomial (Horner), times 2^n through the exponent bits.
+ * Relative error below 3e-7 (about 2 float ulps) for |x| <= 87; inputs are
+ * clamped to [-87, 87], where float e^x is finite and normal.
+ */
+static inline float exp_approx(float x)
+{
+    x = x < -87.0f ? -87.0f : (x > 87.0f ? 87.0f : x);
+    /* n = round(x / ln2): adding and subtracting 1.5 * 2^23 rounds to an integer */
+    const float n = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;
+    const float r = (x - n * 0.693145751953125f) - n * 1.428606765330187045e-06f;
+    float p = 1.0f / 720.0f;
+    p = p * r + 1.0f / 120.0f;
+    p = p * r + 1.0f / 24.0f;
+    p = p * r + 1.0f / 6.0f;
+    p = p * r + 0.5f;
+    p = p * r + 1.0f;
+    p = p * r + 1.0f;
+    union {
+        float f;
+        int32_t i;
+    } scale = {.i = ((int32_t)n + 127) << 23};
+    return p * scale.f;
+}
+
+static inline float sigmoid(float logit) { return 1.0f / (1.0f + exp_approx(-logit)); }
+
 /* ---------------------------------------------------------------- threads */
 
 /* below this many float updates a call runs on the calling thread alone */
@@ -99,6 +150,20 @@ static void parallel(i64 n, i64 work, int threads, range_fn fn, const void *args
 
 /* ---------------------------------------------------------------- Q(lambda) */
 
+/*
+ * A Q(lambda) step is split in two so that the weights and traces are
+ * streamed through memory once per step instead of twice:
+ *
+ *   qlambda_learn  computes the TD errors and each unit's step size and trace
+ *                  decay (no pass over the weights): the *pending* update;
+ *   qlambda_step   applies a pending update to one replica's weights and
+ *                  traces and, while they are still in cache, evaluates the
+ *                  action values for the next act and selects the actions.
+ *
+ * The Python side (QLambda) applies a pending update before anything else
+ * reads the weights or traces, so the split is invisible to users.
+ */
+
 /* The indices of the nonzero entries of x [D] (binary feature inputs are half zero). */
 static i64 nonzero_rows(const float *x, i64 D, i64 *rows)
 {
@@ -125,41 +190,113 @@ static void input_major_product(const float *x, const i64 *rows, i64 m, const fl
     }
 }
 
-struct qlambda_act_args {
-    i64 D, n, A, k;
-    const float *x_prev, *x_cur, *weight, *noise, *epsilon;
-    int tie_random, prev_known;
+/*
+ * The update of one replica (coagents.units.q_lambda.QLambda.learn), for
+ * per-unit step sizes `step` (alpha [/ |x|^2] [* mask] * delta) and trace
+ * decays `decay` (gamma lambda (1 - done) [* greedy]) [n]:
+ *   traces of the taken action += x (accumulating) or = x where x != 0 (replacing);
+ *   weight += step * trace;   trace *= decay.
+ * x [D] is the input the actions a [n] were taken at; active [n] or NULL.
+ * scratch: 3 * n * A floats.
+ */
+static void qlambda_update(i64 D, i64 n, i64 A, const float *x, const i64 *a,
+                           const uint8_t *active, const float *step_u, const float *decay_u,
+                           int replacing, float *w, float *z, float *scratch)
+{
+    const i64 C = n * A;
+    if (n == 1) {
+        /* one unit (an agent): the trace increment touches one column and
+         * the step and decay are scalars, so the update is one flat loop */
+        const float on = active ? (float)active[0] : 1.0f;
+        for (i64 d = 0; d < D; d++) {
+            float *zd = z + d * C;
+            if (!replacing)
+                zd[a[0]] += x[d] * on;
+            else if (x[d] != 0.0f && on != 0.0f)
+                for (i64 c = 0; c < C; c++) zd[c] = (c == a[0] ? on : 0.0f) * x[d];
+        }
+        const float s = step_u[0], dc = decay_u[0];
+        float *restrict wf = w, *restrict zf = z;
+        for (i64 j = 0; j < D * C; j++) {
+            wf[j] += zf[j] * s;
+            zf[j] *= dc;
+        }
+        return;
+    }
+    float *restrict taken = scratch, *restrict step = scratch + C, *restrict decay = scratch + 2 * C;
+    for (i64 u = 0; u < n; u++) {
+        const float on = active ? (float)active[u] : 1.0f;
+        for (i64 k = 0; k < A; k++) {
+            taken[u * A + k] = (k == a[u]) ? on : 0.0f;
+            step[u * A + k] = step_u[u];
+            decay[u * A + k] = decay_u[u];
+        }
+    }
+    for (i64 d = 0; d < D; d++) {
+        const float xd = x[d];
+        float *restrict wr = w + d * C;
+        float *restrict zr = z + d * C;
+        if (!replacing) {
+            for (i64 c = 0; c < C; c++) zr[c] += xd * taken[c];
+        } else if (xd != 0.0f) {
+            for (i64 u = 0; u < n; u++) {
+                if (active && !active[u]) continue;
+                for (i64 k = 0; k < A; k++) zr[u * A + k] = taken[u * A + k] * xd;
+            }
+        }
+        for (i64 c = 0; c < C; c++) {
+            wr[c] += zr[c] * step[c];
+            zr[c] *= decay[c];
+        }
+    }
+}
+
+struct qlambda_step_args {
+    i64 D, n, A;
+    float *weight, *trace;
+    /* the pending update (x_old == NULL: none) */
+    const float *x_old;
+    const i64 *a_old;
+    const uint8_t *active;
+    const float *step, *decay;
+    int replacing;
+    /* the act (x_cur == NULL: update only) */
+    const float *x_prev, *x_cur, *noise, *epsilon;
+    i64 k;
+    int tie_random;
     const i64 *a_prev;
     i64 *action;
     float *q_cur, *q_max, *q_sa_prev;
     uint8_t *greedy_cur;
 };
 
-static void qlambda_act_range(const void *args, i64 b0, i64 b1)
+static void qlambda_step_range(const void *args, i64 b0, i64 b1)
 {
-    const struct qlambda_act_args *g = args;
+    const struct qlambda_step_args *g = args;
     const i64 D = g->D, n = g->n, A = g->A, C = n * A;
-    float *qp = g->prev_known ? NULL : malloc(sizeof(float) * C);
+    float *scratch = malloc(sizeof(float) * 3 * C);
     i64 *rows = malloc(sizeof(i64) * D);
     for (i64 b = b0; b < b1; b++) {
-        const float *w = g->weight + b * D * C;
-        const float *xc = g->x_cur + b * D;
-        float *qc = g->q_cur + b * C;
+        float *w = g->weight + b * D * C;
+        if (g->x_old)
+            qlambda_update(D, n, A, g->x_old + b * D, g->a_old + b * n,
+                           g->active ? g->active + b * n : NULL, g->step + b * n,
+                           g->decay + b * n, g->replacing, w, g->trace + b * D * C, scratch);
+        if (!g->x_cur) continue;
+        /* the weights of this replica were just written: these reads hit the cache */
+        const float *xc = g->x_cur + b * D, *xp = g->x_prev + b * D;
+        float *qc = g->q_cur + b * C, *qp = scratch;
         input_major_product(xc, rows, nonzero_rows(xc, D, rows), w, C, qc);
-        if (qp) {
-            const float *xp = g->x_prev + b * D;
-            input_major_product(xp, rows, nonzero_rows(xp, D, rows), w, C, qp);
-        }
+        input_major_product(xp, rows, nonzero_rows(xp, D, rows), w, C, qp);
         const float *restrict eps = g->epsilon + b * n;
         const float *restrict noise = g->noise + b * n * g->k;
         const i64 *restrict a_prev = g->a_prev + b * n;
         i64 *restrict action = g->action + b * n;
         float *restrict q_max = g->q_max + b * n, *restrict q_sa_prev = g->q_sa_prev + b * n;
         uint8_t *restrict greedy_cur = g->greedy_cur + b * n;
-        const i64 k = g->k;
         for (i64 u = 0; u < n; u++) {
             const float *q = qc + u * A;
-            const float *z = noise + u * k;
+            const float *z = noise + u * g->k;
             /* branch-free (which action is greedy is a coin flip for the
              * predictor): strict >, so the first maximum, as torch.max */
             float best = q[0];
@@ -187,154 +324,69 @@ static void qlambda_act_range(const void *args, i64 b0, i64 b1)
             action[u] = chosen;
             q_max[u] = best;
             greedy_cur[u] = q[chosen] >= best;
-            if (qp) q_sa_prev[u] = qp[u * A + a_prev[u]];
+            q_sa_prev[u] = qp[u * A + a_prev[u]];
         }
-    }
-    free(rows);
-    free(qp);
-}
-
-/*
- * Action values of x_cur under the current weights and epsilon-greedy
- * selection (coagents.units.q_lambda.QLambda.act): q_cur, q_max, action,
- * greedy_cur = Q(x_cur, action) >= q_max; and, unless prev_known (the last
- * learn step computed it), q_sa_prev[u] = Q(x_prev, a_prev[u]).
- * noise [B, n, k]: draw 0 explores; draws 1..A rank tied actions (tie_random).
- */
-void qlambda_act(int threads, i64 B, i64 D, i64 n, i64 A, const float *x_prev,
-                 const float *x_cur, const float *weight, const float *noise, i64 k,
-                 const float *epsilon, int tie_random, int prev_known, const i64 *a_prev,
-                 i64 *action, float *q_cur, float *q_max, float *q_sa_prev, uint8_t *greedy_cur)
-{
-    const struct qlambda_act_args args = {D,       n,      A,          k,          x_prev,
-                                          x_cur,   weight, noise,      epsilon,    tie_random,
-                                          prev_known, a_prev, action,  q_cur,      q_max,
-                                          q_sa_prev, greedy_cur};
-    parallel(B, B * D * n * A, threads, qlambda_act_range, &args);
-}
-
-struct qlambda_learn_args {
-    i64 D, n, A;
-    const float *x, *x_cur;
-    float *weight, *trace;
-    const float *reward;
-    const uint8_t *done;
-    const float *q_cur, *q_max_cur, *q_sa_prev;
-    const i64 *a_prev, *a_cur;
-    const uint8_t *active;
-    const float *alpha, *gamma, *lam;
-    int normalize, sarsa, replacing;
-    const uint8_t *mask, *greedy_cur;
-    float *delta, *q_sa_next;
-};
-
-static void qlambda_learn_range(const void *args, i64 b0, i64 b1)
-{
-    const struct qlambda_learn_args *g = args;
-    const i64 D = g->D, n = g->n, A = g->A, C = n * A;
-    float *scratch = malloc(sizeof(float) * 4 * C);
-    float *restrict taken = scratch, *restrict step = scratch + C, *restrict decay = scratch + 2 * C;
-    float *restrict next = scratch + 3 * C;
-    i64 *rows = malloc(sizeof(i64) * D);
-    for (i64 b = b0; b < b1; b++) {
-        const float *xb = g->x + b * D, *xn = g->x_cur + b * D;
-        const float not_done = g->done[b] ? 0.0f : 1.0f;
-        float norm = 1.0f;
-        if (g->normalize) {
-            float ss = 0.0f;
-            for (i64 d = 0; d < D; d++) ss += xb[d] * xb[d];
-            norm = ss < 1e-12f ? 1e-12f : ss;
-        }
-        for (i64 u = 0; u < n; u++) {
-            const i64 i = b * n + u;
-            const float target = g->sarsa ? g->q_cur[i * A + g->a_cur[i]] : g->q_max_cur[i];
-            const float dl = (g->reward[b] + g->gamma[i] * not_done * target) - g->q_sa_prev[i];
-            g->delta[i] = dl;
-            float s = g->normalize ? g->alpha[i] / norm : g->alpha[i];
-            if (g->mask) s *= (float)g->mask[b];
-            s *= dl;
-            float dc = g->gamma[i] * g->lam[i] * not_done;
-            if (g->greedy_cur) dc *= (float)g->greedy_cur[i];
-            const float on = g->active ? (float)g->active[i] : 1.0f;
-            for (i64 a = 0; a < A; a++) {
-                taken[u * A + a] = (a == g->a_prev[i]) ? on : 0.0f;
-                step[u * A + a] = s;
-                decay[u * A + a] = dc;
-            }
-        }
-        float *w = g->weight + b * D * C, *z = g->trace + b * D * C;
-        if (n == 1) {
-            /* one unit (an agent): the trace increment touches one column and
-             * the step and decay are scalars, so the update is one flat loop */
-            const i64 a = g->a_prev[b];
-            for (i64 d = 0; d < D; d++) {
-                float *zd = z + d * C;
-                if (!g->replacing)
-                    zd[a] += xb[d] * taken[a];
-                else if (xb[d] != 0.0f && taken[a] != 0.0f)
-                    for (i64 c = 0; c < C; c++) zd[c] = taken[c] * xb[d];
-            }
-            const float s = step[0], dc = decay[0];
-            float *restrict wf = w, *restrict zf = z;
-            for (i64 j = 0; j < D * C; j++) {
-                wf[j] += zf[j] * s;
-                zf[j] *= dc;
-            }
-            const i64 m = nonzero_rows(xn, D, rows), an = g->a_cur[b];
-            float q = 0.0f;
-            for (i64 r = 0; r < m; r++) q += xn[rows[r]] * w[rows[r] * C + an];
-            g->q_sa_next[b] = q;
-            continue;
-        }
-        for (i64 c = 0; c < C; c++) next[c] = 0.0f;
-        for (i64 d = 0; d < D; d++) {
-            const float xd = xb[d], xnd = xn[d];
-            float *restrict wr = w + d * C;
-            float *restrict zr = z + d * C;
-            if (!g->replacing) {
-                for (i64 c = 0; c < C; c++) zr[c] += xd * taken[c];
-            } else if (xd != 0.0f) {
-                for (i64 u = 0; u < n; u++) {
-                    if (g->active && !g->active[b * n + u]) continue;
-                    for (i64 a = 0; a < A; a++) zr[u * A + a] = taken[u * A + a] * xd;
-                }
-            }
-            for (i64 c = 0; c < C; c++) {
-                wr[c] += zr[c] * step[c];
-                zr[c] *= decay[c];
-                next[c] += xnd * wr[c];
-            }
-        }
-        for (i64 u = 0; u < n; u++) g->q_sa_next[b * n + u] = next[u * A + g->a_cur[b * n + u]];
     }
     free(rows);
     free(scratch);
 }
 
 /*
- * One Q(lambda) / Sarsa(lambda) update (coagents.units.q_lambda.QLambda.learn):
+ * Apply the pending update (x_old != NULL) and then, if x_cur != NULL, act
+ * (coagents.units.q_lambda.QLambda.act): q_cur = Q(x_cur, .), q_max,
+ * epsilon-greedy action, greedy_cur = Q(x_cur, action) >= q_max, and
+ * q_sa_prev[u] = Q(x_prev, a_prev[u]), all under the updated weights.
+ * noise [B, n, k]: draw 0 explores; draws 1..A rank tied actions (tie_random).
+ */
+void qlambda_step(int threads, i64 B, i64 D, i64 n, i64 A, float *weight, float *trace,
+                  const float *x_old, const i64 *a_old, const uint8_t *active, const float *step,
+                  const float *decay, int replacing, const float *x_prev, const float *x_cur,
+                  const float *noise, const float *epsilon, i64 k, int tie_random,
+                  const i64 *a_prev, i64 *action, float *q_cur, float *q_max, float *q_sa_prev,
+                  uint8_t *greedy_cur)
+{
+    const struct qlambda_step_args args = {
+        D,     n,      A,      weight,  trace,   x_old,      a_old,  active,
+        step,  decay,  replacing, x_prev, x_cur, noise,      epsilon, k,
+        tie_random, a_prev, action, q_cur, q_max, q_sa_prev, greedy_cur};
+    parallel(B, B * D * n * A, threads, qlambda_step_range, &args);
+}
+
+/*
+ * The TD errors and the pending update of one Q(lambda) / Sarsa(lambda) step
+ * (coagents.units.q_lambda.QLambda.learn), for inputs x [B, D]:
  *   delta = r + gamma (1 - done) target - q_sa_prev,
  *       target = q_max_cur (Watkins) or q_cur[a_cur] (Sarsa);
- *   traces of the taken action += x (accumulating) or = x where x != 0 (replacing);
- *   weight += alpha [/ |x|^2] [* mask] * delta * trace;
- *   trace *= gamma lambda (1 - done) [* greedy_cur (Watkins: cut after exploring)].
- * In the same pass, q_sa_next[u] = Q(x_cur, a_cur[u]) under the new weights:
- * the next act's q_sa_prev, which it then need not compute.
+ *   step = alpha [/ |x|^2] [* mask] * delta;
+ *   decay = gamma lambda (1 - done) [* greedy_cur (Watkins: cut after exploring)].
  */
-void qlambda_learn(int threads, i64 B, i64 D, i64 n, i64 A, const float *x, const float *x_cur,
-                   float *weight, float *trace, const float *reward, const uint8_t *done,
-                   const float *q_cur, const float *q_max_cur, const float *q_sa_prev,
-                   const i64 *a_prev, const i64 *a_cur, const uint8_t *active,
-                   const float *alpha, const float *gamma, const float *lam, int normalize,
-                   int sarsa, int replacing, const uint8_t *mask, const uint8_t *greedy_cur,
-                   float *delta, float *q_sa_next)
+void qlambda_learn(i64 B, i64 D, i64 n, i64 A, const float *x, const float *reward,
+                   const uint8_t *done, const float *q_cur, const float *q_max_cur,
+                   const float *q_sa_prev, const i64 *a_cur, const float *alpha,
+                   const float *gamma, const float *lam, int normalize, int sarsa,
+                   const uint8_t *mask, const uint8_t *greedy_cur, float *delta, float *step,
+                   float *decay)
 {
-    const struct qlambda_learn_args args = {
-        D,     n,      A,         x,         x_cur,     weight, trace,      reward,
-        done,  q_cur,  q_max_cur, q_sa_prev, a_prev,    a_cur,  active,     alpha,
-        gamma, lam,    normalize, sarsa,     replacing, mask,   greedy_cur, delta,
-        q_sa_next};
-    parallel(B, B * D * n * A, threads, qlambda_learn_range, &args);
+    for (i64 b = 0; b < B; b++) {
+        const float not_done = done[b] ? 0.0f : 1.0f;
+        float norm = 1.0f;
+        if (normalize) {
+            const float ss = dot(x + b * D, x + b * D, D);
+            norm = ss < 1e-12f ? 1e-12f : ss;
+        }
+        for (i64 u = 0; u < n; u++) {
+            const i64 i = b * n + u;
+            const float target = sarsa ? q_cur[i * A + a_cur[i]] : q_max_cur[i];
+            const float dl = (reward[b] + gamma[i] * not_done * target) - q_sa_prev[i];
+            delta[i] = dl;
+            float s = normalize ? alpha[i] / norm : alpha[i];
+            if (mask) s *= (float)mask[b];
+            step[i] = s * dl;
+            float dc = gamma[i] * lam[i] * not_done;
+            if (greedy_cur) dc *= (float)greedy_cur[i];
+            decay[i] = dc;
+        }
+    }
 }
 
 /* ---------------------------------------------------------------- TD critic */
@@ -344,10 +396,7 @@ void linear_value(i64 B, i64 D, const float *x, const float *weight, float *valu
 {
     const fp_mode saved = flush_subnormals();
     for (i64 b = 0; b < B; b++) {
-        const float *xb = x + b * D, *w = weight + b * D;
-        float v = 0.0f;
-        for (i64 d = 0; d < D; d++) v += xb[d] * w[d];
-        value[b] = v;
+        value[b] = dot(x + b * D, weight + b * D, D);
     }
     restore_fp_mode(saved);
 }
@@ -368,12 +417,7 @@ void td_critic_learn(i64 B, i64 D, const float *x, const float *x_cur, float *we
     for (i64 b = 0; b < B; b++) {
         const float *xb = x + b * D, *xn = x_cur + b * D;
         float *restrict w = weight + b * D, *restrict z = trace + b * D;
-        float v = 0.0f, v_next = 0.0f, ss = 0.0f;
-        for (i64 d = 0; d < D; d++) {
-            v += xb[d] * w[d];
-            v_next += xn[d] * w[d];
-            ss += xb[d] * xb[d];
-        }
+        const float v = dot(xb, w, D), v_next = dot(xn, w, D), ss = dot(xb, xb, D);
         const float discount = gamma[b] * (done[b] ? 0.0f : 1.0f);
         const float dl = (reward[b] + discount * v_next) - v;
         delta[b] = dl;
@@ -398,19 +442,28 @@ void td_critic_learn(i64 B, i64 D, const float *x, const float *x_cur, float *we
  * A state-independent unit has D = 1 and x = [1] (its bias).
  */
 void bernoulli_act(i64 B, i64 D, i64 n, const float *x, const float *weight, const float *noise,
-                   float *p, i64 *action)
+                   float *restrict p, i64 *restrict action)
 {
     const fp_mode saved = flush_subnormals();
-    for (i64 b = 0; b < B; b++) {
-        const float *xb = x + b * D;
-        for (i64 u = 0; u < n; u++) {
-            const i64 i = b * n + u;
-            const float *w = weight + i * D;
-            float logit = 0.0f;
-            for (i64 d = 0; d < D; d++) logit += w[d] * xb[d];
-            const float pi = 1.0f / (1.0f + expf(-logit));
-            p[i] = pi;
-            action[i] = noise[i] < pi;
+    if (D == 1) { /* state-independent units: one flat loop over them, vectorised */
+        for (i64 b = 0; b < B; b++) {
+            const float x0 = x[b];
+            const float *restrict w = weight + b * n, *restrict z = noise + b * n;
+            float *restrict pb = p + b * n;
+            i64 *restrict ab = action + b * n;
+            for (i64 u = 0; u < n; u++) {
+                const float pu = sigmoid(w[u] * x0);
+                pb[u] = pu;
+                ab[u] = z[u] < pu;
+            }
+        }
+    } else {
+        for (i64 b = 0; b < B; b++) {
+            for (i64 u = 0; u < n; u++) {
+                const i64 i = b * n + u;
+                p[i] = sigmoid(dot(weight + i * D, x + b * D, D));
+                action[i] = noise[i] < p[i];
+            }
         }
     }
     restore_fp_mode(saved);
@@ -427,16 +480,42 @@ void bernoulli_learn(i64 B, i64 D, i64 n, const float *x, float *weight, float *
                      const float *gamma, const float *lam, const uint8_t *mask)
 {
     const fp_mode saved = flush_subnormals();
+    float *restrict on = D == 1 && active ? malloc(sizeof(float) * n) : NULL;
     for (i64 b = 0; b < B; b++) {
         const float *xb = x + b * D;
         const float not_done = done[b] ? 0.0f : 1.0f;
+        const float learn = mask ? (float)mask[b] : 1.0f, td = td_error[b];
+        const i64 o = b * n;
+        if (D == 1) { /* state-independent units: one flat loop, vectorised */
+            const float x0 = xb[0];
+            float *restrict w = weight + o, *restrict z = trace + o;
+            const i64 *restrict a = a_prev + o;
+            const float *restrict pp = p_prev + o, *restrict al = alpha + o;
+            const float *restrict ga = gamma + o, *restrict la = lam + o;
+            /* (two loops, so that neither has a branch and both vectorise; the
+             * gates are converted to floats first, as mixing byte, float and
+             * int64 elements in one loop defeats the vectoriser) */
+            if (active) {
+                for (i64 u = 0; u < n; u++) on[u] = (float)active[o + u];
+                for (i64 u = 0; u < n; u++) {
+                    const float e = z[u] + ((float)a[u] - pp[u]) * on[u] * x0;
+                    w[u] += e * (al[u] * learn * td);
+                    z[u] = e * (ga[u] * la[u] * not_done);
+                }
+            } else {
+                for (i64 u = 0; u < n; u++) {
+                    const float e = z[u] + ((float)a[u] - pp[u]) * x0;
+                    w[u] += e * (al[u] * learn * td);
+                    z[u] = e * (ga[u] * la[u] * not_done);
+                }
+            }
+            continue;
+        }
         for (i64 u = 0; u < n; u++) {
-            const i64 i = b * n + u;
+            const i64 i = o + u;
             float centred = (float)a_prev[i] - p_prev[i];
             if (active) centred *= (float)active[i];
-            float s = alpha[i];
-            if (mask) s *= (float)mask[b];
-            s *= td_error[b];
+            const float s = alpha[i] * learn * td;
             const float dc = gamma[i] * lam[i] * not_done;
             float *restrict w = weight + i * D, *restrict z = trace + i * D;
             for (i64 d = 0; d < D; d++) {
@@ -446,6 +525,7 @@ void bernoulli_learn(i64 B, i64 D, i64 n, const float *x, float *weight, float *
             }
         }
     }
+    free(on);
     restore_fp_mode(saved);
 }
 

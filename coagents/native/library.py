@@ -34,13 +34,25 @@ SOURCE = Path(__file__).with_name("kernels.c")
 FLAGS = ["-O3", "-std=gnu11", "-ffp-contract=off", "-fPIC", "-shared"]
 # tried in order: the best build the compiler accepts (not every compiler
 # knows -march=native or has OpenMP)
-VARIANTS = (["-march=native", "-fopenmp"], ["-fopenmp"], ["-march=native"], [])
+VARIANTS = (
+    ["-march=native", "-mprefer-vector-width=512", "-fopenmp"],
+    ["-march=native", "-fopenmp"],
+    ["-fopenmp"],
+    ["-march=native"],
+    [],
+)
 
 _i64, _ptr, _int = ctypes.c_int64, ctypes.c_void_p, ctypes.c_int
 # argument types of each kernel, in order (see kernels.c)
 SIGNATURES = {
-    "qlambda_act": [_int] + [_i64] * 4 + [_ptr] * 4 + [_i64, _ptr, _int, _int] + [_ptr] * 6,
-    "qlambda_learn": [_int] + [_i64] * 4 + [_ptr] * 15 + [_int] * 3 + [_ptr] * 4,
+    "qlambda_step": [_int]
+    + [_i64] * 4
+    + [_ptr] * 7
+    + [_int]
+    + [_ptr] * 4
+    + [_i64, _int]
+    + [_ptr] * 6,
+    "qlambda_learn": [_i64] * 4 + [_ptr] * 10 + [_int, _int] + [_ptr] * 5,
     "linear_value": [_i64] * 2 + [_ptr] * 3,
     "td_critic_learn": [_i64] * 2 + [_ptr] * 9 + [_int, _ptr, _int, _ptr],
     "bernoulli_act": [_i64] * 3 + [_ptr] * 5,

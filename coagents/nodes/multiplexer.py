@@ -77,6 +77,8 @@ class Multiplexer(Node):
         # the selections at the previous and the latest act (state for credit gating)
         self.register_buffer("selection_prev", torch.zeros(ctx.batch_size, **index))
         self.register_buffer("selection_cur", torch.zeros(ctx.batch_size, **index))
+        self._replicas = torch.arange(ctx.batch_size, device=ctx.device)  # for indexing
+        self._groups = torch.arange(self.n_groups, device=ctx.device)
         self.output = out
         return out
 
@@ -85,8 +87,7 @@ class Multiplexer(Node):
         b = self._buffers
         b["selection_prev"], b["selection_cur"] = b["selection_cur"], choice
         stacked = sources[0] if self.grouped else torch.stack(sources, dim=1)
-        index = choice.view(-1, *([1] * (stacked.dim() - 1))).expand(-1, 1, *stacked.shape[2:])
-        return stacked.gather(1, index).squeeze(1)
+        return stacked[self._replicas, choice]  # [B, G, ...] -> [B, ...]
 
     def source_masks(self, source_specs: list[OutputSpec]) -> list[torch.Tensor] | None:
         """Which units of each source were selected at the previous ``act``.
@@ -101,8 +102,7 @@ class Multiplexer(Node):
         choice = self.selection_prev
         if self.grouped:
             spec = source_specs[0]
-            groups = torch.arange(self.n_groups, device=choice.device)
-            onehot = choice.unsqueeze(-1) == groups  # [B, G]; one_hot() would sync to check
+            onehot = choice.unsqueeze(-1) == self._groups  # [B, G]; one_hot() would sync to check
             mask = onehot.view(*onehot.shape, *([1] * (len(spec.shape) - 1)))
             return [mask.expand(-1, *spec.shape)]
         return [

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 
 import torch
 
-from coagents.native import as_kernel_input, pointer
+from coagents.native import as_kernel_input, contiguous_as, gates_as_bytes, pointer
 from coagents.node import BuildContext, OutputSpec
 from coagents.units.base import Population
 
@@ -199,15 +199,15 @@ class BernoulliActor(_Actor):
             noise = torch.rand(B, n, dtype=x.dtype)
         elif tuple(noise.shape) != (B, n):
             raise ValueError(f"node '{self.node_name}': noise must be {(B, n)}, got {noise.shape}")
-        noise = noise.to(x.dtype).contiguous()
-        p, action = torch.empty(B, n, dtype=x.dtype), torch.empty(B, n, dtype=torch.long)
+        noise = contiguous_as(noise, x.dtype)
+        b = self._buffers
+        b["p_prev"], b["p_cur"] = b["p_cur"], b["p_prev"]  # p_cur is overwritten in place
+        action = torch.empty(B, n, dtype=torch.long)
         self._native.bernoulli_act(
-            B, D, n, x.data_ptr(), weight.data_ptr(), noise.data_ptr(), p.data_ptr(),
+            B, D, n, x.data_ptr(), weight.data_ptr(), noise.data_ptr(), b["p_cur"].data_ptr(),
             action.data_ptr(),
         )  # fmt: skip
         self._shift_actions(action)
-        b = self._buffers
-        b["p_prev"], b["p_cur"] = b["p_cur"], p
         return action.view(-1, *self.unit_shape)
 
     def _learn_native(self, reward, done, td_error, active, mask) -> None:
@@ -216,9 +216,8 @@ class BernoulliActor(_Actor):
         weight = self._parameters["weight"]
         B, n, D = weight.shape
         reward, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
-        td_error = td_error.to(weight.dtype).contiguous()
-        if active is not None:
-            active = active.to(torch.bool).expand(B, *self.unit_shape).reshape(B, n).contiguous()
+        td_error = contiguous_as(td_error, weight.dtype)
+        active = gates_as_bytes(active, self.unit_shape)
         self._native.bernoulli_learn(
             B, D, n, b["x_prev"].data_ptr(), weight.data_ptr(), b["trace"].data_ptr(),
             b["p_prev"].data_ptr(), b["a_prev"].data_ptr(), pointer(active),

@@ -34,7 +34,7 @@ from collections.abc import Sequence
 
 import torch
 
-from coagents.native import as_kernel_input, pointer
+from coagents.native import as_kernel_input, contiguous_as, gates_as_bytes, pointer
 from coagents.node import BuildContext, OutputSpec
 from coagents.units.base import Population
 
@@ -159,7 +159,7 @@ class QLambda(Population):
         self.register_buffer("a_cur", torch.zeros(B, n, **index))
         self.register_buffer("greedy_cur", torch.ones(B, n, device=ctx.device, dtype=torch.bool))
         self._use_native(ctx, supported=self.exploration == "epsilon_greedy")
-        self._q_sa_next: torch.Tensor | None = None  # Q(x_cur, a_cur) from a native learn
+        self._pending = None  # the native path's update, applied by the next act
         self.output = OutputSpec(self.unit_shape, n_actions=A)
         return self.output
 
@@ -225,7 +225,7 @@ class QLambda(Population):
         return action.view(-1, *self.unit_shape)
 
     def _act_native(self, x: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
-        """:meth:`act` by the fused kernel (same rule; see ``kernels.c``)."""
+        """:meth:`act` by the native kernel, which first applies the pending update."""
         b = self._buffers
         B, n, A, D = x.shape[0], self.n_units, self.n_actions, self.input_dim
         shape = self.noise_shape()
@@ -233,53 +233,92 @@ class QLambda(Population):
             noise = torch.rand(shape, dtype=x.dtype)
         elif tuple(noise.shape) != shape:
             raise ValueError(f"node '{self.node_name}': noise must be {shape}, got {noise.shape}")
-        noise = noise.to(x.dtype).contiguous()
+        noise = contiguous_as(noise, x.dtype)
+        state = self.__dict__  # (past nn.Module.__setattr__, slow on this hot path)
+        pending, state["_pending"] = state["_pending"], None  # referenced until the call returns
+        x_old, a_old, active, step, decay = pending or (None,) * 5
         a_prev = b["a_cur"]
-        # Q(x_prev, a_prev) under the current weights: computed by the last
-        # native learn in its pass over the weights, else here
-        q_sa_prev, known = self._q_sa_next, self._q_sa_next is not None
-        if not known:
-            q_sa_prev = torch.empty(B, n, dtype=x.dtype)
-        self._q_sa_next = None
         action = torch.empty(B, n, dtype=torch.long)
-        q = torch.empty(B, n, A, dtype=x.dtype)
-        q_max = torch.empty(B, n, dtype=x.dtype)
-        greedy = torch.empty(B, n, dtype=torch.bool)
-        self._native.qlambda_act(
+        # the caches are written in place: only the returned action is new
+        self._native.qlambda_step(
             torch.get_num_threads(), B, D, n, A,
-            b["x_prev"].data_ptr(), x.data_ptr(), self._parameters["weight"].data_ptr(),
-            noise.data_ptr(), shape[-1], b["epsilon"].data_ptr(),
-            int(self.tie_break == "random"), int(known), a_prev.data_ptr(), action.data_ptr(),
-            q.data_ptr(), q_max.data_ptr(), q_sa_prev.data_ptr(), greedy.data_ptr(),
+            self._parameters["weight"].data_ptr(), b["trace"].data_ptr(),
+            pointer(x_old), pointer(a_old), pointer(active), pointer(step), pointer(decay),
+            int(self.traces == "replacing"),
+            b["x_prev"].data_ptr(), x.data_ptr(), noise.data_ptr(), b["epsilon"].data_ptr(),
+            shape[-1], int(self.tie_break == "random"), a_prev.data_ptr(), action.data_ptr(),
+            b["q_cur"].data_ptr(), b["q_max_cur"].data_ptr(), b["q_sa_prev"].data_ptr(),
+            b["greedy_cur"].data_ptr(),
         )  # fmt: skip
         b["a_prev"], b["a_cur"] = a_prev, action
-        b["q_sa_prev"], b["q_cur"], b["q_max_cur"], b["greedy_cur"] = q_sa_prev, q, q_max, greedy
         return action.view(-1, *self.unit_shape)
 
     def _learn_native(self, reward, done, active, mask) -> torch.Tensor:
-        """:meth:`learn` by the fused kernel (same rule; see ``kernels.c``)."""
+        """:meth:`learn` by the native kernels: the TD errors now, the update pending.
+
+        The weights and traces are updated by the next :meth:`act` in the same
+        pass that evaluates the new action values (one pass over them per step
+        instead of two), or by :meth:`flush`, which everything that reads them
+        calls first.
+        """
         b = self._buffers
         B, n, A, D = reward.shape[0], self.n_units, self.n_actions, self.input_dim
-        # contiguous inputs as locals: they must outlive the call that reads them
-        reward, done, mask = as_kernel_input(reward, done, mask)
-        if active is not None:
-            active = active.to(torch.bool).expand(B, *self.unit_shape).reshape(B, n).contiguous()
-        delta = torch.empty(B, n, dtype=reward.dtype)
-        q_sa_next = torch.empty(B, n, dtype=reward.dtype)
+        self.flush()  # (a second learn without an act in between)
+        reward, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
+        x = b["x_prev"]
+        delta, step, decay = (torch.empty(B, n, dtype=x.dtype) for _ in range(3))
         watkins = self.algorithm == "watkins"
         self._native.qlambda_learn(
-            torch.get_num_threads(), B, D, n, A,
-            b["x_prev"].data_ptr(), b["x_cur"].data_ptr(), self._parameters["weight"].data_ptr(),
-            b["trace"].data_ptr(), reward.data_ptr(), done.data_ptr(), b["q_cur"].data_ptr(),
-            b["q_max_cur"].data_ptr(), b["q_sa_prev"].data_ptr(), b["a_prev"].data_ptr(),
-            b["a_cur"].data_ptr(), pointer(active), b["alpha"].data_ptr(),
-            b["gamma"].data_ptr(), b["lam"].data_ptr(), int(self.normalize_step), int(not watkins),
-            int(self.traces == "replacing"), pointer(mask),
-            b["greedy_cur"].data_ptr() if watkins else None, delta.data_ptr(),
-            q_sa_next.data_ptr(),
+            B, D, n, A, x.data_ptr(), reward.data_ptr(), done.data_ptr(), b["q_cur"].data_ptr(),
+            b["q_max_cur"].data_ptr(), b["q_sa_prev"].data_ptr(), b["a_cur"].data_ptr(),
+            b["alpha"].data_ptr(), b["gamma"].data_ptr(), b["lam"].data_ptr(),
+            int(self.normalize_step), int(not watkins), pointer(mask),
+            b["greedy_cur"].data_ptr() if watkins else None, delta.data_ptr(), step.data_ptr(),
+            decay.data_ptr(),
         )  # fmt: skip
-        self._q_sa_next = q_sa_next
+        # x_prev's storage is reused by the next act: the update keeps a copy
+        pending = (x.clone(), b["a_prev"], gates_as_bytes(active, self.unit_shape), step, decay)
+        self.__dict__["_pending"] = pending
         return delta
+
+    def flush(self) -> None:
+        """Apply the pending update of the native path now (a no-op otherwise).
+
+        Reading ``weight`` or ``trace`` as attributes, ``state_dict()``,
+        ``parameters()``, ``buffers()``, :meth:`reset` and moving the module
+        all flush first; call it yourself before reading the tensors another
+        way (e.g. through ``_parameters``).
+        """
+        pending = self.__dict__.get("_pending")
+        if pending is None:
+            return
+        self.__dict__["_pending"] = None
+        x_old, a_old, active, step, decay = pending
+        B, D = x_old.shape
+        self._native.qlambda_step(
+            torch.get_num_threads(), B, D, self.n_units, self.n_actions,
+            self._parameters["weight"].data_ptr(), self._buffers["trace"].data_ptr(),
+            x_old.data_ptr(), a_old.data_ptr(), pointer(active), step.data_ptr(),
+            decay.data_ptr(), int(self.traces == "replacing"),
+            None, None, None, None, 0, 0, None, None, None, None, None, None,
+        )  # fmt: skip
+
+    def __getattr__(self, name: str):
+        if name in ("weight", "trace"):
+            self.flush()
+        return super().__getattr__(name)
+
+    def named_parameters(self, *args, **kwargs):
+        self.flush()
+        return super().named_parameters(*args, **kwargs)
+
+    def named_buffers(self, *args, **kwargs):
+        self.flush()
+        return super().named_buffers(*args, **kwargs)
+
+    def _save_to_state_dict(self, *args, **kwargs):
+        self.flush()
+        super()._save_to_state_dict(*args, **kwargs)
 
     def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> torch.Tensor:
         if self._native is not None:
@@ -331,11 +370,11 @@ class QLambda(Population):
         return per_unit.unsqueeze(-1).expand(B, n, A).reshape(B, 1, n * A)
 
     def _load_from_state_dict(self, *args, **kwargs):
-        self._q_sa_next = None  # computed under the weights being replaced
+        self.__dict__["_pending"] = None  # an update of the weights being replaced
         super()._load_from_state_dict(*args, **kwargs)
 
     def _apply(self, fn, recurse=True):
-        self._q_sa_next = None
+        self.flush()
         return super()._apply(fn, recurse)
 
     def reset(self, mask: torch.Tensor) -> None:
