@@ -197,16 +197,21 @@ static void input_major_product(const float *x, const i64 *rows, i64 m, const fl
  *   traces of the taken action += x (accumulating) or = x where x != 0 (replacing);
  *   weight += step * trace;   trace *= decay.
  * x [D] is the input the actions a [n] were taken at; active [n] or NULL.
+ * If q_cur != NULL (and n > 1), also q_cur = x_cur . w and q_prev = x_prev . w
+ * [n * A] under the new weights, accumulated while each row is in registers.
  * scratch: 3 * n * A floats.
  */
 static void qlambda_update(i64 D, i64 n, i64 A, const float *x, const i64 *a,
                            const uint8_t *active, const float *step_u, const float *decay_u,
-                           int replacing, float *w, float *z, float *scratch)
+                           int replacing, float *w, float *z, const float *x_cur,
+                           const float *x_prev, float *restrict q_cur, float *restrict q_prev,
+                           float *scratch)
 {
     const i64 C = n * A;
     if (n == 1) {
         /* one unit (an agent): the trace increment touches one column and
-         * the step and decay are scalars, so the update is one flat loop */
+         * the step and decay are scalars, so the update is one flat loop;
+         * the products follow (a replica's weights fit in the cache) */
         const float on = active ? (float)active[0] : 1.0f;
         for (i64 d = 0; d < D; d++) {
             float *zd = z + d * C;
@@ -232,6 +237,8 @@ static void qlambda_update(i64 D, i64 n, i64 A, const float *x, const i64 *a,
             decay[u * A + k] = decay_u[u];
         }
     }
+    if (q_cur)
+        for (i64 c = 0; c < C; c++) q_cur[c] = q_prev[c] = 0.0f;
     for (i64 d = 0; d < D; d++) {
         const float xd = x[d];
         float *restrict wr = w + d * C;
@@ -244,9 +251,34 @@ static void qlambda_update(i64 D, i64 n, i64 A, const float *x, const i64 *a,
                 for (i64 k = 0; k < A; k++) zr[u * A + k] = taken[u * A + k] * xd;
             }
         }
+        if (q_cur) {
+            const float xc = x_cur[d], xp = x_prev[d];
+            for (i64 c = 0; c < C; c++) {
+                wr[c] += zr[c] * step[c];
+                zr[c] *= decay[c];
+                q_cur[c] += xc * wr[c];
+                q_prev[c] += xp * wr[c];
+            }
+        } else {
+            for (i64 c = 0; c < C; c++) {
+                wr[c] += zr[c] * step[c];
+                zr[c] *= decay[c];
+            }
+        }
+    }
+}
+
+/* q_cur = x_cur . w and q_prev = x_prev . w [C] in one pass over w [D, C]. */
+static void two_products(const float *x_cur, const float *x_prev, const float *w, i64 D, i64 C,
+                         float *restrict q_cur, float *restrict q_prev)
+{
+    for (i64 c = 0; c < C; c++) q_cur[c] = q_prev[c] = 0.0f;
+    for (i64 d = 0; d < D; d++) {
+        const float xc = x_cur[d], xp = x_prev[d];
+        const float *restrict row = w + d * C;
         for (i64 c = 0; c < C; c++) {
-            wr[c] += zr[c] * step[c];
-            zr[c] *= decay[c];
+            q_cur[c] += xc * row[c];
+            q_prev[c] += xp * row[c];
         }
     }
 }
@@ -274,20 +306,30 @@ static void qlambda_step_range(const void *args, i64 b0, i64 b1)
 {
     const struct qlambda_step_args *g = args;
     const i64 D = g->D, n = g->n, A = g->A, C = n * A;
-    float *scratch = malloc(sizeof(float) * 3 * C);
+    float *scratch = malloc(sizeof(float) * 4 * C);
     i64 *rows = malloc(sizeof(i64) * D);
     for (i64 b = b0; b < b1; b++) {
         float *w = g->weight + b * D * C;
+        const float *xc = g->x_cur ? g->x_cur + b * D : NULL;
+        const float *xp = g->x_cur ? g->x_prev + b * D : NULL;
+        float *qc = g->x_cur ? g->q_cur + b * C : NULL, *qp = scratch + 3 * C;
+        /* many units: the products are accumulated during the update; one
+         * unit over many (binary) inputs: after it, over the nonzero rows */
+        const int fused = g->x_old && n > 1;
         if (g->x_old)
             qlambda_update(D, n, A, g->x_old + b * D, g->a_old + b * n,
                            g->active ? g->active + b * n : NULL, g->step + b * n,
-                           g->decay + b * n, g->replacing, w, g->trace + b * D * C, scratch);
-        if (!g->x_cur) continue;
-        /* the weights of this replica were just written: these reads hit the cache */
-        const float *xc = g->x_cur + b * D, *xp = g->x_prev + b * D;
-        float *qc = g->q_cur + b * C, *qp = scratch;
-        input_major_product(xc, rows, nonzero_rows(xc, D, rows), w, C, qc);
-        input_major_product(xp, rows, nonzero_rows(xp, D, rows), w, C, qp);
+                           g->decay + b * n, g->replacing, w, g->trace + b * D * C,
+                           fused ? xc : NULL, xp, fused ? qc : NULL, qp, scratch);
+        if (!xc) continue;
+        if (!fused) {
+            if (n > 1) {
+                two_products(xc, xp, w, D, C, qc, qp);
+            } else {
+                input_major_product(xc, rows, nonzero_rows(xc, D, rows), w, C, qc);
+                input_major_product(xp, rows, nonzero_rows(xp, D, rows), w, C, qp);
+            }
+        }
         const float *restrict eps = g->epsilon + b * n;
         const float *restrict noise = g->noise + b * n * g->k;
         const i64 *restrict a_prev = g->a_prev + b * n;
