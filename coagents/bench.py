@@ -12,8 +12,12 @@ for 1 trial and for 32 batched trials. For reference it also times the same
 network built from single-unit modules stepped in a Python loop (1500 units),
 and reports peak resident memory for 32 trials.
 
-Timings are the best of several repeats (other work on the machine only
-slows a repeat down).
+Timings are the best of many short repeats (``--repeats`` of ``--steps``
+steps each): other work on a shared machine only ever slows a repeat down,
+and short repeats let some of them run undisturbed. Which code runs is the
+populations' ``kernel`` setting (``auto``: the native kernels of
+:mod:`coagents.native` when available); ``COAGENTS_NATIVE=0`` times the eager
+torch code instead.
 
 ``--breakdown`` instead prints where a step's time goes, for each batch size
 given by ``--trials``: the environment step, every node's ``act`` and
@@ -55,7 +59,7 @@ def paper_setup(trials: int, device: str):
     return env, build_learner(cfg, env)
 
 
-def time_steps(env, learner, steps: int, repeats: int = 5) -> float:
+def time_steps(env, learner, steps: int, repeats: int = 30) -> float:
     """Best seconds per full learning step."""
     action = learner.act(env.reset(seed=0))
     action = run_steps(env, learner, action, max(steps // 10, 5))  # warm up
@@ -197,7 +201,8 @@ def main(argv: list[str] | None = None) -> dict:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--steps", type=int, default=200, help="timed steps per repeat")
+    parser.add_argument("--steps", type=int, default=20, help="timed steps per repeat")
+    parser.add_argument("--repeats", type=int, default=40, help="repeats (the best counts)")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--loop-steps", type=int, default=3, help="steps for the unit loop")
@@ -210,10 +215,13 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if any(b < 1 for b in args.trials):
         parser.error(f"--trials must be positive batch sizes, got {args.trials}")
+    if args.steps < 1 or args.repeats < 1:
+        parser.error(f"--steps and --repeats must be >= 1, got {args.steps} and {args.repeats}")
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
     if args.breakdown:
-        tables = {b: breakdown(b, args.device, args.steps) for b in args.trials}
+        steps = args.steps * args.repeats  # one window: the parts are timed together
+        tables = {b: breakdown(b, args.device, steps) for b in args.trials}
         if args.json:
             print(json.dumps({str(b): t for b, t in tables.items()}))
         else:
@@ -221,14 +229,14 @@ def main(argv: list[str] | None = None) -> dict:
         return tables
 
     env1, net1 = paper_setup(1, args.device)
-    per_step_1 = time_steps(env1, net1, args.steps)
+    per_step_1 = time_steps(env1, net1, args.steps, args.repeats)
     loop = UnitLoop().network.setup(
         env1.single_observation_space, env1.single_action_space, batch_size=1
     )
     per_step_loop = time_steps(env1, loop, args.loop_steps, repeats=1)
     del loop
     env32, net32 = paper_setup(32, args.device)
-    per_step_32 = time_steps(env32, net32, max(args.steps // 4, 20))
+    per_step_32 = time_steps(env32, net32, args.steps, args.repeats)
     results = {
         "device": args.device,
         "threads": args.threads,
@@ -237,6 +245,7 @@ def main(argv: list[str] | None = None) -> dict:
         "unit_loop_steps_per_s": round(1.0 / per_step_loop, 2),
         "speedup_vs_unit_loop": round(per_step_loop / per_step_1, 1),
         "peak_rss_mib_32": round(peak_rss_mib(), 1),
+        "kernels": "native" if net1.graph["features"].module._native is not None else "eager",
         "torch": torch.__version__,
     }
     if args.json:
@@ -244,7 +253,7 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         print(
             f"paper network (1000 features, 10 x 50 primitives) on the batched LIDAR room, "
-            f"{args.device}, {args.threads} thread(s):"
+            f"{args.device}, {args.threads} thread(s), {results['kernels']} kernels:"
         )
         print(f"  1 trial                  {results['steps_per_s_1']:>10,.0f} steps/s")
         print(f"  32 batched trials        {results['trial_steps_per_s_32']:>10,.0f} trial-steps/s")

@@ -296,6 +296,17 @@ class CoagentNetwork(NodeBase):
             and not isinstance(self.graph[name].module, CoagentNetwork)
         ]
         self._sampled_modules = [self.graph[name].module for name in self._sampled]
+        # the per-step loops, resolved once: (name, module, input names [, critic])
+        self._acting = [(n, self.graph[n].module, tuple(self.graph[n].inputs)) for n in self.order]
+        self._learning = [
+            (n, self.graph[n].module, self.graph[n].critic)
+            for n in self.order
+            if self.graph[n].module.learns and not self.graph[n].module.is_critic
+        ]
+        self._gated = []  # (multiplexer, its learning sources, their specs)
+        for name in self.multiplexers:
+            sources = self.graph[name].inputs[1:]
+            self._gated.append((self.graph[name].module, sources, [specs[s] for s in sources]))
         return self.output
 
     # -- the learner protocol ---------------------------------------------------------
@@ -318,17 +329,15 @@ class CoagentNetwork(NodeBase):
             drawn = self.noise.draw([shapes[i] for i in missing])
             draws = {self._sampled[i]: d for i, d in zip(missing, drawn, strict=True)}
             draws.update({k: v for k, v in noise.items() if v is not None})
-        for name in self.order:
-            node = self.graph[name]
-            values[name] = node.module.act(*(values[i] for i in node.inputs), noise=draws.get(name))
+        for name, module, inputs in self._acting:
+            values[name] = module.act(*[values[i] for i in inputs], noise=draws.get(name))
         return values[self.output_name]
 
     def _credit_gates(self) -> dict[str, torch.Tensor]:
         """Which units of each multiplexed source were selected at the previous step."""
         gates: dict[str, torch.Tensor] = {}
-        for name in self.multiplexers:
-            sources = self.graph[name].inputs[1:]
-            masks = self.graph[name].module.source_masks([self.specs[s] for s in sources])
+        for multiplexer, sources, specs in self._gated:
+            masks = multiplexer.source_masks(specs)
             for source, mask in zip(sources, masks or (), strict=False):
                 if source != INPUT and self.graph[source].module.learns:
                     gates[source] = mask
@@ -350,28 +359,29 @@ class CoagentNetwork(NodeBase):
                 "learn() needs a transition: call act() on the first observation and again on "
                 "the next one before learning (Algorithm 1 samples a' before the update)"
             )
-        learning = self.schedule.mask()
-        for index, group in enumerate(self.groups):
-            if learning[index] and not self._group_was_learning[index]:
-                everyone = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
-                for name in group:
-                    self.graph[name].module.reset(everyone)
-            self._group_was_learning[index] = learning[index]
-        paused = {name for g, group in enumerate(self.groups) if not learning[g] for name in group}
+        paused = set()
+        if self.schedule.k:  # APCA(k >= 1): groups take turns
+            learning = self.schedule.mask()
+            for index, group in enumerate(self.groups):
+                if learning[index] and not self._group_was_learning[index]:
+                    everyone = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
+                    for name in group:
+                        self.graph[name].module.reset(everyone)
+                self._group_was_learning[index] = learning[index]
+                if not learning[index]:
+                    paused.update(group)
 
         gates = self._credit_gates()
         signals: dict[str, torch.Tensor] = {}
         for name in self.critics:
             signals[name] = self.graph[name].module.learn(reward, done, mask=mask)
-        for name in self.order:
-            node = self.graph[name]
-            module = node.module
-            if not module.learns or module.is_critic or name in paused:
+        for name, module, critic in self._learning:
+            if name in paused:
                 continue
             out = module.learn(
                 reward,
                 done,
-                td_error=signals[node.critic] if node.critic is not None else None,
+                td_error=signals[critic] if critic is not None else None,
                 active=gates.get(name),
                 mask=mask,
             )

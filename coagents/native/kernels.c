@@ -3,9 +3,11 @@
  *
  * Each function does, in one pass over a population's weights and traces,
  * what the eager torch code of the matching unit does in many small tensor
- * operations (see the modules of coagents/units for the rules and their docs). They
- * follow the eager code's arithmetic operation by operation; only the order
- * of the sums in dot products differs, so results agree to float rounding.
+ * operations (the rules and their docs are in the modules of coagents/units;
+ * docs/native.md says how the two paths differ). The elementwise updates
+ * follow the eager code operation by operation; dot products are summed in
+ * another order and the sigmoid uses exp_approx, so results agree to float
+ * rounding, not bit for bit.
  *
  * Layouts (all arrays contiguous, replica-major):
  *   Q(lambda):   weight, trace [B, D, n * A] (input-major), per-unit [B, n]
