@@ -396,6 +396,23 @@ void qlambda_step(int threads, i64 B, i64 D, i64 n, i64 A, float *weight, float 
     parallel(B, B * D * n * A, threads, qlambda_step_range, &args);
 }
 
+/* The per-unit part of qlambda_learn for one replica. (A separate function:
+ * GCC trusts `restrict` on parameters, so this loop vectorises.) */
+static void qlambda_unit_factors(i64 n, float r, float not_done, float norm, float learns,
+                                 const float *restrict alpha, const float *restrict gamma,
+                                 const float *restrict lam, const float *restrict q_sa_prev,
+                                 const float *restrict target, const float *restrict cut,
+                                 float *restrict delta, float *restrict step,
+                                 float *restrict decay)
+{
+    for (i64 u = 0; u < n; u++) {
+        const float d = (r + gamma[u] * not_done * target[u]) - q_sa_prev[u];
+        delta[u] = d;
+        step[u] = alpha[u] / norm * learns * d;
+        decay[u] = gamma[u] * lam[u] * not_done * cut[u];
+    }
+}
+
 /*
  * The TD errors and the pending update of one Q(lambda) / Sarsa(lambda) step
  * (coagents.units.q_lambda.QLambda.learn), for inputs x [B, D]:
@@ -411,26 +428,27 @@ void qlambda_learn(i64 B, i64 D, i64 n, i64 A, const float *x, const float *rewa
                    const uint8_t *mask, const uint8_t *greedy_cur, float *delta, float *step,
                    float *decay)
 {
+    /* the per-unit loop is branch-free so that it vectorises: an absent mask
+     * or cut multiplies by 1 and no normalisation divides by 1, both exact */
+    float *scratch = malloc(sizeof(float) * 2 * n);
+    float *restrict target = scratch, *restrict cut = scratch + n;
     for (i64 b = 0; b < B; b++) {
-        const float not_done = done[b] ? 0.0f : 1.0f;
+        const i64 o = b * n;
+        const float not_done = done[b] ? 0.0f : 1.0f, r = reward[b];
+        const float learns = mask ? (float)mask[b] : 1.0f;
         float norm = 1.0f;
         if (normalize) {
             const float ss = dot(x + b * D, x + b * D, D);
             norm = ss < 1e-12f ? 1e-12f : ss;
         }
         for (i64 u = 0; u < n; u++) {
-            const i64 i = b * n + u;
-            const float target = sarsa ? q_cur[i * A + a_cur[i]] : q_max_cur[i];
-            const float dl = (reward[b] + gamma[i] * not_done * target) - q_sa_prev[i];
-            delta[i] = dl;
-            float s = normalize ? alpha[i] / norm : alpha[i];
-            if (mask) s *= (float)mask[b];
-            step[i] = s * dl;
-            float dc = gamma[i] * lam[i] * not_done;
-            if (greedy_cur) dc *= (float)greedy_cur[i];
-            decay[i] = dc;
+            target[u] = sarsa ? q_cur[(o + u) * A + a_cur[o + u]] : q_max_cur[o + u];
+            cut[u] = greedy_cur ? (float)greedy_cur[o + u] : 1.0f;
         }
+        qlambda_unit_factors(n, r, not_done, norm, learns, alpha + o, gamma + o, lam + o,
+                             q_sa_prev + o, target, cut, delta + o, step + o, decay + o);
     }
+    free(scratch);
 }
 
 /* ---------------------------------------------------------------- TD critic */
@@ -591,5 +609,26 @@ void uniform_fill(uint64_t key, uint64_t position, i64 count, float *out)
         z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
         z ^= z >> 31;
         out[i] = (float)(z >> 40) * 0x1.0p-24f;
+    }
+}
+
+/* ------------------------------------------------------------------ inputs */
+
+/*
+ * dst[b, 0:n] = src[b, 0:n] as floats, for src [B, n] int64 (a discrete
+ * node's output) or float32, and dst rows `stride` floats apart: one input of
+ * a population copied into its input vector (Population._read_inputs).
+ */
+void copy_input(i64 B, i64 n, const void *src, int src_is_int64, float *dst, i64 stride)
+{
+    for (i64 b = 0; b < B; b++) {
+        float *restrict out = dst + b * stride;
+        if (src_is_int64) {
+            const i64 *restrict in = (const i64 *)src + b * n;
+            for (i64 i = 0; i < n; i++) out[i] = (float)in[i];
+        } else {
+            const float *restrict in = (const float *)src + b * n;
+            for (i64 i = 0; i < n; i++) out[i] = in[i];
+        }
     }
 }

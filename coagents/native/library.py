@@ -58,6 +58,7 @@ SIGNATURES = {
     "bernoulli_act": [_i64] * 3 + [_ptr] * 5,
     "bernoulli_learn": [_i64] * 3 + [_ptr] * 12,
     "uniform_fill": [ctypes.c_uint64, ctypes.c_uint64, _i64, _ptr],
+    "copy_input": [_i64, _i64, _ptr, _int, _ptr, _i64],
 }
 
 _library: ctypes.CDLL | None = None

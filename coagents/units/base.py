@@ -25,6 +25,9 @@ def _as_unit_shape(n_units: int | Sequence[int], name: str) -> tuple[int, ...]:
     return shape
 
 
+_NATIVE_INPUTS = (torch.long, torch.float32)  # input dtypes the native input copy takes
+
+
 class Population(Node):
     """Base class of populations of linear units over a shared input vector.
 
@@ -139,10 +142,19 @@ class Population(Node):
         b["x_prev"], b["x_cur"] = b["x_cur"], b["x_prev"]
         x = b["x_cur"]
         start = 0
+        lib = self._native
         for value in inputs:
             flat = value.reshape(value.shape[0], -1)
             stop = start + flat.shape[1]
-            x[:, start:stop] = flat  # casts discrete outputs to float
+            fits = flat.shape[0] == x.shape[0] and stop <= x.shape[1]  # else torch says why
+            if lib is not None and fits and flat.dtype in _NATIVE_INPUTS and flat.is_contiguous():
+                # a strided, casting slice copy is slow in torch for [32, 1000]
+                lib.copy_input(
+                    flat.shape[0], flat.shape[1], flat.data_ptr(), int(flat.dtype == torch.long),
+                    x.data_ptr() + 4 * start, x.shape[1],
+                )  # fmt: skip
+            else:
+                x[:, start:stop] = flat  # casts discrete outputs to float
             start = stop
         return x
 
