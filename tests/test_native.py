@@ -291,3 +291,18 @@ def test_missing_compiler_warns_and_falls_back(tmp_path):
     )
     assert out.stdout.strip() == "True"
     assert "native kernels unavailable" in out.stderr
+
+
+def test_native_sigmoid_is_accurate_to_float_precision():
+    # state-independent units: p = sigmoid(w), over logits across the whole float range
+    lib = native.library()
+    w = torch.linspace(-100.0, 100.0, 200_001)
+    p, action = torch.empty_like(w), torch.empty(w.shape, dtype=torch.long)
+    x, noise = torch.ones(1), torch.full_like(w, 0.5)
+    lib.bernoulli_act(1, 1, w.numel(), x.data_ptr(), w.data_ptr(), noise.data_ptr(),
+                      p.data_ptr(), action.data_ptr())  # fmt: skip
+    exact = torch.sigmoid(w.double())
+    assert (p.double() - exact).abs().max() < 2e-7  # float32's spacing below 1 is 6e-8
+    normal = exact > 1e-30
+    assert ((p.double() - exact).abs() / exact)[normal].max() < 5e-7
+    assert torch.equal(action, (p > 0.5).long())

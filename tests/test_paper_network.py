@@ -22,11 +22,11 @@ from coagents.units import BernoulliActor, QLambda, TDCritic
 ROOT = Path(__file__).resolve().parents[1]
 # The short learning test: 4 trials x 60 episodes (~20,000 steps per trial).
 # Measured on the 30-trial paper_fig2 run, split into seven disjoint groups of
-# four trials: steps(last 10) / steps(first 10) = 0.040 ... 0.082 and the speed
-# over the last 10 episodes 1.29 ... 1.50 (this test's own 4 trials, seed 0:
-# 0.078 and 1.47). The thresholds below sit well outside that spread (the
-# issue's "under half of the first 10" tightened to a quarter; random actuators
-# move at 0.78).
+# four trials: steps(last 10) / steps(first 10) = 0.045 ... 0.081 and the speed
+# over the last 10 episodes 1.31 ... 1.50 (this test's own 4 trials, seed 0:
+# 0.041 and 1.45; native kernels, docs/native.md). The thresholds below sit
+# well outside that spread (the "under half of the first 10" tightened
+# to a quarter; random actuators move at 0.78).
 SHORT_EPISODES = 60
 SHORT_STEPS_RATIO = 0.25
 SHORT_SPEED = 1.0

@@ -120,8 +120,18 @@ class OpCounter(TorchDispatchMode):
         return self.matmul + self.elementwise
 
 
-def compose_learner(which: str, trials: int, seed: int = 0, device: str = "cpu"):
-    """The learner ``train.py`` builds for ``baseline=ks``, ``baseline=nac`` or no baseline."""
+# the network's populations, which run the native kernels unless told otherwise
+CN_POPULATIONS = ("features", "critic", "agent", "primitives")
+
+
+def compose_learner(
+    which: str, trials: int, seed: int = 0, device: str = "cpu", eager: bool = False
+):
+    """The learner ``train.py`` builds for ``baseline=ks``, ``baseline=nac`` or no baseline.
+
+    ``eager=True`` makes the network's populations run their torch code (the
+    native kernels' arithmetic is invisible to the operation counter).
+    """
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.utils import instantiate
@@ -132,6 +142,8 @@ def compose_learner(which: str, trials: int, seed: int = 0, device: str = "cpu")
     overrides = [f"trainer.trials={trials}", f"seed={seed}", f"device={device}"]
     if which != "cn":
         overrides.append(f"baseline={which}")
+    elif eager:
+        overrides += [f"+network.nodes.{name}.module.kernel=eager" for name in CN_POPULATIONS]
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=overrides)
@@ -181,6 +193,11 @@ def bench_one(which: str, trials: int, steps: int, warmup: int, count_steps: int
         learner.flush()
         block = learner.flush_every
         count_steps = block * math.ceil(count_steps / block)
+    if which == "cn":  # count the same rules, run by the eager code
+        learner = compose_learner(which, trials, device=device, eager=True)[0].setup(
+            env.single_observation_space, env.single_action_space, batch_size=trials, device=device
+        )
+        action = learner.act(obs)
     counter = OpCounter()
     for _ in range(count_steps):
         obs, reward, terminated, truncated = env.step(action)
