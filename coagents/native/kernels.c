@@ -30,6 +30,9 @@
 #if defined(__SSE__) || defined(__x86_64__)
 #include <xmmintrin.h>
 #endif
+#ifdef __AVX512F__
+#include <immintrin.h>
+#endif
 
 /*
  * Subnormal floats: traces decay geometrically (by gamma * lambda each step,
@@ -184,6 +187,19 @@ static i64 nonzero_rows(const float *x, i64 D, i64 *rows)
 static void input_major_product(const float *x, const i64 *rows, i64 m, const float *w, i64 C,
                                 float *restrict out)
 {
+#ifdef __AVX512F__
+    if (C <= 16) { /* a short row (an agent's actions) is one masked vector: the same
+                      sums in the same order, without a loop over the columns */
+        const __mmask16 lanes = (__mmask16)((1u << C) - 1u);
+        __m512 acc = _mm512_setzero_ps();
+        for (i64 r = 0; r < m; r++) {
+            const __m512 row = _mm512_maskz_loadu_ps(lanes, w + rows[r] * C);
+            acc = _mm512_add_ps(acc, _mm512_mul_ps(_mm512_set1_ps(x[rows[r]]), row));
+        }
+        _mm512_mask_storeu_ps(out, lanes, acc);
+        return;
+    }
+#endif
     for (i64 c = 0; c < C; c++) out[c] = 0.0f;
     for (i64 r = 0; r < m; r++) {
         const float xd = x[rows[r]];
