@@ -160,6 +160,12 @@ class QLambda(Population):
         self.register_buffer("greedy_cur", torch.ones(B, n, device=ctx.device, dtype=torch.bool))
         self._use_native(ctx, supported=self.exploration == "epsilon_greedy")
         self._pending = None  # the native path's update, applied by the next act
+        # its input, step sizes and trace decays (not state: applied before any save)
+        self._update_buffers = (
+            torch.empty(B, D, dtype=ctx.dtype),
+            torch.empty(B, n, dtype=ctx.dtype),
+            torch.empty(B, n, dtype=ctx.dtype),
+        )
         self.output = OutputSpec(self.unit_shape, n_actions=A)
         return self.output
 
@@ -266,7 +272,9 @@ class QLambda(Population):
         self.flush()  # (a second learn without an act in between)
         reward, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
         x = b["x_prev"]
-        delta, step, decay = (torch.empty(B, n, dtype=x.dtype) for _ in range(3))
+        delta = torch.empty(B, n, dtype=x.dtype)
+        # the pending update's own storage: its last use (the flush above) is over
+        x_old, step, decay = self._update_buffers
         watkins = self.algorithm == "watkins"
         self._native.qlambda_learn(
             B, D, n, A, x.data_ptr(), reward.data_ptr(), done.data_ptr(), b["q_cur"].data_ptr(),
@@ -277,7 +285,8 @@ class QLambda(Population):
             decay.data_ptr(),
         )  # fmt: skip
         # x_prev's storage is reused by the next act: the update keeps a copy
-        pending = (x.clone(), b["a_prev"], gates_as_bytes(active, self.unit_shape), step, decay)
+        x_old.copy_(x)
+        pending = (x_old, b["a_prev"], gates_as_bytes(active, self.unit_shape), step, decay)
         self.__dict__["_pending"] = pending
         return delta
 
