@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from coagents.network import CoagentNetwork, Node
 from coagents.units import BernoulliActor, QLambda, SoftmaxActor, TDCritic
 from tests.toy_envs import Chain, ShortCorridor, TwoArmedBandit, run
+
+pytestmark = pytest.mark.usefixtures("both_kernels")  # native and eager paths
 
 
 def test_bernoulli_actor_critic_picks_the_better_arm():

@@ -14,6 +14,8 @@ import torch
 from coagents.units import BernoulliActor, QLambda, SoftmaxActor, TDCritic
 from tests.helpers import build_node
 
+pytestmark = pytest.mark.usefixtures("both_kernels")  # native and eager paths
+
 F = torch.tensor
 NO = F([False])
 YES = F([True])

@@ -15,6 +15,8 @@ from coagents.hyper import LogUniform, Uniform
 from coagents.units import BernoulliActor, QLambda, SoftmaxActor, TDCritic
 from tests.helpers import build_node, load_replica
 
+pytestmark = pytest.mark.usefixtures("both_kernels")  # native and eager paths
+
 B, N, D, STEPS = 3, 5, 4, 40
 
 

@@ -1,8 +1,9 @@
 """Fused CPU kernels for the unit populations, and the choice of when to use them.
 
-Every population with a native path (:class:`~coagents.units.QLambda` with
+The populations with a native path (:class:`~coagents.units.QLambda` with
 epsilon-greedy exploration, :class:`~coagents.units.TDCritic`,
-:class:`~coagents.units.BernoulliActor`) takes ``kernel=``:
+:class:`~coagents.units.BernoulliActor`) take ``kernel=`` (so does
+:class:`~coagents.units.SoftmaxActor`, which has none):
 
 - ``"auto"`` (default): the C kernels of :mod:`coagents.native.library` when
   the population lives on the CPU in float32 and the kernels could be built,
@@ -11,9 +12,11 @@ epsilon-greedy exploration, :class:`~coagents.units.TDCritic`,
 - ``"eager"``: always the torch code (the reference the kernels are tested
   against; it also runs on CUDA and in float64).
 
-Both paths compute the same rules; they differ only in the order of the
-sums inside dot products, i.e. in float rounding (the tests hold them to
-``1e-6``).
+Both paths compute the same rules; they differ in float rounding only (the
+order of the sums in dot products, the sigmoid's exponential), and
+``tests/test_native.py`` holds them to ``1e-5`` relative. How the kernels are
+built, the deferred Q(lambda) update and the noise stream:
+``docs/native.md``.
 """
 
 from __future__ import annotations
