@@ -1,6 +1,6 @@
 """Benchmark: full learning steps per second of the paper-sized coagent network.
 
-    python -m coagents.bench [--json] [--steps N] [--threads T] [--device cpu|cuda]
+    python -m coagents.bench [--json] [--steps N] [--repeats R] [--threads T] [--device cpu|cuda]
     python -m coagents.bench --breakdown [--trials B ...]
 
 Builds the network of ``conf/network/paper_cn.yaml`` (1000 Q(lambda) binary

@@ -43,7 +43,7 @@ class UniformNoise:
     def __init__(self, seed: int, device: torch.device, dtype: torch.dtype) -> None:
         self.device, self.dtype = device, dtype
         cpu32 = device.type == "cpu" and dtype == torch.float32
-        self.lib = native.library() if cpu32 else None
+        self.lib = native.kernels() if cpu32 else None
         self.generator = torch.Generator(device=device).manual_seed(int(seed))
         self.key = _mix(int(seed))
         self.position = 0

@@ -306,3 +306,27 @@ def test_native_sigmoid_is_accurate_to_float_precision():
     normal = exact > 1e-30
     assert ((p.double() - exact).abs() / exact)[normal].max() < 5e-7
     assert torch.equal(action, (p > 0.5).long())
+
+
+def test_networks_on_native_kernels_copy_and_pickle():
+    import copy
+    import io
+
+    from coagents.bench import paper_setup, run_steps
+
+    env, net = paper_setup(2, "cpu")
+    run_steps(env, net, net.act(env.reset(seed=0)), 5)
+    net.learn(torch.zeros(2), torch.zeros(2, dtype=torch.bool))  # leaves an update pending
+    buffer = io.BytesIO()
+    torch.save(net, buffer)
+    buffer.seek(0)
+    copies = [copy.deepcopy(net), torch.load(buffer, weights_only=False)]
+    assert all(c.nodes["features"]._native is net.nodes["features"]._native for c in copies)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(10):  # all three continue identically
+        obs = torch.rand(2, 20, generator=g) * 14
+        reward, done = torch.randn(2, generator=g), torch.rand(2, generator=g) < 0.2
+        actions = [n.act(obs) for n in (net, *copies)]
+        assert all(torch.equal(actions[0], a) for a in actions[1:])
+        for n in (net, *copies):
+            n.learn(reward, done)

@@ -25,7 +25,7 @@ import ctypes
 
 import torch
 
-from coagents.native.library import disabled, library, unavailable_reason
+from coagents.native.library import SIGNATURES, disabled, library, unavailable_reason
 
 KERNELS = ("auto", "native", "eager")
 
@@ -36,11 +36,49 @@ __all__ = [
     "contiguous_as",
     "disabled",
     "gates_as_bytes",
+    "kernels",
     "library",
     "pointer",
     "resolve",
     "unavailable_reason",
 ]
+
+
+class Kernels:
+    """The kernel functions as attributes (``kernels().qlambda_step(...)``).
+
+    Populations and networks keep this handle rather than the ``ctypes``
+    library, which can be neither copied nor pickled: a deep copy shares the
+    handle, and unpickling (``torch.load`` of a whole module, in this or
+    another process) looks the kernels up again there, falling back to the
+    eager code where they cannot be built.
+    """
+
+    def __init__(self, lib: ctypes.CDLL) -> None:
+        for name in SIGNATURES:
+            setattr(self, name, getattr(lib, name))
+
+    def __reduce__(self):
+        return (kernels, ())
+
+    def __copy__(self) -> Kernels:
+        return self
+
+    def __deepcopy__(self, memo) -> Kernels:
+        return self
+
+
+_handle: Kernels | None = None
+
+
+def kernels() -> Kernels | None:
+    """This process's handle on the kernels (built on first use), or ``None``."""
+    global _handle
+    if _handle is None:
+        lib = library()
+        if lib is not None:
+            _handle = Kernels(lib)
+    return _handle
 
 
 def pointer(tensor: torch.Tensor | None) -> int | None:
@@ -82,8 +120,8 @@ def check_kernel(kernel: str, owner: str) -> str:
 
 def resolve(
     kernel: str, device: torch.device, dtype: torch.dtype, node: str, supported: bool = True
-) -> ctypes.CDLL | None:
-    """The kernel library a population should call, or ``None`` for the eager code.
+) -> Kernels | None:
+    """The kernels a population should call, or ``None`` for the eager code.
 
     Args:
         kernel: the population's ``kernel`` setting.
@@ -101,9 +139,9 @@ def resolve(
     elif dtype != torch.float32:
         problem = f"its dtype is {dtype} (the kernels are float32)"
     else:
-        lib = library()
-        if lib is not None:
-            return lib
+        handle = kernels()
+        if handle is not None:
+            return handle
         problem = f"the kernels are unavailable: {unavailable_reason()}"
     if kernel == "native":
         raise ValueError(f"node '{node}': kernel='native' but {problem}; use kernel='auto'")
