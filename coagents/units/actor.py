@@ -215,7 +215,7 @@ class BernoulliActor(_Actor):
         b = self._buffers
         weight = self._parameters["weight"]
         B, n, D = weight.shape
-        reward, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
+        _, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
         td_error = contiguous_as(td_error, weight.dtype)
         active = gates_as_bytes(active, self.unit_shape)
         self._native.bernoulli_learn(
