@@ -17,7 +17,10 @@ steps each): other work on a shared machine only ever slows a repeat down,
 and short repeats let some of them run undisturbed. Which code runs is the
 populations' ``kernel`` setting (``auto``: the native kernels of
 :mod:`coagents.native` when available); ``COAGENTS_NATIVE=0`` times the eager
-torch code instead.
+torch code instead. ``--threads`` defaults to torch's own default, one per
+core: with 32 trials the two threads split the trials; for one trial one
+thread is as fast (``train.py`` defaults to ``threads=1`` so that a sweep can
+run one job per core).
 
 ``--breakdown`` instead prints where a step's time goes, for each batch size
 given by ``--trials``: the environment step, every node's ``act`` and
@@ -203,7 +206,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per repeat")
     parser.add_argument("--repeats", type=int, default=40, help="repeats (the best counts)")
-    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=torch.get_num_threads(),
+        help="torch intra-op threads (default: torch's default, one per core: %(default)s)",
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--loop-steps", type=int, default=3, help="steps for the unit loop")
     parser.add_argument(
@@ -215,6 +223,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if any(b < 1 for b in args.trials):
         parser.error(f"--trials must be positive batch sizes, got {args.trials}")
+    if args.threads < 1:
+        parser.error(f"--threads must be >= 1, got {args.threads}")
     if args.steps < 1 or args.repeats < 1:
         parser.error(f"--steps and --repeats must be >= 1, got {args.steps} and {args.repeats}")
     torch.set_num_threads(args.threads)
