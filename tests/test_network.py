@@ -335,3 +335,28 @@ def test_random_features_kinds():
     noise = torch.tensor([[0.1, 0.6, 0.49, 0.5], [0.9, 0.0, 0.7, 0.2]])
     out = net.act(torch.zeros(2, 3), noise={"f": noise})
     assert out.tolist() == [[1, 0, 1, 0], [0, 1, 0, 1]]
+
+
+CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=CUDA)])
+def test_paper_network_stays_on_its_device_learns_and_resumes(device):
+    """``device=``: every tensor of the paper network lives there; it learns and resumes exactly."""
+    from coagents.bench import paper_setup, run_steps
+
+    env, net = paper_setup(4, device)
+    before = {k: v.clone() for k, v in net.state_dict().items() if torch.is_tensor(v)}
+    assert all(v.device.type == device for v in before.values())
+    action = net.act(env.reset(seed=0))
+    action = run_steps(env, net, action, 50)
+    assert action.device.type == device and action.shape == (4, 50)
+    assert set(action.unique().tolist()) <= {0, 1}
+    weights = net.graph["features"].module.weight
+    assert not torch.equal(weights, before["nodes.features.weight"])
+    assert all(p.grad is None for p in net.parameters())
+    state = net.state_dict()
+    _, resumed = paper_setup(4, device)
+    resumed.load_state_dict(state)
+    obs = env.reset(seed=1)
+    torch.testing.assert_close(resumed.act(obs), net.act(obs), atol=0, rtol=0)
