@@ -18,7 +18,7 @@ and short repeats let some of them run undisturbed. Which code runs is the
 populations' ``kernel`` setting (``auto``: the native kernels of
 :mod:`coagents.native` when available); ``COAGENTS_NATIVE=0`` times the eager
 torch code instead. ``--threads`` defaults to torch's own default, one per
-core: with 32 trials the two threads split the trials; for one trial one
+core: with 32 trials the threads split the trials; for one trial one
 thread is as fast (``train.py`` defaults to ``threads=1`` so that a sweep can
 run one job per core).
 
