@@ -56,13 +56,13 @@ def test_valid_mdp_is_float64_and_accepts_lists():
 def test_row_not_summing_to_one_names_the_row():
     P, _, _ = small_parts()
     P[1, 0, 2] = 0.4
-    raises("P[1, 0, :] sums to 0.9", P=P)
+    raises("P[1, 0, :] (s=1, a=0) sums to 0.9; it must sum to 1 (within 1e-09)", P=P)
 
 
 def test_negative_probability_names_the_entry():
     P, _, _ = small_parts()
     P[1, 0, 0], P[1, 0, 2] = -0.1, 1.1
-    raises("P[1, 0, 0] = -0.1 is negative", P=P)
+    raises("P[1, 0, 0] (s=1, a=0, s'=0) = -0.1 is negative", P=P)
 
 
 def test_nan_is_rejected():
@@ -88,7 +88,7 @@ def test_mismatched_shapes(name, value, message):
 
 def test_bad_initial_distribution():
     raises("d0[:] sums to 0.6", d0=torch.tensor([0.3, 0.3, 0.0]))
-    raises("d0[1] = -0.5 is negative", d0=torch.tensor([1.5, -0.5, 0.0]))
+    raises("d0[1] (s=1) = -0.5 is negative", d0=torch.tensor([1.5, -0.5, 0.0]))
 
 
 @pytest.mark.parametrize("gamma", [1.0, -0.1, 1.5])
@@ -108,7 +108,9 @@ def test_reward_distribution_checks():
         FiniteMDP(P, R, d0, 0.9, reward_values=values)
     bad = probs.clone()
     bad[2, 1, 0, 0] = 0.2
-    with pytest.raises(ValueError, match=re.escape("reward_probs[2, 1, 0, :] sums to 0.7")):
+    with pytest.raises(
+        ValueError, match=re.escape("reward_probs[2, 1, 0, :] (s=2, a=1, s'=0) sums to 0.7")
+    ):
         FiniteMDP.from_reward_distribution(P, values, bad, d0, 0.9)
     with pytest.raises(ValueError, match=re.escape("reward_probs must have shape [S, A, S, K]")):
         FiniteMDP.from_reward_distribution(P, values, probs[..., :1], d0, 0.9)
@@ -118,15 +120,17 @@ def test_policy_arguments_are_validated():
     mdp = random_mdp(4, 2, seed=0)
     bad_pi = torch.full((4, 3, 2), 0.5, dtype=torch.float64)
     bad_pi[1, 2] = torch.tensor([0.5, 0.6])
-    with pytest.raises(ValueError, match=re.escape("pi[1, 2, :] sums to 1.1")):
+    with pytest.raises(ValueError, match=re.escape("pi[1, 2, :] (s=1, u=2) sums to 1.1")):
         conjugate_mdp(mdp, bad_pi)
-    with pytest.raises(ValueError, match=re.escape("pi must have shape [S, U, A] = [4, 3, 2]")):
+    with pytest.raises(
+        ValueError, match=re.escape("pi must have shape [S, U, A] = [4, U, 2], got [4, 3, 3]")
+    ):
         conjugate_mdp(mdp, torch.full((4, 3, 3), 1 / 3))
     with pytest.raises(
         ValueError, match=re.escape("f must have shape [S, U] = [4, U], got [3, 2]")
     ):
         augmented_mdp(mdp, torch.full((3, 2), 0.5))
-    with pytest.raises(ValueError, match=re.escape("f[0, 0] = -1 is negative")):
+    with pytest.raises(ValueError, match=re.escape("f[0, 0] (s=0, u=0) = -1 is negative")):
         augmented_mdp(mdp, torch.tensor([[-1.0, 2.0]] * 4))
     with pytest.raises(ValueError, match=re.escape("policy must have shape [..., S, A]")):
         evaluate_policy(mdp, torch.full((4, 3), 1 / 3))

@@ -18,6 +18,20 @@ change any result: every expectation over ``M^C`` weights ``R^C(s, u, s')`` by
 ``P^C(s, u, s')``, which is exactly that zero denominator, so any finite value
 gives the same values, state distributions, ``J`` and optimal policies
 (``tests/test_comdp_theorems.py`` checks this by planting other values).
+
+Derivatives in ``pi``. ``R^C`` is discontinuous at a 0/0 (its limit as ``pi``
+moves off the boundary of the simplex is the reward of whichever action gets
+the mass), so ``R^C`` itself has no derivative there, and one taken through the
+product ``P^C * R^C`` would miss ``sum_a dpi P R``. So ``M^C`` carries the
+un-normalised expected reward ``PR^C(s, u, s') = sum_a pi P R`` (eq. 7's
+numerator, linear in ``pi``) as :attr:`FiniteMDP.PR`, and every exact
+computation reads that. Hence ``V``, ``Q``, ``J`` and the state distributions
+of ``M^C`` are differentiable in ``pi`` everywhere on the simplex, including
+where ``pi`` has zeros (one-sided, along directions into the simplex), and
+their derivatives are those of the same quantities on ``M`` under the combined
+policy (tested against finite differences). ``R^C`` and the reward
+distribution of ``M^C`` are for reading and sampling; do not differentiate them
+at a 0/0.
 """
 
 from __future__ import annotations
@@ -25,7 +39,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from coagents.comdp.finite_mdp import DTYPE, FiniteMDP, as_float64
+from coagents.comdp.finite_mdp import DTYPE, FiniteMDP, check_mdp
 from coagents.comdp.policies import check_agent_policy, check_coagent_policy
 
 
@@ -42,8 +56,9 @@ def augmented_mdp(mdp: FiniteMDP, f: Tensor) -> FiniteMDP:
     ``d0^A[(s, u)] = d0[s] f[s, u]``; ``(s, u)`` is terminal iff ``s`` is.
     The agent's policy on ``M^A`` is ``pi.reshape(S * U, A)``.
     """
+    check_mdp(mdp)
     S, A = mdp.n_states, mdp.n_actions
-    f = check_coagent_policy(f, S)
+    f = check_coagent_policy(f, S, tol=mdp.tol)
     U = f.shape[1]
     N = S * U
 
@@ -53,12 +68,14 @@ def augmented_mdp(mdp: FiniteMDP, f: Tensor) -> FiniteMDP:
         x = x[:, None, :, :, None].expand(S, U, A, S, U, *rest)
         return x.reshape(N, A, N, *rest)
 
-    P_A = lift(mdp.P) * f.reshape(1, 1, N)
+    f_next = f.reshape(1, 1, N)
+    P_A = lift(mdp.P) * f_next
+    PR_A = lift(mdp.PR) * f_next  # = P^A * R^A, carried so that mdp.PR's derivative survives
     d0_A = (mdp.d0[:, None] * f).reshape(N)
     terminal_A = mdp.terminal[:, None].expand(S, U).reshape(N)
     probs_A = None if mdp.reward_probs is None else lift(mdp.reward_probs)
     return FiniteMDP(
-        P_A, lift(mdp.R), d0_A, mdp.gamma, terminal_A, mdp.reward_values, probs_A, mdp.tol
+        P_A, lift(mdp.R), d0_A, mdp.gamma, terminal_A, mdp.reward_values, probs_A, mdp.tol, PR_A
     )
 
 
@@ -66,19 +83,23 @@ def conjugate_mdp(mdp: FiniteMDP, pi: Tensor) -> FiniteMDP:
     """``M^C`` for a fixed agent policy ``pi[S, U, A]``: states ``S``, actions ``U``.
 
     Returns ``P^C[S, U, S]`` (eq. 6), ``R^C[S, U, S]`` (the mean of eq. 7, 0 where
-    ``P^C = 0``), the same ``d0``, ``gamma`` and terminal states, and, if ``mdp``
-    has a reward distribution, the distribution of eq. 7. Differentiable in ``pi``.
+    ``P^C = 0``), ``PR^C = sum_a pi P R`` (eq. 7's numerator, what exact
+    computations read), the same ``d0``, ``gamma``, ``tol`` and terminal states,
+    and, if ``mdp`` has a reward distribution, the distribution of eq. 7.
+
+    ``pi`` is checked against ``mdp.tol`` (rows normalised in float32 pass) and
+    renormalised. Values, ``J`` and state distributions of the result are
+    differentiable in ``pi``, also where ``pi`` has zeros (one-sided there; see
+    the module docstring); ``R^C`` itself is not differentiable where ``P^C = 0``.
     """
+    check_mdp(mdp)
     S, A = mdp.n_states, mdp.n_actions
-    pi = as_float64("pi", pi)
-    if pi.dim() != 3:
-        raise ValueError(f"pi must have shape [S, U, A], got {list(pi.shape)}")
-    pi = check_agent_policy(pi, S, pi.shape[1], A)
+    pi = check_agent_policy(pi, S, None, A, tol=mdp.tol)
     P_C = torch.einsum("sua,sax->sux", pi, mdp.P)
+    PR_C = torch.einsum("sua,sax->sux", pi, mdp.PR)
     possible = P_C > 0
     safe = torch.where(possible, P_C, torch.ones_like(P_C))
-    weighted_R = torch.einsum("sua,sax,sax->sux", pi, mdp.P, mdp.R)
-    R_C = torch.where(possible, weighted_R / safe, torch.zeros_like(P_C))
+    R_C = torch.where(possible, PR_C / safe, torch.zeros_like(P_C))
 
     values, probs_C = mdp.reward_values, None
     if mdp.reward_probs is not None:
@@ -92,4 +113,4 @@ def conjugate_mdp(mdp: FiniteMDP, pi: Tensor) -> FiniteMDP:
         point_mass_at_zero = point_mass_at_zero.expand(*P_C.shape, -1)
         weighted = torch.einsum("sua,sax,saxk->suxk", pi, mdp.P, probs)
         probs_C = torch.where(possible[..., None], weighted / safe[..., None], point_mass_at_zero)
-    return FiniteMDP(P_C, R_C, mdp.d0, mdp.gamma, mdp.terminal, values, probs_C, mdp.tol)
+    return FiniteMDP(P_C, R_C, mdp.d0, mdp.gamma, mdp.terminal, values, probs_C, mdp.tol, PR_C)

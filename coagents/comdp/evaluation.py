@@ -1,11 +1,18 @@
 """Exact evaluation and planning on a :class:`FiniteMDP`.
 
 A policy of an MDP is a tensor ``policy[..., S, A]`` (leading batch axes are
-allowed everywhere except in the planning functions). Terminal states are
-absorbing with zero reward (:meth:`FiniteMDP.absorbing_dynamics`), so their
-value is 0. Everything here is differentiable with torch autograd in the policy
-(and in ``P``, ``R``, ``d0``), since it is built from ``einsum`` and
-``torch.linalg.solve``.
+allowed everywhere except in the planning functions). Every function here
+checks it with the package's shared checker
+(:func:`~coagents.comdp.validation.as_distributions`, at ``mdp.tol``): the
+shape, no negative or non-finite entries, rows summing to 1; the message names
+``policy`` and the offending row. Terminal states are absorbing with zero
+reward (:meth:`FiniteMDP.absorbing_dynamics`), so their value is 0; rewards
+enter only through ``mdp.PR = P * R``. Everything here is differentiable with
+torch autograd in the policy (and in ``P``, ``R``, ``d0``), since it is built
+from ``einsum`` and ``torch.linalg.solve``; as for every distribution in the
+package, the policy's rows are renormalised, so the derivative is that of
+``J(policy / policy.sum(-1))`` (exact along directions inside the simplex).
+``gamma < 1`` is guaranteed by :class:`FiniteMDP`.
 """
 
 from __future__ import annotations
@@ -13,15 +20,19 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from coagents.comdp.finite_mdp import DTYPE, FiniteMDP
+from coagents.comdp.finite_mdp import DTYPE, FiniteMDP, as_float64, check_finite, check_mdp
+from coagents.comdp.validation import as_distributions
 
 
-def _check_policy(mdp: FiniteMDP, policy: Tensor) -> None:
-    if policy.dim() < 2 or tuple(policy.shape[-2:]) != (mdp.n_states, mdp.n_actions):
-        raise ValueError(
-            f"policy must have shape [..., S, A] = [..., {mdp.n_states}, {mdp.n_actions}], "
-            f"got {list(policy.shape)}"
-        )
+def check_policy(mdp: FiniteMDP, policy: object, *, batch: bool = True) -> Tensor:
+    """``policy[..., S, A]`` checked against ``mdp`` (shape, entries, rows; ``mdp.tol``).
+
+    Returns the float64 policy with rows renormalised. ``batch=False``: exactly ``[S, A]``.
+    """
+    check_mdp(mdp)
+    return as_distributions(
+        "policy", policy, (mdp.n_states, mdp.n_actions), "[S, A]", tol=mdp.tol, batch=batch
+    )
 
 
 def policy_dynamics(mdp: FiniteMDP, policy: Tensor) -> tuple[Tensor, Tensor]:
@@ -30,10 +41,10 @@ def policy_dynamics(mdp: FiniteMDP, policy: Tensor) -> tuple[Tensor, Tensor]:
     ``P_pi[s, s'] = sum_a policy[s, a] P[s, a, s']`` and
     ``r_pi[s] = sum_{a, s'} policy[s, a] P[s, a, s'] R[s, a, s']`` (absorbing terminals).
     """
-    _check_policy(mdp, policy)
-    P, R = mdp.absorbing_dynamics()
+    policy = check_policy(mdp, policy)
+    P, PR = mdp.absorbing_dynamics()
     P_pi = torch.einsum("...sa,sax->...sx", policy, P)
-    r_pi = torch.einsum("...sa,sax->...s", policy, P * R)
+    r_pi = torch.einsum("...sa,sax->...s", policy, PR)
     return P_pi, r_pi
 
 
@@ -49,8 +60,13 @@ def action_values(mdp: FiniteMDP, V: Tensor) -> Tensor:
 
     ``Q[s, a] = sum_{s'} P[s, a, s'] (R[s, a, s'] + gamma V[s'])`` (absorbing terminals).
     """
-    P, R = mdp.absorbing_dynamics()
-    return torch.einsum("sax,sax->sa", P, R) + mdp.gamma * torch.einsum("sax,...x->...sa", P, V)
+    check_mdp(mdp)
+    V = as_float64("V", V)
+    if V.dim() < 1 or V.shape[-1] != mdp.n_states:
+        raise ValueError(f"V must have shape [..., S] = [..., {mdp.n_states}], got {list(V.shape)}")
+    check_finite("V", V)
+    P, PR = mdp.absorbing_dynamics()
+    return PR.sum(-1) + mdp.gamma * torch.einsum("sax,...x->...sa", P, V)
 
 
 def expected_return(mdp: FiniteMDP, policy: Tensor) -> Tensor:
@@ -63,11 +79,12 @@ def state_distributions(mdp: FiniteMDP, policy: Tensor, n_steps: int) -> Tensor:
 
     (The ``d^t`` of Lemma 2; mass that entered a terminal state stays there.)
     """
+    policy = check_policy(mdp, policy, batch=False)
+    if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 0:
+        raise ValueError(f"n_steps must be an integer >= 0, got {n_steps!r}")
     P_pi, _ = policy_dynamics(mdp, policy)
-    if P_pi.dim() != 2:
-        raise ValueError("state_distributions takes a single policy [S, A], not a batch")
     out = [mdp.d0]
-    for _ in range(n_steps):
+    for _ in range(int(n_steps)):
         out.append(out[-1] @ P_pi)
     return torch.stack(out)
 
@@ -90,6 +107,13 @@ def greedy_actions(Q: Tensor) -> Tensor:
     return Q.argmax(dim=-1)
 
 
+def _check_iteration_limits(tol: float, max_iter: int) -> None:
+    if not tol > 0:
+        raise ValueError(f"tol must be > 0, got {tol!r}")
+    if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 1:
+        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+
+
 def value_iteration(
     mdp: FiniteMDP, tol: float = 1e-12, max_iter: int = 100_000
 ) -> tuple[Tensor, Tensor]:
@@ -99,6 +123,8 @@ def value_iteration(
     returned ``V`` is then within ``tol * gamma / (1 - gamma)`` of ``V*``.
     Raises ``RuntimeError`` if it has not converged after ``max_iter`` sweeps.
     """
+    check_mdp(mdp)
+    _check_iteration_limits(tol, max_iter)
     V = torch.zeros(mdp.n_states, dtype=DTYPE)
     for _ in range(max_iter):
         V_new = action_values(mdp, V).max(dim=-1).values
@@ -115,6 +141,8 @@ def policy_iteration(mdp: FiniteMDP, max_iter: int = 10_000) -> tuple[Tensor, Te
     greedy improvement, changing an action only where it improves ``Q`` by more
     than ``1e-12`` (so ties cannot make it cycle).
     """
+    check_mdp(mdp)
+    _check_iteration_limits(1.0, max_iter)
     actions = torch.zeros(mdp.n_states, dtype=torch.long)
     rows = torch.arange(mdp.n_states)
     for _ in range(max_iter):

@@ -12,12 +12,25 @@ Conventions (all tensors are ``torch.float64``):
   only used when rewards are *sampled* (Algorithm 1, line 9).
 * ``d0[s]`` is the initial state distribution, ``gamma`` in ``[0, 1)``.
 * ``terminal[s]`` (bool, shape ``[S]``) marks terminal states. A terminal state is
-  absorbing with zero reward: whatever rows ``P[s]`` and ``R[s]`` hold for a
-  terminal ``s`` (they must still be valid, e.g. a self-loop), evaluation
-  replaces them by a self-loop with reward 0 (:meth:`FiniteMDP.absorbing_dynamics`).
-  So ``V(s) = 0`` at terminal states, and the discounted state distribution puts
-  the geometric tail ``sum_{t >= T} gamma^t`` of an episode that ended at time
-  ``T`` on the terminal state it ended in. Sampled episodes stop on entering one.
+  absorbing with zero reward. It is *not* a row of zeros: its rows ``P[s, a, :]``
+  must still be distributions (a self-loop ``P[s, a, s] = 1`` is the natural
+  choice; a zero row is rejected with a message saying so). Whatever they hold,
+  every exact computation replaces them by a self-loop with reward 0
+  (:meth:`FiniteMDP.absorbing_dynamics`). So ``V(s) = 0`` at terminal states, and
+  the discounted state distribution puts the geometric tail ``sum_{t >= T}
+  gamma^t`` of an episode that ended at time ``T`` on the terminal state it ended
+  in (it always sums to ``1 / (1 - gamma)``). Sampled episodes stop on entering one.
+* ``gamma = 1`` is not supported (``I - P_pi`` is singular at an absorbing state);
+  it is rejected, as is any ``gamma`` outside ``[0, 1)``.
+* ``PR[s, a, s'] = P[s, a, s'] R[s, a, s']``, the un-normalised expected reward,
+  is what every exact computation reads (never ``R`` alone): values, ``J`` and
+  ``Q`` are linear in it. By default it is ``P * R``;
+  :func:`~coagents.comdp.conjugate.conjugate_mdp` passes ``PR^C = sum_a pi P R``, which is
+  linear in ``pi``, so derivatives in ``pi`` stay right where ``P^C = 0`` (there
+  ``R^C`` is a 0/0 whose limit depends on the direction, and a derivative taken
+  through ``P^C * R^C`` would be lost).
+* Inputs are checked by :func:`~coagents.comdp.validation.as_distributions` (the
+  checker every public function shares) and renormalised.
 """
 
 from __future__ import annotations
@@ -27,72 +40,23 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-DTYPE = torch.float64
-PROB_TOL = 1e-9
-"""Default tolerance for "sums to 1" checks."""
+from coagents.comdp.validation import (  # noqa: F401  (re-exported: the package's checkers)
+    DTYPE,
+    PROB_TOL,
+    _fmt,
+    _index,
+    as_distributions,
+    as_float64,
+    check_distributions,
+    check_finite,
+    check_gamma,
+    check_shape,
+)
 
-
-def _index(mask: Tensor) -> tuple[int, ...]:
-    """The first index (as a tuple) where ``mask`` is true."""
-    return tuple(int(i) for i in torch.nonzero(mask)[0])
-
-
-def _fmt(index: tuple[int, ...], trailing_colon: bool = False) -> str:
-    inner = ", ".join(str(i) for i in index)
-    if trailing_colon:
-        inner = f"{inner}, :" if inner else ":"
-    return f"[{inner}]"
-
-
-def as_float64(name: str, value: object) -> Tensor:
-    """``value`` as a float64 tensor (autograd history is kept); clear error if impossible."""
-    try:
-        tensor = torch.as_tensor(value)
-    except (TypeError, ValueError, RuntimeError) as err:
-        raise ValueError(f"{name} must be convertible to a tensor: {err}") from err
-    if tensor.dtype == torch.bool or tensor.is_complex():
-        raise ValueError(f"{name} must hold real numbers, got dtype {tensor.dtype}")
-    return tensor.to(DTYPE)
-
-
-def check_shape(name: str, tensor: Tensor, expected: tuple[int, ...], dims: str) -> None:
-    """Raise ``ValueError`` unless ``tensor.shape == expected`` (``dims`` names the axes)."""
-    if tuple(tensor.shape) != tuple(expected):
-        raise ValueError(
-            f"{name} must have shape {dims} = {list(expected)}, got {list(tensor.shape)}"
-        )
-
-
-def check_finite(name: str, tensor: Tensor) -> None:
-    """Raise ``ValueError`` naming the first NaN or infinite entry of ``tensor``."""
-    bad = ~torch.isfinite(tensor.detach())
-    if bad.any():
-        idx = _index(bad)
-        raise ValueError(f"{name}{_fmt(idx)} = {tensor[idx].item()} is not finite")
-
-
-def check_distributions(name: str, tensor: Tensor, tol: float = PROB_TOL) -> None:
-    """Raise ``ValueError`` unless every slice ``tensor[..., :]`` is a probability distribution.
-
-    The message names the array and the offending index, e.g.
-    ``P[2, 1, :] sums to 0.9 ...`` or ``P[0, 1, 3] = -0.1 is negative``.
-    """
-    check_finite(name, tensor)
-    t = tensor.detach()
-    negative = t < 0
-    if negative.any():
-        idx = _index(negative)
-        raise ValueError(
-            f"{name}{_fmt(idx)} = {t[idx].item():.6g} is negative; probabilities must be >= 0"
-        )
-    sums = t.sum(dim=-1)
-    off = (sums - 1).abs() > tol
-    if off.any():
-        idx = _index(off) if sums.dim() > 0 else ()
-        raise ValueError(
-            f"{name}{_fmt(idx, trailing_colon=True)} sums to {sums[idx].item():.12g}; "
-            f"it must sum to 1 (within {tol:g})"
-        )
+TERMINAL_HINT = (
+    "a terminal state is not a row of zeros: give it a self-loop (P[s, a, s] = 1) "
+    "and mark it in terminal"
+)
 
 
 @dataclass(frozen=True)
@@ -103,16 +67,24 @@ class FiniteMDP:
         P: transition probabilities ``P[s, a, s']``, shape ``[S, A, S]``.
         R: expected rewards ``R[s, a, s']``, shape ``[S, A, S]``.
         d0: initial state distribution, shape ``[S]``.
-        gamma: discount in ``[0, 1)``.
+        gamma: discount in ``[0, 1)`` (``gamma = 1`` is rejected).
         terminal: bool ``[S]``, terminal (absorbing, zero-reward) states; default none.
+            Their rows of ``P`` must still be distributions (e.g. self-loops).
         reward_values: optional support of the reward distribution, shape ``[K]``.
         reward_probs: optional ``Pr(r = reward_values[k] | s, a, s')``, shape
             ``[S, A, S, K]``; ``R`` must equal its mean.
-        tol: tolerance of the "sums to 1" and "R is the mean" checks.
+        tol: tolerance of the "sums to 1" and "R is the mean" checks (rows
+            normalised in float32 are accepted at float32 rounding whatever ``tol``
+            is; see :mod:`~coagents.comdp.validation`).
+        PR: optional ``P * R`` ``[S, A, S]``, the un-normalised expected reward
+            that exact computations read; default ``P * R``. Give it when it has a
+            better derivative than the product (as :func:`conjugate_mdp` does); it
+            must equal ``P * R`` within ``tol``.
 
     Inputs are converted to float64 tensors (lists and numpy arrays are accepted;
-    autograd history is kept). Invalid input raises ``ValueError`` naming the array
-    and the first offending index.
+    autograd history is kept), and ``P``, ``d0``, ``reward_probs`` are divided by
+    their row sums. Invalid input raises ``ValueError`` naming the array and the
+    first offending index.
     """
 
     P: Tensor
@@ -123,10 +95,19 @@ class FiniteMDP:
     reward_values: Tensor | None = None
     reward_probs: Tensor | None = None
     tol: float = field(default=PROB_TOL, repr=False)
+    PR: Tensor | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         def put(name: str, value: object) -> None:
             object.__setattr__(self, name, value)
+
+        try:
+            tol = float(self.tol)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"tol must be a number >= 0, got {self.tol!r}") from err
+        if not tol >= 0:
+            raise ValueError(f"tol must be a number >= 0, got {tol}")
+        put("tol", tol)
 
         P = as_float64("P", self.P)
         if P.dim() != 3 or P.shape[0] != P.shape[2]:
@@ -134,7 +115,7 @@ class FiniteMDP:
         S, A = P.shape[0], P.shape[1]
         if S == 0 or A == 0:
             raise ValueError(f"P must have at least one state and one action, got {list(P.shape)}")
-        check_distributions("P", P, self.tol)
+        P = as_distributions("P", self.P, (S, A, S), "[S, A, S]", tol=tol, hint=TERMINAL_HINT)
         put("P", P)
 
         R = as_float64("R", self.R)
@@ -142,18 +123,8 @@ class FiniteMDP:
         check_finite("R", R)
         put("R", R)
 
-        d0 = as_float64("d0", self.d0)
-        check_shape("d0", d0, (S,), "[S]")
-        check_distributions("d0", d0, self.tol)
-        put("d0", d0)
-
-        try:
-            gamma = float(self.gamma)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"gamma must be a number in [0, 1), got {self.gamma!r}") from err
-        if not 0.0 <= gamma < 1.0:
-            raise ValueError(f"gamma must be in [0, 1), got {gamma}")
-        put("gamma", gamma)
+        put("d0", as_distributions("d0", self.d0, (S,), "[S]", tol=tol))
+        put("gamma", check_gamma(self.gamma))
 
         if self.terminal is None:
             terminal = torch.zeros(S, dtype=torch.bool)
@@ -165,6 +136,14 @@ class FiniteMDP:
         put("terminal", terminal)
 
         self._check_reward_distribution(S, A)
+        self._check_PR(S, A)
+
+    def _reward_scale(self) -> float:
+        """``max(1, max |R|)``: the scale of the "R is the mean" and "PR = P R" checks."""
+        scale = float(self.R.detach().abs().max()) if self.R.numel() else 0.0
+        if self.reward_values is not None:
+            scale = max(scale, float(self.reward_values.detach().abs().max()))
+        return max(1.0, scale)
 
     def _check_reward_distribution(self, S: int, A: int) -> None:
         values, probs = self.reward_values, self.reward_probs
@@ -178,19 +157,35 @@ class FiniteMDP:
                 f"reward_values must have shape [K] with K >= 1, got {list(values.shape)}"
             )
         check_finite("reward_values", values)
-        probs = as_float64("reward_probs", probs)
-        check_shape("reward_probs", probs, (S, A, S, values.shape[0]), "[S, A, S, K]")
-        check_distributions("reward_probs", probs, self.tol)
+        K = values.shape[0]
+        probs = as_distributions("reward_probs", probs, (S, A, S, K), "[S, A, S, K]", tol=self.tol)
+        object.__setattr__(self, "reward_values", values)
+        object.__setattr__(self, "reward_probs", probs)
         mean = probs @ values
-        off = (mean - self.R).abs() > self.tol * max(1.0, float(values.abs().max()))
+        off = (mean - self.R).abs() > self.tol * self._reward_scale()
         if off.any():
             idx = _index(off.detach())
             raise ValueError(
                 f"R{_fmt(idx)} = {self.R[idx].item():.12g} but the mean of the reward "
                 f"distribution there is {mean[idx].item():.12g}; R must be the expected reward"
             )
-        object.__setattr__(self, "reward_values", values)
-        object.__setattr__(self, "reward_probs", probs)
+
+    def _check_PR(self, S: int, A: int) -> None:
+        product = self.P * self.R
+        if self.PR is None:
+            object.__setattr__(self, "PR", product)
+            return
+        PR = as_float64("PR", self.PR)
+        check_shape("PR", PR, (S, A, S), "[S, A, S]")
+        check_finite("PR", PR)
+        off = (PR - product).detach().abs() > self.tol * self._reward_scale()
+        if off.any():
+            idx = _index(off)
+            raise ValueError(
+                f"PR{_fmt(idx)} = {PR[idx].item():.12g} but P * R there is "
+                f"{product[idx].item():.12g}; PR must be the product of P and R"
+            )
+        object.__setattr__(self, "PR", PR)
 
     @classmethod
     def from_reward_distribution(
@@ -201,6 +196,7 @@ class FiniteMDP:
         d0: object,
         gamma: float,
         terminal: object = None,
+        tol: float = PROB_TOL,
     ) -> FiniteMDP:
         """Build an MDP whose ``R`` is the mean of the given reward distribution."""
         values = as_float64("reward_values", reward_values)
@@ -210,7 +206,15 @@ class FiniteMDP:
                 f"reward_probs must have shape [S, A, S, K] with K = len(reward_values), got "
                 f"reward_probs {list(probs.shape)} and reward_values {list(values.shape)}"
             )
-        return cls(P, probs @ values, d0, gamma, terminal, values, probs)
+        # validated here (at the dtype it came in) so that R is the mean of what is stored
+        probs = as_distributions(
+            "reward_probs",
+            reward_probs,
+            (None, None, None, values.shape[0]),
+            "[S, A, S, K]",
+            tol=tol,
+        )
+        return cls(P, probs @ values, d0, gamma, terminal, values, probs, tol)
 
     @property
     def n_states(self) -> int:
@@ -221,18 +225,28 @@ class FiniteMDP:
         return self.P.shape[1]
 
     def absorbing_dynamics(self) -> tuple[Tensor, Tensor]:
-        """``(P, R)``, shapes ``[S, A, S]``, with terminal rows made zero-reward self-loops.
+        """``(P, PR)``, shapes ``[S, A, S]``, with terminal rows made zero-reward self-loops.
 
-        This is the form every exact computation uses (see the module docstring).
+        ``PR`` is the un-normalised expected reward ``P * R`` (see the module
+        docstring); this is the form every exact computation uses.
         """
         if not self.terminal.any():
-            return self.P, self.R
+            return self.P, self.PR
         S = self.n_states
         keep = (~self.terminal).to(DTYPE)[:, None, None]
         loops = torch.eye(S, dtype=DTYPE)[:, None, :].expand_as(self.P)
         P = self.P * keep + loops * (1 - keep)
-        R = self.R * keep
-        return P, R
+        return P, self.PR * keep
+
+
+def check_mdp(mdp: object, name: str = "mdp") -> FiniteMDP:
+    """``mdp`` if it is a :class:`FiniteMDP` (validated when built); a clear ``TypeError`` if not.
+
+    Every public function of the package that takes an MDP calls this first.
+    """
+    if not isinstance(mdp, FiniteMDP):
+        raise TypeError(f"{name} must be a FiniteMDP, got {type(mdp).__name__}")
+    return mdp
 
 
 def random_mdp(
@@ -264,6 +278,7 @@ def random_mdp(
     ``d0`` is Dirichlet(1) over the non-terminal states. ``R`` is also drawn where
     ``P = 0`` (it must not matter there).
     """
+    gamma = check_gamma(gamma)
     if n_terminal < 0 or n_terminal >= n_states:
         raise ValueError(
             f"n_terminal must be in [0, n_states), got {n_terminal} with n_states={n_states}"

@@ -18,25 +18,33 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from coagents.comdp.finite_mdp import DTYPE, as_float64, check_distributions, check_shape
+from coagents.comdp.validation import DTYPE, PROB_TOL, as_distributions, as_float64, as_tensor
 
 
-def check_agent_policy(pi: object, n_states: int, n_codes: int, n_actions: int) -> Tensor:
-    """``pi`` as a float64 ``[S, U, A]`` tensor whose rows ``pi[s, u, :]`` are distributions."""
-    pi = as_float64("pi", pi)
-    check_shape("pi", pi, (n_states, n_codes, n_actions), "[S, U, A]")
-    check_distributions("pi", pi)
-    return pi
+def check_agent_policy(
+    pi: object,
+    n_states: int | None = None,
+    n_codes: int | None = None,
+    n_actions: int | None = None,
+    *,
+    tol: float = PROB_TOL,
+) -> Tensor:
+    """``pi`` as a float64 ``[S, U, A]`` tensor whose rows ``pi[s, u, :]`` are distributions.
+
+    ``None`` sizes are not checked. Returns the rows renormalised (see
+    :func:`~coagents.comdp.validation.as_distributions`, the shared checker).
+    """
+    return as_distributions("pi", pi, (n_states, n_codes, n_actions), "[S, U, A]", tol=tol)
 
 
-def check_coagent_policy(f: object, n_states: int, n_codes: int | None = None) -> Tensor:
-    """``f`` as a float64 ``[S, U]`` tensor whose rows ``f[s, :]`` are distributions."""
-    f = as_float64("f", f)
-    if f.dim() != 2 or f.shape[0] != n_states or (n_codes is not None and f.shape[1] != n_codes):
-        expected = f"[{n_states}, {'U' if n_codes is None else n_codes}]"
-        raise ValueError(f"f must have shape [S, U] = {expected}, got {list(f.shape)}")
-    check_distributions("f", f)
-    return f
+def check_coagent_policy(
+    f: object, n_states: int | None = None, n_codes: int | None = None, *, tol: float = PROB_TOL
+) -> Tensor:
+    """``f`` as a float64 ``[S, U]`` tensor whose rows ``f[s, :]`` are distributions.
+
+    Returns the rows renormalised (the shared checker).
+    """
+    return as_distributions("f", f, (n_states, n_codes), "[S, U]", tol=tol)
 
 
 def softmax_policy(logits: Tensor) -> Tensor:
@@ -44,20 +52,45 @@ def softmax_policy(logits: Tensor) -> Tensor:
     return torch.softmax(as_float64("logits", logits), dim=-1)
 
 
-def combined_policy(pi: Tensor, f: Tensor) -> Tensor:
+def combined_policy(pi: Tensor, f: Tensor, *, tol: float = PROB_TOL) -> Tensor:
     """The policy the pair induces on M: ``sum_u f(s, u) pi(s, u, a)``.
 
-    Shapes: ``pi[S, U, A]``, ``f[S, U]`` -> ``[S, A]``.
+    Shapes: ``pi[S, U, A]``, ``f[S, U]`` -> ``[S, A]``. Both are checked by the
+    shared checker (rows summing to 1 within ``tol``, no negative entries); a
+    shape mismatch is an error naming both shapes.
     """
+    pi = check_agent_policy(pi, tol=tol)
+    S, U, _ = pi.shape
+    f = as_tensor("f", f)
+    f_shape = list(f.shape)
+    if f_shape != [S, U]:
+        raise ValueError(
+            f"combined_policy: f must have shape [S, U] = [{S}, {U}] to match pi of shape "
+            f"[S, U, A] = {list(pi.shape)}, got f of shape {f_shape}"
+        )
+    f = check_coagent_policy(f, S, U, tol=tol)
     return torch.einsum("su,sua->sa", f, pi)
 
 
 def one_hot_policy(actions: Tensor, n_actions: int) -> Tensor:
     """Deterministic policy: ``actions`` (long ``[..., S]``) -> float64 ``[..., S, n_actions]``."""
-    return torch.nn.functional.one_hot(torch.as_tensor(actions), n_actions).to(DTYPE)
+    actions = as_tensor("actions", actions)
+    if actions.dtype.is_floating_point or actions.dtype == torch.bool or actions.is_complex():
+        raise ValueError(f"actions must be an integer tensor, got dtype {actions.dtype}")
+    if int(n_actions) != n_actions or n_actions < 1:
+        raise ValueError(f"n_actions must be an integer >= 1, got {n_actions!r}")
+    bad = (actions < 0) | (actions >= n_actions)
+    if bad.any():
+        idx = tuple(int(i) for i in torch.nonzero(bad)[0])
+        raise ValueError(
+            f"actions{list(idx)} = {int(actions[idx])} is not an action in [0, {n_actions})"
+        )
+    return torch.nn.functional.one_hot(actions.long(), int(n_actions)).to(DTYPE)
 
 
 def u_only_agent_policy(phi: Tensor, n_states: int) -> Tensor:
     """An agent that ignores ``s``: ``phi[U, A] -> pi[S, U, A]`` with ``pi[s] = phi``."""
-    phi = as_float64("phi", phi)
-    return phi.unsqueeze(0).expand(n_states, *phi.shape).clone()
+    if int(n_states) != n_states or n_states < 1:
+        raise ValueError(f"n_states must be an integer >= 1, got {n_states!r}")
+    phi = as_distributions("phi", phi, (None, None), "[U, A]")
+    return phi.unsqueeze(0).expand(int(n_states), *phi.shape).clone()
