@@ -35,6 +35,20 @@ def parse_k(text: str, steps: int) -> int:
     return k
 
 
+def _int_at_least(minimum: int):
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text}")
+        return value
+
+    parse.__name__ = f"integer >= {minimum}"  # argparse names the type in its message
+    return parse
+
+
+POSITIVE, NON_NEGATIVE = _int_at_least(1), _int_at_least(0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m coagents.comdp",
@@ -44,15 +58,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--example", action="store_true", help="print the 3-state walk-through and exit")
     g = p.add_argument_group("base MDP (coagents.comdp.random_mdp)")
-    g.add_argument("--states", type=int, default=10, help="S, including terminal states")
-    g.add_argument("--actions", type=int, default=4, help="A")
-    g.add_argument("--codes", type=int, default=2, help="U, the coagent's output set size")
-    g.add_argument("--branching", type=int, default=3, help="successors per (s, a)")
-    g.add_argument("--terminal", type=int, default=1, help="number of terminal states")
+    g.add_argument("--states", type=POSITIVE, default=10, help="S, including terminal states")
+    g.add_argument("--actions", type=POSITIVE, default=4, help="A")
+    g.add_argument("--codes", type=POSITIVE, default=2, help="U, the coagent's output set size")
+    g.add_argument("--branching", type=POSITIVE, default=3, help="successors per (s, a)")
+    g.add_argument("--terminal", type=NON_NEGATIVE, default=1, help="number of terminal states")
     g.add_argument("--gamma", type=float, default=0.9)
     g.add_argument(
         "--reward-values",
-        type=int,
+        type=NON_NEGATIVE,
         default=0,
         help="if > 0, sampled rewards from a distribution over this many values",
     )
@@ -64,9 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=list(DEFAULT_K),
         help="APCA block lengths; 'inf' means k = steps + 1",
     )
-    g.add_argument("--steps", type=int, default=200_000, help="steps of M per run")
+    g.add_argument("--steps", type=NON_NEGATIVE, default=200_000, help="steps of M per run")
     g.add_argument(
-        "--runs", type=int, default=5, help="learning runs per k (seeds seed..seed+runs-1)"
+        "--runs", type=POSITIVE, default=5, help="learning runs per k (seeds seed..seed+runs-1)"
     )
     g.add_argument("--seed", type=int, default=0, help="first learning seed")
     g.add_argument("--rule", choices=RULES, default="q-learning")
@@ -78,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="u",
         help="what the agent observes: u only, or (s, u)",
     )
-    g.add_argument("--max-episode-steps", type=int, default=1000)
+    g.add_argument("--max-episode-steps", type=POSITIVE, default=1000)
     g.add_argument(
         "--margin", type=float, default=0.2, help="count runs whose J is within this of the best"
     )
@@ -91,15 +105,18 @@ def main(argv: list[str] | None = None) -> int:
         print_example()
         return 0
     start = time.perf_counter()
-    mdp = random_mdp(
-        args.states,
-        args.actions,
-        gamma=args.gamma,
-        branching=args.branching,
-        n_terminal=args.terminal,
-        n_reward_values=args.reward_values,
-        seed=args.mdp_seed,
-    )
+    try:  # bad --states/--terminal/--branching/--gamma: a usage error, not a traceback
+        mdp = random_mdp(
+            args.states,
+            args.actions,
+            gamma=args.gamma,
+            branching=args.branching,
+            n_terminal=args.terminal,
+            n_reward_values=args.reward_values,
+            seed=args.mdp_seed,
+        )
+    except ValueError as err:
+        build_parser().error(str(err))
     U = args.codes
     j_star = float(policy_iteration(mdp)[0] @ mdp.d0)
     print(

@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from coagents.comdp.finite_mdp import DTYPE, FiniteMDP, as_float64, check_finite, check_mdp
-from coagents.comdp.validation import as_distributions
+from coagents.comdp.validation import as_distributions, check_int
 
 
 def check_policy(mdp: FiniteMDP, policy: object, *, batch: bool = True) -> Tensor:
@@ -80,11 +80,10 @@ def state_distributions(mdp: FiniteMDP, policy: Tensor, n_steps: int) -> Tensor:
     (The ``d^t`` of Lemma 2; mass that entered a terminal state stays there.)
     """
     policy = check_policy(mdp, policy, batch=False)
-    if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 0:
-        raise ValueError(f"n_steps must be an integer >= 0, got {n_steps!r}")
+    n_steps = check_int("n_steps", n_steps, 0)
     P_pi, _ = policy_dynamics(mdp, policy)
     out = [mdp.d0]
-    for _ in range(int(n_steps)):
+    for _ in range(n_steps):
         out.append(out[-1] @ P_pi)
     return torch.stack(out)
 
@@ -110,8 +109,7 @@ def greedy_actions(Q: Tensor) -> Tensor:
 def _check_iteration_limits(tol: float, max_iter: int) -> None:
     if not tol > 0:
         raise ValueError(f"tol must be > 0, got {tol!r}")
-    if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 1:
-        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+    check_int("max_iter", max_iter, 1)
 
 
 def value_iteration(

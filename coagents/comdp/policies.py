@@ -18,7 +18,14 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from coagents.comdp.validation import DTYPE, PROB_TOL, as_distributions, as_float64, as_tensor
+from coagents.comdp.validation import (
+    DTYPE,
+    PROB_TOL,
+    as_distributions,
+    as_float64,
+    as_tensor,
+    check_int,
+)
 
 
 def check_agent_policy(
@@ -77,20 +84,18 @@ def one_hot_policy(actions: Tensor, n_actions: int) -> Tensor:
     actions = as_tensor("actions", actions)
     if actions.dtype.is_floating_point or actions.dtype == torch.bool or actions.is_complex():
         raise ValueError(f"actions must be an integer tensor, got dtype {actions.dtype}")
-    if int(n_actions) != n_actions or n_actions < 1:
-        raise ValueError(f"n_actions must be an integer >= 1, got {n_actions!r}")
+    n_actions = check_int("n_actions", n_actions, 1)
     bad = (actions < 0) | (actions >= n_actions)
     if bad.any():
         idx = tuple(int(i) for i in torch.nonzero(bad)[0])
         raise ValueError(
             f"actions{list(idx)} = {int(actions[idx])} is not an action in [0, {n_actions})"
         )
-    return torch.nn.functional.one_hot(actions.long(), int(n_actions)).to(DTYPE)
+    return torch.nn.functional.one_hot(actions.long(), n_actions).to(DTYPE)
 
 
 def u_only_agent_policy(phi: Tensor, n_states: int) -> Tensor:
     """An agent that ignores ``s``: ``phi[U, A] -> pi[S, U, A]`` with ``pi[s] = phi``."""
-    if int(n_states) != n_states or n_states < 1:
-        raise ValueError(f"n_states must be an integer >= 1, got {n_states!r}")
+    n_states = check_int("n_states", n_states, 1)
     phi = as_distributions("phi", phi, (None, None), "[U, A]")
-    return phi.unsqueeze(0).expand(int(n_states), *phi.shape).clone()
+    return phi.unsqueeze(0).expand(n_states, *phi.shape).clone()

@@ -25,14 +25,17 @@ from torch import Tensor
 
 from coagents.comdp.conjugate import conjugate_mdp
 from coagents.comdp.evaluation import expected_return, policy_iteration
-from coagents.comdp.finite_mdp import FiniteMDP
-from coagents.comdp.policies import one_hot_policy, u_only_agent_policy
+from coagents.comdp.finite_mdp import FiniteMDP, check_mdp
+from coagents.comdp.policies import check_agent_policy, one_hot_policy, u_only_agent_policy
+from coagents.comdp.validation import check_int
 
 MAX_CANDIDATES = 5_000_000
 
 
 def all_mappings(mdp: FiniteMDP, n_codes: int) -> Tensor:
     """Every deterministic ``f: S -> U`` with code 0 at terminal states, long ``[N, S]``."""
+    check_mdp(mdp)
+    n_codes = check_int("n_codes", n_codes, 1)
     live = torch.nonzero(~mdp.terminal).flatten()
     n = n_codes ** len(live)
     if n > MAX_CANDIDATES:
@@ -54,6 +57,9 @@ def best_deterministic_coagent(
 
     Returns ``(J, f)`` with ``f`` long ``[S]`` (the code per state).
     """
+    check_mdp(mdp)
+    pi = check_agent_policy(pi, mdp.n_states, None, mdp.n_actions, tol=mdp.tol)
+    chunk = check_int("chunk", chunk, 1)
     U = pi.shape[1]
     best_j, best_f = -float("inf"), None
     mappings = all_mappings(mdp, U)
@@ -80,6 +86,7 @@ class BestPair:
 
 
 def _agent_tables(n_codes: int, n_actions: int) -> Tensor:
+    n_codes = check_int("n_codes", n_codes, 1)
     n = n_actions**n_codes
     if n > MAX_CANDIDATES:
         raise ValueError(f"{n} agent tables exceed the brute-force limit {MAX_CANDIDATES}")
@@ -88,6 +95,8 @@ def _agent_tables(n_codes: int, n_actions: int) -> Tensor:
 
 def best_deterministic_pair(mdp: FiniteMDP, n_codes: int, chunk: int = 65_536) -> BestPair:
     """Exhaustive ``max J_M`` over every deterministic (u-only ``phi``, ``f``) pair."""
+    check_mdp(mdp)
+    chunk = check_int("chunk", chunk, 1)
     A = mdp.n_actions
     mappings = all_mappings(mdp, n_codes)
     best = BestPair(-float("inf"), torch.zeros(n_codes, dtype=torch.long), mappings[0])
@@ -108,6 +117,7 @@ def best_pair_via_comdp(mdp: FiniteMDP, n_codes: int) -> BestPair:
     optimal coagent; the best over tables is the best pair. Exponentially
     cheaper than :func:`best_deterministic_pair`, and correct only if Theorem 2 is.
     """
+    check_mdp(mdp)
     best = None
     for phi in _agent_tables(n_codes, mdp.n_actions):
         pi = u_only_agent_policy(one_hot_policy(phi, mdp.n_actions), mdp.n_states)
@@ -122,5 +132,6 @@ def best_pair_via_comdp(mdp: FiniteMDP, n_codes: int) -> BestPair:
 
 def uniform_return(mdp: FiniteMDP) -> float:
     """``J`` of the uniformly random policy (both ``phi`` and ``f`` uniform): a reference point."""
+    check_mdp(mdp)
     uniform = torch.full((mdp.n_states, mdp.n_actions), 1.0 / mdp.n_actions, dtype=torch.float64)
     return float(expected_return(mdp, uniform))

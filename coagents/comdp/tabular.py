@@ -51,6 +51,12 @@ class TabularQ:
         rule: str = "q-learning",
         init_scale: float = 1e-6,
     ) -> None:
+        for name, size in (("n_states", n_states), ("n_actions", n_actions)):
+            if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {size!r}")
+        # a sampled learner, not an exact solve: gamma = 1 is fine for episodic tasks
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
         if rule not in RULES:
             raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
         if not 0.0 < alpha <= 1.0:

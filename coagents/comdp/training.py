@@ -22,9 +22,10 @@ from torch import Tensor
 
 from coagents.apca import APCASchedule
 from coagents.comdp.evaluation import expected_return
-from coagents.comdp.finite_mdp import FiniteMDP
+from coagents.comdp.finite_mdp import FiniteMDP, check_mdp
 from coagents.comdp.policies import combined_policy, one_hot_policy, u_only_agent_policy
 from coagents.comdp.tabular import TabularQ
+from coagents.comdp.validation import check_int
 
 AGENT_VIEWS = ("u", "su")
 
@@ -105,6 +106,9 @@ def run_apca(
         alpha, epsilon, rule: the learners' settings (shared by agent and coagent).
         max_episode_steps: truncation length of an episode.
     """
+    check_mdp(mdp)
+    n_codes = check_int("n_codes", n_codes, 1)
+    schedule = APCASchedule(k=k)  # validates k before any work
     if agent_view not in AGENT_VIEWS:
         raise ValueError(f"agent_view must be one of {AGENT_VIEWS}, got {agent_view!r}")
     if steps < 0 or max_episode_steps < 1:
@@ -119,7 +123,6 @@ def run_apca(
     common = {"gamma": mdp.gamma, "alpha": alpha, "epsilon": epsilon, "rule": rule}
     agent = TabularQ(n_views, A, rng=agent_rng, **common)
     coagent = TabularQ(S, U, rng=coagent_rng, **common)
-    schedule = APCASchedule(k=k)
 
     cum_d0 = _cumulative(mdp.d0)
     cum_P = _cumulative(mdp.P)

@@ -83,6 +83,32 @@ def check_shape(name: str, tensor: Tensor, expected: tuple[int, ...], dims: str)
         )
 
 
+def check_shape_pattern(
+    name: str, tensor: Tensor, shape: tuple[int | None, ...], dims: str, *, batch: bool = False
+) -> list[str]:
+    """Raise ``ValueError`` unless ``tensor`` has ``shape`` (``None``: any size).
+
+    ``dims`` names the axes (``"[S, U, A]"``); ``batch`` allows leading axes. The
+    message shows the expected sizes with unchecked axes by name, e.g. ``pi must
+    have shape [S, U, A] = [4, U, 2], got [4, 3, 3]``. Returns the axis names.
+    """
+    names = [d.strip() for d in dims.strip("[]").split(",")]
+    if len(names) != len(shape):
+        raise AssertionError(f"dims {dims} does not match shape {shape}")  # a bug here, not input
+    got = tuple(tensor.shape)
+    n_lead = len(got) - len(shape)
+    ok = n_lead == 0 or (batch and n_lead > 0)
+    ok = ok and all(e is None or e == g for e, g in zip(shape, got[n_lead:], strict=True))
+    if not ok:
+        expected = ", ".join(n if e is None else str(e) for n, e in zip(names, shape, strict=True))
+        lead = "..., " if batch else ""
+        raise ValueError(
+            f"{name} must have shape [{lead}{', '.join(names)}] = [{lead}{expected}], "
+            f"got {list(got)}"
+        )
+    return names
+
+
 def check_finite(name: str, tensor: Tensor) -> None:
     """Raise ``ValueError`` naming the first NaN or infinite entry of ``tensor``."""
     bad = ~torch.isfinite(tensor.detach())
@@ -170,20 +196,8 @@ def as_distributions(
     tensor = as_tensor(name, value)
     source_dtype = tensor.dtype
     tensor = as_float64(name, tensor)
-    names = [d.strip() for d in dims.strip("[]").split(",")]
-    if len(names) != len(shape):
-        raise AssertionError(f"dims {dims} does not match shape {shape}")  # a bug here, not input
-    got = tuple(tensor.shape)
-    n_lead = len(got) - len(shape)
-    ok = n_lead == 0 or (batch and n_lead > 0)
-    ok = ok and all(e is None or e == g for e, g in zip(shape, got[n_lead:], strict=True))
-    if not ok:
-        expected = ", ".join(n if e is None else str(e) for n, e in zip(names, shape, strict=True))
-        lead = "..., " if batch else ""
-        raise ValueError(
-            f"{name} must have shape [{lead}{', '.join(names)}] = [{lead}{expected}], "
-            f"got {list(got)}"
-        )
+    names = check_shape_pattern(name, tensor, shape, dims, batch=batch)
+    n_lead = tensor.dim() - len(shape)
     axes: list[str] = []
     for n in names:  # [S, A, S] -> s, a, s' (a repeated axis is primed)
         axis = n.lower()
@@ -191,6 +205,19 @@ def as_distributions(
     axes = ("...",) * n_lead + tuple(axes)
     check_distributions(name, tensor, tol, source_dtype=source_dtype, axes=axes, hint=hint)
     return tensor / tensor.sum(dim=-1, keepdim=True)
+
+
+def check_int(name: str, value: object, minimum: int) -> int:
+    """``value`` as an ``int`` >= ``minimum`` (bools and non-integral numbers are rejected)."""
+    if isinstance(value, bool) or not isinstance(value, int | float | Tensor):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    try:
+        as_int = int(value)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}") from err
+    if as_int != value or as_int < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return as_int
 
 
 def check_gamma(gamma: object) -> float:
