@@ -207,10 +207,14 @@ class FiniteMDP:
                 f"reward_probs {list(probs.shape)} and reward_values {list(values.shape)}"
             )
         # validated here (at the dtype it came in) so that R is the mean of what is stored
+        P_shape = tuple(as_float64("P", P).shape)
         probs = as_distributions(
             "reward_probs",
             reward_probs,
-            (None, None, None, values.shape[0]),
+            # (a P of the wrong shape is reported by the constructor, which checks P first)
+            (*P_shape, values.shape[0])
+            if len(P_shape) == 3 and P_shape[0] == P_shape[2]
+            else (None, None, None, values.shape[0]),
             "[S, A, S, K]",
             tol=tol,
         )

@@ -94,8 +94,11 @@ def one_hot_policy(actions: Tensor, n_actions: int) -> Tensor:
     return torch.nn.functional.one_hot(actions.long(), n_actions).to(DTYPE)
 
 
-def u_only_agent_policy(phi: Tensor, n_states: int) -> Tensor:
-    """An agent that ignores ``s``: ``phi[U, A] -> pi[S, U, A]`` with ``pi[s] = phi``."""
+def u_only_agent_policy(phi: Tensor, n_states: int, *, tol: float = PROB_TOL) -> Tensor:
+    """An agent that ignores ``s``: ``phi[U, A] -> pi[S, U, A]`` with ``pi[s] = phi``.
+
+    ``phi``'s rows are checked (within ``tol``) and renormalised by the shared checker.
+    """
     n_states = check_int("n_states", n_states, 1)
-    phi = as_distributions("phi", phi, (None, None), "[U, A]")
+    phi = as_distributions("phi", phi, (None, None), "[U, A]", tol=tol)
     return phi.unsqueeze(0).expand(n_states, *phi.shape).clone()
