@@ -153,13 +153,18 @@ EXPECTED = {
 }
 
 
-@pytest.mark.parametrize("kind", list(EXPECTED))
-@pytest.mark.parametrize("function", list(POLICY_ARGUMENTS))
+BAD_INPUTS = [
+    (function, kind)
+    for function, (_, _, _, leading_axis_checked) in POLICY_ARGUMENTS.items()
+    for kind in EXPECTED
+    if kind != "shape" or leading_axis_checked  # u_only_agent_policy: phi's sizes are free
+]
+
+
+@pytest.mark.parametrize(("function", "kind"), BAD_INPUTS)
 def test_every_function_rejects_bad_distributions_naming_argument_and_row(function, kind):
-    name, value, call, leading_axis_checked = POLICY_ARGUMENTS[function]
+    name, value, call, _ = POLICY_ARGUMENTS[function]
     call(MDP, value)  # the valid value passes
-    if kind == "shape" and not leading_axis_checked:
-        pytest.skip(f"{function}: {name}'s sizes are free")
     with pytest.raises(ValueError, match=EXPECTED[kind](name, row_index(value))):
         call(MDP, bad(kind, value))
 
@@ -363,7 +368,7 @@ def test_gamma_outside_0_1_is_rejected_everywhere(gamma):
 
 
 def test_gamma_1_would_be_singular():
-    """Why gamma = 1 is refused: at an absorbing state I - P_pi has a zero row."""
+    """Why gamma = 1 is refused: I - P_pi is singular (its rows sum to 0), e.g. here."""
     P, _ = policy_dynamics(MDP, POLICY)
     assert torch.linalg.matrix_rank(torch.eye(S, dtype=torch.float64) - P) < S
 

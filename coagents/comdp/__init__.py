@@ -2,6 +2,9 @@
 
 * :mod:`~coagents.comdp.finite_mdp`: :class:`FiniteMDP` (validated float64 tensors) and
   :func:`random_mdp`.
+* :mod:`~coagents.comdp.validation`: the one input checker every public function
+  uses (distributions: shape, entries, rows within ``tol`` or float32 rounding,
+  renormalised; MDPs; ``gamma`` in ``[0, 1)``).
 * :mod:`~coagents.comdp.policies`: agent ``pi[S, U, A]``, coagent ``f[S, U]``, softmax,
   :func:`combined_policy`.
 * :mod:`~coagents.comdp.conjugate`: :func:`augmented_mdp` (``M^A``) and

@@ -20,7 +20,7 @@ Conventions (all tensors are ``torch.float64``):
   the discounted state distribution puts the geometric tail ``sum_{t >= T}
   gamma^t`` of an episode that ended at time ``T`` on the terminal state it ended
   in (it always sums to ``1 / (1 - gamma)``). Sampled episodes stop on entering one.
-* ``gamma = 1`` is not supported (``I - P_pi`` is singular at an absorbing state);
+* ``gamma = 1`` is not supported (``I - P_pi`` is singular: its rows sum to 0);
   it is rejected, as is any ``gamma`` outside ``[0, 1)``.
 * ``PR[s, a, s'] = P[s, a, s'] R[s, a, s']``, the un-normalised expected reward,
   is what every exact computation reads (never ``R`` alone): values, ``J`` and

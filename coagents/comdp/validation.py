@@ -223,9 +223,9 @@ def check_int(name: str, value: object, minimum: int) -> int:
 def check_gamma(gamma: object) -> float:
     """``gamma`` as a float in ``[0, 1)``; ``ValueError`` otherwise.
 
-    ``gamma = 1`` is not supported: with a terminal (absorbing) state,
-    ``I - P_pi`` is singular, and without one the values are infinite or
-    undefined; the discounted state distribution sums to ``1 / (1 - gamma)``.
+    ``gamma = 1`` is not supported: ``I - P_pi`` is singular for every policy
+    (its rows sum to 0), so the linear solves raise or silently return huge
+    values, and the discounted state distribution sums to ``1 / (1 - gamma)``.
     """
     try:
         value = float(gamma)
@@ -233,8 +233,8 @@ def check_gamma(gamma: object) -> float:
         raise ValueError(f"gamma must be a number in [0, 1), got {gamma!r}") from err
     if not 0.0 <= value < 1.0:  # also rejects NaN
         extra = (
-            " (gamma = 1 is not supported: I - gamma P_pi is singular at an absorbing state "
-            "and 1 / (1 - gamma) is infinite)"
+            " (gamma = 1 is not supported: I - gamma P_pi is singular and "
+            "1 / (1 - gamma) is infinite)"
             if value == 1.0
             else ""
         )
