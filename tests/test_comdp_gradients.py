@@ -90,7 +90,7 @@ def through_R_C(mdp, pi):
     P_C = torch.einsum("sua,sax->sux", pi, mdp.P)
     possible = P_C > 0
     safe = torch.where(possible, P_C, torch.ones_like(P_C))
-    R_C = torch.where(possible, torch.einsum("sua,sax->sux", pi, mdp.PR) / safe, 0 * P_C)
+    R_C = torch.where(possible, torch.einsum("sua,sax->sux", pi, mdp.P * mdp.R) / safe, 0 * P_C)
     return FiniteMDP(P_C, R_C, mdp.d0, mdp.gamma, mdp.terminal)
 
 

@@ -279,6 +279,21 @@ def test_tolerances_do_not_add_up_along_constructions():
         assert abs(float(m.d0.sum()) - 1) < 1e-15
 
 
+def test_replacing_R_keeps_the_reward_flow_right():
+    """A plain MDP stores no PR, so dataclasses.replace with a new R reads the new R;
+    a CoMDP's PR is checked against the new R (a clear error, not a silent mix)."""
+    R = MDP.R + 1.0
+    other = dataclasses.replace(MDP, R=R, reward_values=None, reward_probs=None)
+    assert MDP.PR is None
+    assert torch.allclose(other.weighted_R, MDP.P * R, atol=1e-15, rtol=0)
+    m_c = conjugate_mdp(MDP, PI)
+    assert m_c.PR is not None
+    with pytest.raises(ValueError, match=re.escape("pass PR=None too")):
+        dataclasses.replace(m_c, R=m_c.R + 1.0, reward_values=None, reward_probs=None)
+    fresh = dataclasses.replace(m_c, R=m_c.R + 1.0, reward_values=None, reward_probs=None, PR=None)
+    assert torch.allclose(fresh.weighted_R, m_c.P * (m_c.R + 1.0), atol=1e-15, rtol=0)
+
+
 def test_zero_rows_are_not_terminal_states():
     P = MDP.P.clone()
     P[3] = 0.0  # state 3 is terminal: a zero row is not how to say so
@@ -428,7 +443,7 @@ def test_tabular_learner_checks_its_discount_and_sizes():
         (lambda: run_apca(MDP, n_codes=2, k=-1, steps=5), "APCA k must be an integer >= 0"),
         (lambda: FiniteMDP(MDP.P, MDP.R, MDP.d0, 0.9, tol=-1.0), "tol must be a number >= 0"),
         (
-            lambda: FiniteMDP(MDP.P, MDP.R, MDP.d0, 0.9, PR=MDP.PR + 1e-3),
+            lambda: FiniteMDP(MDP.P, MDP.R, MDP.d0, 0.9, PR=MDP.weighted_R + 1e-3),
             "PR[0, 0, 0] = ",
         ),
     ],

@@ -24,9 +24,10 @@ moves off the boundary of the simplex is the reward of whichever action gets
 the mass), so ``R^C`` itself has no derivative there, and one taken through the
 product ``P^C * R^C`` would miss ``sum_a dpi P R``. So ``M^C`` carries the
 un-normalised expected reward ``PR^C(s, u, s') = sum_a pi P R`` (eq. 7's
-numerator, linear in ``pi``) as :attr:`FiniteMDP.PR`, and every exact
-computation reads that. Hence ``V``, ``Q``, ``J`` and the state distributions
-of ``M^C`` are differentiable in ``pi`` everywhere on the simplex, including
+numerator, linear in ``pi``) as :attr:`FiniteMDP.PR` (so
+:attr:`FiniteMDP.weighted_R` is it), and every exact computation reads that.
+Hence ``V``, ``Q``, ``J`` and the state distributions of ``M^C`` are
+differentiable in ``pi`` everywhere on the simplex, including
 where ``pi`` has zeros (one-sided, along directions into the simplex), and
 their derivatives are those of the same quantities on ``M`` under the combined
 policy (tested against finite differences). ``R^C`` and the reward
@@ -70,7 +71,7 @@ def augmented_mdp(mdp: FiniteMDP, f: Tensor) -> FiniteMDP:
 
     f_next = f.reshape(1, 1, N)
     P_A = lift(mdp.P) * f_next
-    PR_A = lift(mdp.PR) * f_next  # = P^A * R^A, carried so that mdp.PR's derivative survives
+    PR_A = lift(mdp.weighted_R) * f_next  # = P^A * R^A; carries mdp.PR's derivative, if given
     d0_A = (mdp.d0[:, None] * f).reshape(N)
     terminal_A = mdp.terminal[:, None].expand(S, U).reshape(N)
     probs_A = None if mdp.reward_probs is None else lift(mdp.reward_probs)
@@ -96,7 +97,7 @@ def conjugate_mdp(mdp: FiniteMDP, pi: Tensor) -> FiniteMDP:
     S, A = mdp.n_states, mdp.n_actions
     pi = check_agent_policy(pi, S, None, A, tol=mdp.tol)
     P_C = torch.einsum("sua,sax->sux", pi, mdp.P)
-    PR_C = torch.einsum("sua,sax->sux", pi, mdp.PR)
+    PR_C = torch.einsum("sua,sax->sux", pi, mdp.weighted_R)
     possible = P_C > 0
     safe = torch.where(possible, P_C, torch.ones_like(P_C))
     R_C = torch.where(possible, PR_C / safe, torch.zeros_like(P_C))

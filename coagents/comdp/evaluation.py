@@ -7,7 +7,7 @@ checks it with the package's shared checker
 shape, no negative or non-finite entries, rows summing to 1; the message names
 ``policy`` and the offending row. Terminal states are absorbing with zero
 reward (:meth:`FiniteMDP.absorbing_dynamics`), so their value is 0; rewards
-enter only through ``mdp.PR = P * R``. Everything here is differentiable with
+enter only through ``mdp.weighted_R`` (``P * R``). Everything here is differentiable with
 torch autograd in the policy (and in ``P``, ``R``, ``d0``), since it is built
 from ``einsum`` and ``torch.linalg.solve``; as for every distribution in the
 package, the policy's rows are renormalised, so the derivative is that of

@@ -22,9 +22,10 @@ Conventions (all tensors are ``torch.float64``):
   in (it always sums to ``1 / (1 - gamma)``). Sampled episodes stop on entering one.
 * ``gamma = 1`` is not supported (``I - P_pi`` is singular: its rows sum to 0);
   it is rejected, as is any ``gamma`` outside ``[0, 1)``.
-* ``PR[s, a, s'] = P[s, a, s'] R[s, a, s']``, the un-normalised expected reward,
-  is what every exact computation reads (never ``R`` alone): values, ``J`` and
-  ``Q`` are linear in it. By default it is ``P * R``;
+* ``weighted_R[s, a, s'] = P[s, a, s'] R[s, a, s']``, the un-normalised expected
+  reward, is what every exact computation reads (never ``R`` alone): values,
+  ``J`` and ``Q`` are linear in it. By default it is ``P * R``; the optional
+  field ``PR`` overrides it, and
   :func:`~coagents.comdp.conjugate.conjugate_mdp` passes ``PR^C = sum_a pi P R``, which is
   linear in ``pi``, so derivatives in ``pi`` stay right where ``P^C = 0`` (there
   ``R^C`` is a 0/0 whose limit depends on the direction, and a derivative taken
@@ -76,10 +77,11 @@ class FiniteMDP:
         tol: tolerance of the "sums to 1" and "R is the mean" checks (rows
             normalised in float32 are accepted at float32 rounding whatever ``tol``
             is; see :mod:`~coagents.comdp.validation`).
-        PR: optional ``P * R`` ``[S, A, S]``, the un-normalised expected reward
-            that exact computations read; default ``P * R``. Give it when it has a
-            better derivative than the product (as :func:`conjugate_mdp` does); it
-            must equal ``P * R`` within ``tol``.
+        PR: optional ``[S, A, S]`` override of ``P * R``, the un-normalised
+            expected reward that exact computations read (:attr:`weighted_R`);
+            ``None`` (default): ``P * R``. Give it when it has a better derivative
+            than the product (as :func:`conjugate_mdp` does); it must equal
+            ``P * R`` within ``tol``.
 
     Inputs are converted to float64 tensors (lists and numpy arrays are accepted;
     autograd history is kept), and ``P``, ``d0``, ``reward_probs`` are divided by
@@ -171,10 +173,9 @@ class FiniteMDP:
             )
 
     def _check_PR(self, S: int, A: int) -> None:
-        product = self.P * self.R
-        if self.PR is None:
-            object.__setattr__(self, "PR", product)
+        if self.PR is None:  # stays None (so dataclasses.replace with a new R stays right)
             return
+        product = self.P * self.R
         PR = as_float64("PR", self.PR)
         check_shape("PR", PR, (S, A, S), "[S, A, S]")
         check_finite("PR", PR)
@@ -183,9 +184,15 @@ class FiniteMDP:
             idx = _index(off)
             raise ValueError(
                 f"PR{_fmt(idx)} = {PR[idx].item():.12g} but P * R there is "
-                f"{product[idx].item():.12g}; PR must be the product of P and R"
+                f"{product[idx].item():.12g}; PR must be the product of P and R "
+                "(when replacing P or R of an MDP that has a PR, pass PR=None too)"
             )
         object.__setattr__(self, "PR", PR)
+
+    @property
+    def weighted_R(self) -> Tensor:
+        """``P * R`` ``[S, A, S]`` (or the ``PR`` given): what exact computations read."""
+        return self.P * self.R if self.PR is None else self.PR
 
     @classmethod
     def from_reward_distribution(
@@ -231,16 +238,16 @@ class FiniteMDP:
     def absorbing_dynamics(self) -> tuple[Tensor, Tensor]:
         """``(P, PR)``, shapes ``[S, A, S]``, with terminal rows made zero-reward self-loops.
 
-        ``PR`` is the un-normalised expected reward ``P * R`` (see the module
-        docstring); this is the form every exact computation uses.
+        ``PR`` is :attr:`weighted_R`, the un-normalised expected reward ``P * R``
+        (see the module docstring); this is the form every exact computation uses.
         """
         if not self.terminal.any():
-            return self.P, self.PR
+            return self.P, self.weighted_R
         S = self.n_states
         keep = (~self.terminal).to(DTYPE)[:, None, None]
         loops = torch.eye(S, dtype=DTYPE)[:, None, :].expand_as(self.P)
         P = self.P * keep + loops * (1 - keep)
-        return P, self.PR * keep
+        return P, self.weighted_R * keep
 
 
 def check_mdp(mdp: object, name: str = "mdp") -> FiniteMDP:
