@@ -1,15 +1,27 @@
 """TensorBoard logging for a run (``torch.utils.tensorboard``).
 
-Tags are grouped: ``charts/...`` (episode statistics, speed, steps per
-second), ``trials/...`` (the same per trial), ``losses/...`` (TD errors),
-``coagents/<node>/...`` (histograms of each node's parameters and per-unit
-hyperparameters, primitive speeds), ``images/...``. The x-axis is always the
-global step (batch steps; every trial steps once per batch step).
+Tags are grouped: ``charts/...`` (episode statistics: ``episode_steps``,
+``episode_return``, ``episodes``, ``steps_per_second`` and the task's own
+metrics, e.g. the LIDAR room's ``commanded_speed``), ``trials/...`` (steps
+and return per trial, zero-padded: ``trials/episode_steps/07``),
+``losses/...`` (mean absolute TD errors), ``eval/...`` (greedy evaluation
+episodes), ``coagents/<node>/...`` (histograms of each node's parameters;
+its constant hyperparameters once, at step 0), task statistics (e.g.
+``coagents/primitives/expected_speed/03``), ``images/...``; the run's
+constant settings (and the network's hyperparameters) once, as HParams. The
+x-axis is always the global step (batch steps; every trial steps once per
+batch step).
+
+Logging never stops a run: a call that fails (e.g. TensorBoard's histogram of
+finite but huge values) is retried where a safer form exists, otherwise
+skipped with a warning, and recorded in :attr:`RunLogger.errors` (the trainer
+copies them into ``summary.json``).
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -18,14 +30,21 @@ import torch
 TB_DIR = "tb"
 
 
+def padded(index: int, count: int) -> str:
+    """``index`` zero-padded to the width of ``count - 1`` (at least 2): tags sort in order."""
+    return f"{index:0{max(2, len(str(max(count - 1, 0))))}d}"
+
+
 class RunLogger:
     """Routes scalars, histograms, images and text to one event file.
 
     Args:
         run_dir: the run directory; events go to ``run_dir/tb``.
         enabled: ``False`` makes every call a no-op.
-        purge_step: on resume, the global step of the checkpoint: events the
-            interrupted run wrote after it are discarded by TensorBoard.
+        purge_step: on resume, the first global step *after* the checkpoint:
+            events the interrupted run wrote from that step on are discarded
+            by TensorBoard (those at the checkpoint's own step were written
+            before the checkpoint and are kept).
         flush_secs: the shortest time between flushes at episode ends.
     """
 
@@ -40,6 +59,8 @@ class RunLogger:
         self.flush_secs = flush_secs
         self._last_flush = 0.0
         self.writer = None
+        self.errors: list[str] = []
+        self._failed_tags: set[str] = set()
         if enabled:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -48,36 +69,79 @@ class RunLogger:
                 str(self.log_dir), purge_step=purge_step, flush_secs=max(flush_secs, 1.0)
             )
 
+    def _failed(self, tag: str, error: BaseException) -> None:
+        if tag in self._failed_tags:
+            return
+        self._failed_tags.add(tag)
+        message = f"{tag}: {type(error).__name__}: {error}"
+        self.errors.append(message)
+        warnings.warn(f"TensorBoard logging skipped {message}", RuntimeWarning, stacklevel=3)
+
     def scalar(self, tag: str, value: float, step: int) -> None:
         if self.writer is not None:
-            self.writer.add_scalar(tag, value, step)
+            try:
+                self.writer.add_scalar(tag, value, step)
+            except Exception as error:  # noqa: BLE001  (logging never stops a run)
+                self._failed(tag, error)
 
     def histogram(self, tag: str, values: torch.Tensor, step: int) -> None:
-        if self.writer is not None and values.numel() > 0:
-            values = values.detach().float().flatten().cpu()
-            if torch.isfinite(values).all():
-                self.writer.add_histogram(tag, values, step)
+        """A histogram of the finite ``values`` (skipped if any is not finite).
 
-    def image(self, tag: str, image: np.ndarray, step: int) -> None:
-        """``image``: uint8 ``[H, W, 3]``."""
-        if self.writer is not None and image is not None:
-            self.writer.add_image(tag, image, step, dataformats="HWC")
+        TensorBoard's default buckets end at 1e20 and fail on larger finite
+        values; those are logged with numpy's ``"auto"`` bins in float64.
+        """
+        if self.writer is None or values.numel() == 0:
+            return
+        values = values.detach().flatten().cpu()
+        if not bool(torch.isfinite(values).all()):
+            return
+        try:
+            if float(values.abs().max()) < 1e20:
+                self.writer.add_histogram(tag, values.float(), step)
+            else:
+                with np.errstate(over="ignore"):
+                    self.writer.add_histogram(tag, values.double().numpy(), step, bins="auto")
+        except Exception as error:  # noqa: BLE001
+            self._failed(tag, error)
+
+    def image(self, tag: str, image, step: int) -> None:
+        """``image``: uint8 ``[H, W, 3]`` or a matplotlib figure (closed after drawing)."""
+        if self.writer is None or image is None:
+            return
+        try:
+            if isinstance(image, np.ndarray):
+                self.writer.add_image(tag, image, step, dataformats="HWC")
+            else:
+                self.writer.add_figure(tag, image, step, close=True)
+        except Exception as error:  # noqa: BLE001
+            self._failed(tag, error)
+        finally:
+            if not isinstance(image, np.ndarray):
+                import matplotlib.pyplot as plt
+
+                plt.close(image)
 
     def text(self, tag: str, text: str, step: int = 0) -> None:
         if self.writer is not None:
-            self.writer.add_text(tag, text, step)
+            try:
+                self.writer.add_text(tag, text, step)
+            except Exception as error:  # noqa: BLE001
+                self._failed(tag, error)
 
     def hparams(self, params: dict, metrics: dict) -> None:
         """Record the run's parameters with its final metrics (TensorBoard's HParams tab)."""
         if self.writer is None:
             return
-        from torch.utils.tensorboard.summary import hparams
+        try:
+            from torch.utils.tensorboard.summary import hparams
 
-        exp, ssi, sei = hparams(params, metrics)
-        for summary in (exp, ssi, sei):
-            self.writer.file_writer.add_summary(summary)
-        for key, value in metrics.items():
-            self.writer.add_scalar(key, value)
+            exp, ssi, sei = hparams(params, metrics)
+            for summary in (exp, ssi, sei):
+                self.writer.file_writer.add_summary(summary)
+            for key, value in metrics.items():
+                self.writer.add_scalar(key, value)
+        except Exception as error:  # noqa: BLE001
+            self._failed("hparams", error)
 
     def flush(self, force: bool = False) -> None:
         """Flush, at most once per ``flush_secs`` unless ``force``."""
@@ -85,11 +149,17 @@ class RunLogger:
             return
         now = time.monotonic()
         if force or now - self._last_flush >= self.flush_secs:
-            self.writer.flush()
+            try:
+                self.writer.flush()
+            except Exception as error:  # noqa: BLE001
+                self._failed("flush", error)
             self._last_flush = now
 
     def close(self) -> None:
         if self.writer is not None:
-            self.writer.flush()
-            self.writer.close()
+            try:
+                self.writer.flush()
+                self.writer.close()
+            except Exception as error:  # noqa: BLE001
+                self._failed("close", error)
             self.writer = None

@@ -1,4 +1,4 @@
-"""The training loop: Algorithm 1 over a batch of independent trials.
+"""The training loop: Algorithm 1 over a batch of independent trials, for any task.
 
 ``B`` trials run side by side as the batch dimension of the environment and of
 every learner tensor (:class:`~coagents.vector_env.TorchVectorEnv` and the
@@ -7,49 +7,96 @@ counter and its own record; a trial that has finished its episodes, failed,
 or spent its step budget is frozen (``learn(mask=...)``) while the others go
 on, and the run ends when every trial has stopped.
 
+The trainer knows no task: the return and the episode length are recorded for
+every task, and whatever else a task wants (per-step ``info`` values, values
+at each episode's start, pictures, model statistics, labels) comes from its
+task hook (:mod:`coagents.task`; the LIDAR room's is :mod:`envs.task`).
+
 Step caps (all optional):
 
 - ``episode_step_cap``: the environment truncates an episode at this length
-  (the learner treats the cut as an episode end; the row says
-  ``terminated: false``) and the trial goes on;
+  (the row says ``terminated: false``) and the trial goes on;
 - ``failure_steps``: the paper's failure rule: a trial whose current episode
   reaches this length is stopped and recorded as failed (the paper stopped
   NAC trials after 1,000,000 steps without finishing an episode);
 - ``trial_step_cap``: a trial that has taken this many steps in all stops
   (status ``step_cap``).
 
+A trial stopped by either of the last two leaves an episode in progress; it is
+written as a **censored** row (``"censored": true``, ``terminated: false``,
+its length and return so far: lower bounds of what the episode would have
+taken) so that no tail is silently dropped. Every other row has
+``"censored": false``.
+
+Evaluation (``eval_every > 0``): every ``eval_every`` episodes of the slowest
+trial, and once at the end, each trial runs ``eval_episodes`` episodes in
+greedy mode (a deep copy of the learner with ``train(False)``: it does not
+learn) on its copy of a separate evaluation environment, reset with a fixed
+seed (``seed + EVAL_SEED_OFFSET``) every time, so every evaluation starts
+from the same states (common random numbers across evaluation points). The
+training stream is untouched: the learner, its generators and the training
+env are not used, and torch's and numpy's global generators are restored
+after each evaluation. Episodes are cut at ``eval_step_cap`` steps (censored
+rows). Rows go to ``eval/metrics.jsonl`` (columns as in ``metrics.jsonl``,
+plus ``round`` and ``train_episodes``; no TD errors), means to TensorBoard
+under ``eval/``.
+
+The divergence guard stops the run (:class:`DivergenceError`) on a non-finite
+learning signal (checked every step, as before) and on a non-finite parameter
+or state tensor of the learner, checked every ``param_check_every`` steps,
+before every checkpoint and at the end; a checkpoint is therefore never
+written from a diverged learner.
+
 Outputs in the run directory: ``metrics.jsonl`` (one row per episode, see
-:mod:`coagents.metrics`), TensorBoard events under ``tb/``,
-``checkpoint.pt`` (every ``checkpoint_every`` episodes of the slowest trial and
-at the end, written atomically) and ``summary.json`` at the end.
+:mod:`coagents.metrics`), ``eval/metrics.jsonl``, ``task.json`` (the task's
+labels, for plots), TensorBoard events under ``tb/``, ``checkpoint.pt``
+(every ``checkpoint_every`` episodes of the slowest trial, on stop requests
+and at the end, written atomically) and ``summary.json`` (at the end, also
+when stopped early or diverged; written before the final logging, which can
+never prevent it).
 
 Resuming (``resume=True`` with the run directory of a checkpoint) restores the
 learner, the environment, every counter and random generator, truncates the
-metrics table to its length at the checkpoint and tells TensorBoard to drop
-later events, so the resumed run continues exactly as an uninterrupted one.
+metrics tables to their length at the checkpoint and tells TensorBoard to drop
+events after the checkpoint's step, so the resumed run continues exactly as an
+uninterrupted one. With a larger ``episodes`` than the checkpoint's, trials
+that were done only because they had reached the old count run again: their
+environment copies start a fresh episode and ``learner.reset`` clears their
+episodic state (an extended run is a continuation, not bit-identical to a run
+with the larger count from the start: finished trials were frozen meanwhile).
 """
 
 from __future__ import annotations
 
+import copy
 import json
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 from coagents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_atomic, write_text_atomic
-from coagents.logger import RunLogger
+from coagents.episodes import EpisodeStats, finite_sum
+from coagents.logger import RunLogger, padded
 from coagents.metrics import MetricsTable
+from coagents.task import TaskContext, find_hook, resolve_task
 from coagents.vector_env import TorchVectorEnv
 
 SUMMARY_NAME = "summary.json"
+TASK_NAME = "task.json"
+EVAL_DIR = "eval"
 RUNNING, DONE, FAILED, STEP_CAP = "running", "done", "failed", "step_cap"
-#: a straight line at the room's maximum speed (3.98 per unit time, dt = 0.1)
-MAX_STEP_LENGTH = 3.98 * 0.1
+#: the evaluation env is reset with ``seed + EVAL_SEED_OFFSET`` (never a training seed)
+EVAL_SEED_OFFSET = 1_000_003
+#: whether TorchVectorEnv.step returns Gymnasium's five values (the new learner
+#: protocol, issue 13.1); set to True when that lands (tests/test_trainer.py checks it)
+ENV_STEP_RETURNS_INFO = False
+#: state-dict keys of per-unit hyperparameters: constant, logged once
+HYPERPARAMETERS = ("alpha", "lam", "epsilon", "temperature", "gamma")
 
 
 class DivergenceError(RuntimeError):
@@ -58,7 +105,7 @@ class DivergenceError(RuntimeError):
 
 @dataclass
 class TrainerSettings:
-    """What the loop needs to know; see the module docstring for the caps."""
+    """What the loop needs to know; see the module docstring for caps and evaluation."""
 
     episodes: int = 100
     episode_step_cap: int | None = None
@@ -70,6 +117,20 @@ class TrainerSettings:
     image_every: int = 100
     progress: bool = True
     primitives_node: str | None = "primitives"
+    eval_every: int = 0
+    eval_episodes: int = 10
+    eval_step_cap: int = 10_000
+    param_check_every: int = 1000
+
+    def __post_init__(self) -> None:
+        for name in ("eval_every", "param_check_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"trainer.{name} must be an integer >= 0, got {value!r}")
+        for name in ("eval_episodes", "eval_step_cap"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"trainer.{name} must be an integer >= 1, got {value!r}")
 
 
 class Trainer:
@@ -80,10 +141,18 @@ class Trainer:
             ``batch_size == env.num_envs``.
         env: the trials' environments.
         run_dir: where every output goes.
-        settings: episodes, caps, intervals.
-        seed: seeds the environment's first reset.
+        settings: episodes, caps, intervals, evaluation.
+        seed: seeds the environment's first reset (and, offset, the
+            evaluation env's).
         tensorboard: write TensorBoard events (``run_dir/tb``).
         flush_secs: the shortest time between TensorBoard flushes at episode ends.
+        identity: the run's identity (run id, config hash), passed to
+            :func:`coagents.checkpoint.save_atomic` and ``load_checkpoint`` so a
+            foreign checkpoint is refused (``None``: not checked).
+        task: the task hook (:mod:`coagents.task`); ``None``: the one the env
+            offers, else the generic one.
+        eval_env: the evaluation environment (``num_envs`` copies like
+            ``env``); ``None``: a deep copy of ``env`` made now, before any step.
     """
 
     def __init__(
@@ -95,6 +164,9 @@ class Trainer:
         seed: int = 0,
         tensorboard: bool = True,
         flush_secs: float = 2.0,
+        identity: dict | None = None,
+        task: Any = None,
+        eval_env: TorchVectorEnv | None = None,
     ):
         if learner.batch_size != env.num_envs:
             raise ValueError(
@@ -104,28 +176,76 @@ class Trainer:
         self.learner, self.env, self.settings, self.seed = learner, env, settings, seed
         self.run_dir = Path(run_dir)
         self.tensorboard, self.flush_secs = tensorboard, flush_secs
+        self.identity = identity
         self.trials = env.num_envs
-        self.lidar = env.has("action_velocity")
-        nodes = getattr(learner, "nodes", {})
-        name = settings.primitives_node
-        self.primitives = nodes[name] if name is not None and name in nodes else None
+        self.task = resolve_task(task if task is not None else find_hook(env))
         self.divergence_check = True
+        self._stop_reason: str | None = None
+        self.eval_env = None
+        if settings.eval_every:
+            if not callable(getattr(learner, "train", None)):
+                raise TypeError(
+                    "trainer.eval_every needs a learner with a greedy mode (train(False) / "
+                    f"eval()); {type(learner).__name__} has none"
+                )
+            if eval_env is None:
+                try:
+                    eval_env = copy.deepcopy(env)
+                except Exception as error:  # noqa: BLE001
+                    raise TypeError(
+                        f"trainer.eval_every: the environment cannot be deep-copied ({error}); "
+                        "pass eval_env= to the Trainer"
+                    ) from None
+            if eval_env.num_envs != env.num_envs:
+                raise ValueError(
+                    f"eval_env has {eval_env.num_envs} copies, the trials' env {env.num_envs}"
+                )
+            self.eval_env = eval_env
+
+    # -- the one place the env, act and learn are called (the learner protocol) -----------
+    def _env_step(self, env: TorchVectorEnv, action: torch.Tensor):
+        """``env.step(action)`` as Gymnasium's five values, tensors on the device."""
+        if ENV_STEP_RETURNS_INFO:
+            return env.step(action)
+        # TRANSITIONAL (until TorchVectorEnv.step returns five values, issue 13.1): the
+        # four-value TorchVectorEnv drops info, so step the vector env it wraps directly,
+        # converting as TorchVectorEnv.step does (identical numbers).
+        inner = action.reshape(env.num_envs) if env.discrete_action else action
+        if not env.batched:
+            inner = inner.cpu().numpy()
+        obs, reward, terminated, truncated, info = env.env.step(inner)
+        t = env._tensor
+        return (
+            t(obs, torch.float32),
+            t(reward, torch.float32),
+            t(terminated, torch.bool),
+            t(truncated, torch.bool),
+            info,
+        )
+
+    def _act_learn(self, obs, reward, terminated, truncated, info, live):
+        """Algorithm 1, lines 10-17: ``a' ~ pi(s')``, then learn; returns ``(a', signals)``."""
+        done = terminated | truncated
+        next_action = self.learner.act(obs)
+        signals = self.learner.learn(reward, done, mask=live)
+        return next_action, signals
 
     # -- state ------------------------------------------------------------------------
     def _fresh_state(self) -> None:
         B, device = self.trials, self.env.device
-        zeros = dict(device=device, dtype=torch.float64)
         self.step = 0
         self.episode = torch.zeros(B, dtype=torch.long)  # finished episodes per trial (CPU)
         self.status = [RUNNING] * B
-        self.ep_steps = torch.zeros(B, dtype=torch.long, device=device)
+        self.stats = EpisodeStats(B, device, self.task)
         self.trial_steps = torch.zeros(B, dtype=torch.long, device=device)
-        self.ep_return = torch.zeros(B, **zeros)
-        self.ep_speed = torch.zeros(B, **zeros)
-        self.ep_td: dict[str, torch.Tensor] = {}
-        self.straight = torch.zeros(B, **zeros)
+        self.censored = 0  # censored rows written
         self.elapsed = 0.0  # wall seconds of earlier segments of a resumed run
+        self.eval_seconds = 0.0
         self.table_offset = 0
+        self._last_eval = 0  # progress (slowest trial's episodes) at the last evaluation
+        self._eval_round = 0
+        self._eval_offset = 0
+        self._eval_summary: dict[str, Any] | None = None
 
     def _live_mask(self) -> torch.Tensor:
         return torch.tensor([s == RUNNING for s in self.status], device=self.env.device)
@@ -135,19 +255,25 @@ class Trainer:
         return {
             "learner": self.learner.state_dict(),
             "env": env_state,
+            "eval_env": None,  # reset with a fixed seed at every evaluation: no state to keep
             "action": action,
             "trainer": {
                 "step": self.step,
                 "episode": self.episode,
+                "episodes_setting": self.settings.episodes,
                 "status": list(self.status),
-                "ep_steps": self.ep_steps,
+                "stats": self.stats.state_dict(),
                 "trial_steps": self.trial_steps,
-                "ep_return": self.ep_return,
-                "ep_speed": self.ep_speed,
-                "ep_td": dict(self.ep_td),
-                "straight": self.straight,
+                "censored": self.censored,
                 "elapsed": self.elapsed + time.monotonic() - self._t0,
+                "eval_seconds": self.eval_seconds,
                 "table_offset": self.table.offset(),
+                "eval": {
+                    "last": self._last_eval,
+                    "round": self._eval_round,
+                    "offset": self.eval_table.offset() if self.eval_table else 0,
+                    "summary": self._eval_summary,
+                },
             },
         }
 
@@ -160,18 +286,64 @@ class Trainer:
             )
         self.env.set_state(checkpoint["env"])
         t = checkpoint["trainer"]
+        device = self.env.device
         self.step = int(t["step"])
         self.episode = t["episode"].cpu()
         self.status = list(t["status"])
-        for name in ("ep_steps", "trial_steps", "ep_return", "ep_speed", "straight"):
-            setattr(self, name, t[name].to(self.env.device))
-        self.ep_td = {k: v.to(self.env.device) for k, v in t["ep_td"].items()}
+        self.stats.load_state_dict(t["stats"] if "stats" in t else _legacy_stats(t, self.task))
+        self.trial_steps = t["trial_steps"].to(device)
+        self.censored = int(t.get("censored", 0))
         self.elapsed = float(t["elapsed"])
+        self.eval_seconds = float(t.get("eval_seconds", 0.0))
         self.table_offset = int(t["table_offset"])
-        return checkpoint["action"].to(self.env.device)
+        saved_eval = t.get("eval", {})
+        self._last_eval = int(saved_eval.get("last", 0))
+        self._eval_round = int(saved_eval.get("round", 0))
+        self._eval_offset = int(saved_eval.get("offset", 0))
+        self._eval_summary = saved_eval.get("summary")
+        return checkpoint["action"].to(device)
+
+    def _extend(self, action: torch.Tensor) -> torch.Tensor:
+        """Reopen trials that were done only by an episode count smaller than the settings'."""
+        target = self.settings.episodes
+        counts = self.episode.tolist()
+        reopen = [s == DONE and e < target for s, e in zip(self.status, counts, strict=True)]
+        for trial, e in enumerate(self.episode.tolist()):
+            if self.status[trial] == RUNNING and e >= target:
+                self.status[trial] = DONE
+        if not any(reopen):
+            return action
+        for trial, again in enumerate(reopen):
+            if again:
+                self.status[trial] = RUNNING
+        mask = torch.tensor(reopen, device=self.env.device)
+        obs = self.env.reset(mask=mask)
+        if callable(getattr(self.learner, "reset", None)):
+            self.learner.reset(mask)
+        self.stats.clear(mask)
+        self._start_episodes(mask)
+        return self.learner.act(obs)
 
     def save_checkpoint(self, action: torch.Tensor) -> Path:
-        return save_atomic(self._state_dict(action), self.run_dir / CHECKPOINT_NAME)
+        """Write ``checkpoint.pt`` atomically, after checking the learner is finite."""
+        self.check_parameters()
+        state, path = self._state_dict(action), self.run_dir / CHECKPOINT_NAME
+        if self.identity is None:
+            return save_atomic(state, path)
+        return save_atomic(state, path, identity=self.identity)
+
+    def _load_checkpoint(self) -> dict[str, Any]:
+        if self.identity is None:
+            return load_checkpoint(self.run_dir, self.env.device)
+        return load_checkpoint(self.run_dir, self.env.device, identity=self.identity)
+
+    def request_stop(self, reason: str = "requested") -> None:
+        """Stop at the next step boundary: write the checkpoint and the summary
+        (``"interrupted": true, "stopped_by": reason``) and return from :meth:`run`.
+
+        Safe to call from a signal handler (it only sets a flag).
+        """
+        self._stop_reason = str(reason)
 
     # -- the loop -----------------------------------------------------------------------
     def run(
@@ -180,28 +352,38 @@ class Trainer:
         """Train until every trial has stopped; returns the summary (also in summary.json).
 
         ``config_text`` (the run's YAML config) is logged to TensorBoard as text;
-        ``hparams`` (flat scalars) go to TensorBoard's HParams tab with the final
-        metrics.
+        ``hparams`` (flat scalars or strings) go to TensorBoard's HParams tab, with
+        the network's hyperparameters and the final metrics.
         """
         self._hparams = hparams
         self._fresh_state()
         self._t0 = time.monotonic()
+        self.eval_table = None
         if resume:
-            action = self._load(load_checkpoint(self.run_dir, self.env.device))
+            action = self._load(self._load_checkpoint())
             self.table = MetricsTable(self.run_dir, resume_offset=self.table_offset)
+            action = self._extend(action)
         else:
             self.table = MetricsTable(self.run_dir)
             obs = self.env.reset(seed=self.seed)
             self._start_episodes(torch.ones(self.trials, dtype=torch.bool))
             action = self.learner.act(obs)
+            write_text_atomic(
+                json.dumps(self.task.describe(), indent=2) + "\n", self.run_dir / TASK_NAME
+            )
+        if self.eval_env is not None:
+            self.eval_table = _eval_table(self.run_dir, self._eval_offset if resume else None)
         self.logger = RunLogger(
             self.run_dir,
             enabled=self.tensorboard,
-            purge_step=self.step if resume else None,
+            purge_step=self.step + 1 if resume else None,
             flush_secs=self.flush_secs,
         )
-        if config_text is not None and not resume:
-            self.logger.text("config", f"```yaml\n{config_text}\n```")
+        self._logged_at: dict[str, int] = {}
+        if not resume:
+            if config_text is not None:
+                self.logger.text("config", f"```yaml\n{config_text}\n```")
+            self._log_hyperparameters()
         done_target = self.settings.episodes * self.trials
         bar = tqdm(
             total=done_target,
@@ -214,25 +396,48 @@ class Trainer:
         self._bar, self._recent, self._recent_rows = bar, [], []
         start_step, start_time = self.step, time.monotonic()
         stop_at = self.settings.stop_after_episodes
+        check_every = self.settings.param_check_every
         self._last_checkpoint = self._progress()
         live = self._live_mask()
+        self._live_f = live.double()
         try:
             while bool(live.any()):
+                if self._stop_reason is not None:
+                    self.save_checkpoint(action)
+                    return self._finish(start_step, start_time, stopped_by=self._stop_reason)
                 action, ended = self._step(action, live)
+                if check_every and self.step % check_every == 0:
+                    self.check_parameters()
                 if ended:
                     live = self._live_mask()
+                    self._live_f = live.double()
                     progress = self._progress()
+                    every = self.settings.eval_every
+                    if every and progress // every > self._last_eval // every and bool(live.any()):
+                        self.evaluate()
+                        self._last_eval = progress
                     if stop_at is not None and progress >= stop_at and bool(live.any()):
                         self.save_checkpoint(action)
-                        return self._finish(start_step, start_time, interrupted=True)
+                        reason = "stop_after_episodes"
+                        return self._finish(start_step, start_time, stopped_by=reason)
                     every = self.settings.checkpoint_every
                     if every and progress // every > self._last_checkpoint // every:
                         self.save_checkpoint(action)
                         self._last_checkpoint = progress
+        except DivergenceError as error:
+            self._write_failure(error)
+            raise
         finally:
             bar.close()
-        self.save_checkpoint(action)
-        return self._finish(start_step, start_time, interrupted=False)
+        if self.eval_env is not None and self._last_eval < self._progress():
+            self.evaluate()
+            self._last_eval = self._progress()
+        try:
+            self.save_checkpoint(action)
+        except DivergenceError as error:
+            self._write_failure(error)
+            raise
+        return self._finish(start_step, start_time, stopped_by=None)
 
     def _progress(self) -> int:
         """Episodes finished by the slowest trial (stopped trials count as complete)."""
@@ -244,22 +449,18 @@ class Trainer:
 
     def _step(self, action: torch.Tensor, live: torch.Tensor):
         """One batch step: env, act, learn, bookkeeping. Returns (next action, any ended)."""
-        obs, reward, terminated, truncated = self.env.step(action)
+        obs, reward, terminated, truncated, info = self._env_step(self.env, action)
         self.step += 1
-        self.ep_steps += live
+        self.stats.add(reward, info, live, self._live_f)
         self.trial_steps += live
-        self.ep_return += reward * live
-        if self.lidar:
-            speed = self.env.env.action_velocity(action).norm(dim=-1)
-            self.ep_speed += speed * live
-        done = terminated | truncated
-        next_action = self.learner.act(obs)
-        signals = self.learner.learn(reward, done, mask=live)
-        self._accumulate(signals, live)
-        ended = done & live
+        next_action, signals = self._act_learn(obs, reward, terminated, truncated, info, live)
+        total = self.stats.add_signals(signals, live)
+        if self.divergence_check and signals and not finite_sum(total):
+            self._raise_divergence(signals)
+        ended = (terminated | truncated) & live
         failing = None
         if self.settings.failure_steps is not None:
-            failing = (self.ep_steps >= self.settings.failure_steps) & live & ~ended
+            failing = (self.stats.steps >= self.settings.failure_steps) & live & ~ended
         capped = None
         if self.settings.trial_step_cap is not None:
             capped = (self.trial_steps >= self.settings.trial_step_cap) & live
@@ -268,17 +469,7 @@ class Trainer:
         self._end_episodes(ended, terminated, failing, capped)
         return next_action, True
 
-    def _accumulate(self, signals: dict[str, torch.Tensor], live: torch.Tensor) -> None:
-        total = 0.0
-        for name, delta in signals.items():
-            per_trial = delta.abs().reshape(delta.shape[0], -1).mean(-1).double()
-            if name not in self.ep_td:
-                self.ep_td[name] = torch.zeros_like(per_trial)
-            self.ep_td[name] += per_trial * live
-            total = total + per_trial.sum()
-        if self.divergence_check and signals and not math.isfinite(float(total)):
-            self._raise_divergence(signals)
-
+    # -- the divergence guard -----------------------------------------------------------
     def _raise_divergence(self, signals: dict[str, torch.Tensor]) -> None:
         for name, delta in signals.items():
             bad = ~torch.isfinite(delta.reshape(delta.shape[0], -1)).all(-1)
@@ -288,111 +479,142 @@ class Trainer:
                     f"node '{name}' produced a non-finite TD error at step {self.step} "
                     f"(trials {trials}); {self._last_good()}"
                 )
-        raise DivergenceError(f"non-finite TD error at step {self.step}")
+        raise DivergenceError(f"non-finite TD error at step {self.step}; {self._last_good()}")
 
     def _last_good(self) -> str:
         path = self.run_dir / CHECKPOINT_NAME
         if path.is_file():
             return f"the last good checkpoint is {path}"
+        if self.settings.checkpoint_every:
+            return "no checkpoint was written yet"
         return "no checkpoint was written before (set trainer.checkpoint_every)"
 
     def check_parameters(self) -> None:
-        """Raise :class:`DivergenceError` naming the first non-finite parameter."""
-        for name, value in self.learner.state_dict().items():
-            floating = isinstance(value, torch.Tensor) and value.is_floating_point()
-            if floating and not bool(torch.isfinite(value).all()):
-                raise DivergenceError(
-                    f"parameter '{name}' is not finite at step {self.step}; {self._last_good()}"
-                )
+        """Raise :class:`DivergenceError` naming the first non-finite tensor of the learner.
+
+        Every floating tensor of ``learner.state_dict()`` (weights, traces and
+        per-unit state of every node) is checked with one host synchronisation;
+        the message names the tensor and the trials affected.
+        """
+        tensors = [
+            (name, value)
+            for name, value in self.learner.state_dict().items()
+            if isinstance(value, torch.Tensor) and value.is_floating_point() and value.numel()
+        ]
+        if not tensors:
+            return
+        flags = torch.stack([torch.isfinite(v).all() for _, v in tensors])
+        if bool(flags.all()):
+            return
+        name, value = tensors[int((~flags).nonzero()[0])]
+        detail = ""
+        if value.dim() and value.shape[0] == self.trials:
+            trials = (~torch.isfinite(value.reshape(self.trials, -1)).all(-1)).nonzero()
+            detail = f" (trials {trials.flatten().tolist()})"
+        raise DivergenceError(
+            f"parameter '{name}' is not finite at step {self.step}{detail}; {self._last_good()}"
+        )
+
+    def _write_failure(self, error: BaseException) -> None:
+        """Keep the rows written so far and say why the run stopped (never masks ``error``)."""
+        try:
+            self.table.flush()
+            summary = self._summary(
+                self.step, time.monotonic(), stopped_by="divergence", error=str(error)
+            )
+            write_text_atomic(json.dumps(summary, indent=2) + "\n", self.run_dir / SUMMARY_NAME)
+            self.logger.close()
+        except Exception:  # noqa: BLE001, S110  (the divergence is the error to report)
+            pass
 
     # -- episode ends -------------------------------------------------------------------
+    def _context(self, learner=None, env=None) -> TaskContext:
+        return TaskContext(
+            learner=self.learner if learner is None else learner,
+            env=self.env if env is None else env,
+            step=self.step,
+            primitives_node=self.settings.primitives_node,
+        )
+
     def _start_episodes(self, mask: torch.Tensor) -> None:
-        if self.lidar:
-            distance = self.env.env.positions - torch.tensor([5.0, 5.0], device=self.env.device)
-            steps = torch.ceil((distance.norm(dim=-1).double() - 1.0) / MAX_STEP_LENGTH)
-            self.straight = torch.where(mask.to(self.env.device), steps, self.straight)
+        if self.task.start_metrics:
+            values = self.task.call("episode_start", self._context(), {})
+            self.stats.set_start(values, mask)
 
     def _end_episodes(self, ended, terminated, failing, capped) -> None:
-        wall = self.elapsed + time.monotonic() - self._t0
-        ended_list = ended.tolist()
-        rows = []
-        steps, returns = self.ep_steps.tolist(), self.ep_return.tolist()
-        speeds, straight = self.ep_speed.tolist(), self.straight.tolist()
+        wall = round(self.elapsed + time.monotonic() - self._t0, 3)
         terminated = terminated.tolist()
-        td = {name: v.tolist() for name, v in self.ep_td.items()}
-        for trial in [i for i, e in enumerate(ended_list) if e]:
-            n = steps[trial]
-            row = {
+        finished = [i for i, e in enumerate(ended.tolist()) if e]
+        # a trial stops by failing (an episode in progress too long: never one that
+        # just ended) or by its step cap (also on the step its episode ended)
+        stopped: dict[int, str] = {}
+        if failing is not None:
+            stopped.update({i: FAILED for i in failing.nonzero().flatten().tolist()})
+        if capped is not None:
+            for i in capped.nonzero().flatten().tolist():
+                stopped.setdefault(i, STEP_CAP)
+        steps = self.stats.steps.tolist()
+        censored = [i for i in sorted(stopped) if i not in finished and steps[i] > 0]
+        fields = {}
+        for trial in finished + censored:
+            fields[trial] = {
                 "trial": trial,
                 "episode": int(self.episode[trial]),
-                "steps": n,
-                "return": returns[trial],
-                "terminated": bool(terminated[trial]),
+                "terminated": trial in finished and bool(terminated[trial]),
+                "censored": trial in censored,
                 "global_step": self.step,
-                "wall_time": round(wall, 3),
+                "wall_time": wall,
             }
-            if self.lidar:
-                row["speed"] = speeds[trial] / max(n, 1)
-                row["straight_steps"] = straight[trial]
-            for name, values in td.items():
-                row[f"td_abs/{name}"] = values[trial] / max(n, 1)
-            rows.append(row)
+        rows = self.stats.rows(finished, fields)
+        rows += self.stats.rows(censored, fields)
+        self.censored += len(censored)
+        for trial in finished:
             self.episode[trial] += 1
             if self.episode[trial] >= self.settings.episodes:
                 self.status[trial] = DONE
-        if failing is not None:
-            for trial in failing.nonzero().flatten().tolist():
-                self.status[trial] = FAILED
-        if capped is not None:
-            for trial in capped.nonzero().flatten().tolist():
-                if self.status[trial] == RUNNING:
-                    self.status[trial] = STEP_CAP
-        reset = ended.to(self.ep_steps.device)
-        keep = ~reset
-        self.ep_steps *= keep
-        self.ep_return *= keep
-        self.ep_speed *= keep
-        for value in self.ep_td.values():
-            value *= keep
+        for trial, status in stopped.items():
+            if self.status[trial] == RUNNING:
+                self.status[trial] = status
+        reset = ended.clone()
+        if censored:
+            reset[censored] = True
+        self.stats.clear(reset)
+        if finished:
+            self._start_episodes(ended)
         if rows:
-            self._start_episodes(reset)
             self.table.append(rows)
-            self._log_rows(rows)
+            self._log_rows(rows, finished=len(finished))
 
     # -- logging ------------------------------------------------------------------------
-    def _log_rows(self, rows: list[dict]) -> None:
+    def _log_rows(self, rows: list[dict], finished: int) -> None:
         log, step = self.logger, self.step
         self._recent_rows.extend(rows)
         self._recent_rows = self._recent_rows[-self.trials * max(self.settings.episodes // 10, 1) :]
         for row in rows:
-            trial = f"{row['trial']:02d}"
+            trial = padded(row["trial"], self.trials)
             log.scalar(f"trials/episode_steps/{trial}", row["steps"], step)
             log.scalar(f"trials/episode_return/{trial}", row["return"], step)
             self._recent.append(row["steps"])
         self._recent = self._recent[-10 * self.trials :]
-        mean_steps = sum(r["steps"] for r in rows) / len(rows)
-        log.scalar("charts/episode_steps", mean_steps, step)
-        log.scalar("charts/episode_return", sum(r["return"] for r in rows) / len(rows), step)
+        n = len(rows)
+        log.scalar("charts/episode_steps", sum(r["steps"] for r in rows) / n, step)
+        log.scalar("charts/episode_return", sum(r["return"] for r in rows) / n, step)
         log.scalar("charts/episodes", int(self.episode.sum()), step)
-        if self.lidar:
-            log.scalar("charts/movement_speed", sum(r["speed"] for r in rows) / len(rows), step)
-            log.scalar(
-                "charts/straight_line_steps",
-                sum(r["straight_steps"] for r in rows) / len(rows),
-                step,
-            )
+        for m in self.task.metrics:
+            log.scalar(f"charts/{m.tag}", sum(r[m.key] for r in rows) / n, step)
         for key in rows[0]:
             if key.startswith("td_abs/"):
-                log.scalar(f"losses/{key}", sum(r[key] for r in rows) / len(rows), step)
+                log.scalar(f"losses/{key}", sum(r[key] for r in rows) / n, step)
         wall = time.monotonic() - self._t0
-        sps = self.step / max(wall + self.elapsed, 1e-9)
-        log.scalar("charts/steps_per_second", self.trials * sps, step)
-        self._bar.update(len(rows))
+        sps = self.trials * self.step / max(wall + self.elapsed - self.eval_seconds, 1e-9)
+        log.scalar("charts/steps_per_second", sps, step)
+        self._bar.update(finished)
         recent = sum(self._recent) / len(self._recent)
+        length = "steps_to_goal" if self.task.goal else "episode_length"
         self._bar.set_postfix(
-            steps_to_goal=f"{recent:.1f}", trial_steps_s=f"{self.trials * sps:.0f}", refresh=False
+            {length: f"{recent:.1f}", "trial_steps_s": f"{sps:.0f}"}, refresh=False
         )
-        self._maybe_log_model(before=int(self.episode.sum()) - len(rows))
+        self._maybe_log_model(before=int(self.episode.sum()) - finished)
         log.flush()
 
     def _maybe_log_model(self, before: int) -> None:
@@ -407,55 +629,190 @@ class Trainer:
         if crossed(self.settings.image_every):
             self.log_images()
 
-    def log_histograms(self) -> None:
-        nodes = getattr(self.learner, "nodes", {})
+    def _once_per_step(self, what: str) -> bool:
+        """Whether ``what`` has not been logged at this step yet (and mark it)."""
+        if self._logged_at.get(what) == self.step:
+            return False
+        self._logged_at[what] = self.step
+        return True
+
+    def _node_tensors(self, hyper: bool):
+        """``(tag, tensor)`` of every node's weights (``hyper=False``) or hyperparameters."""
+        nodes = getattr(self.learner, "nodes", {}) or {}
         for name, module in nodes.items():
             for key, value in module.state_dict().items():
-                logged = key.endswith(("weight", "alpha", "lam", "epsilon", "temperature", "gamma"))
-                if logged and isinstance(value, torch.Tensor) and value.is_floating_point():
-                    self.logger.histogram(f"coagents/{name}/{key}", value, self.step)
-        if self.primitives is not None and self.lidar:
-            speeds = self.primitive_speeds()
-            self.logger.histogram("coagents/primitives/speed", speeds, self.step)
-            for index, value in enumerate(speeds.mean(0).tolist()):
-                self.logger.scalar(f"coagents/primitives/speed_{index + 1}", value, self.step)
+                if not (isinstance(value, torch.Tensor) and value.is_floating_point()):
+                    continue
+                is_hyper = key.endswith(HYPERPARAMETERS)
+                if (key.endswith("weight") and not hyper) or (is_hyper and hyper):
+                    yield f"coagents/{name}/{key}", value
 
-    def primitive_speeds(self, samples: int = 256) -> torch.Tensor:
-        """Expected speed of every motor primitive ``[B, P]`` (Monte Carlo over its draws)."""
-        probs = self.primitives.probabilities()  # [B, P, 50]
-        g = torch.Generator(device=probs.device).manual_seed(12345)
-        draws = torch.rand((samples, *probs.shape), generator=g, device=probs.device) < probs
-        return self.env.env.action_velocity(draws).norm(dim=-1).mean(0)
+    def _log_hyperparameters(self) -> None:
+        """The nodes' per-unit hyperparameters, once, at step 0 (they are constant)."""
+        for tag, value in self._node_tensors(hyper=True):
+            self.logger.histogram(tag, value, 0)
+
+    def network_hparams(self) -> dict[str, float | str]:
+        """The nodes' hyperparameters as HParams: the value if constant, else ``"lo..hi"``."""
+        out: dict[str, float | str] = {}
+        for tag, value in self._node_tensors(hyper=True):
+            key = "network/" + tag.removeprefix("coagents/")
+            lo, hi = float(value.min()), float(value.max())
+            out[key] = lo if lo == hi else f"{lo:.4g}..{hi:.4g}"
+        return out
+
+    def log_histograms(self) -> None:
+        if not self._once_per_step("histograms"):
+            return
+        for tag, value in self._node_tensors(hyper=False):
+            self.logger.histogram(tag, value, self.step)
+        ctx = self._context()
+        for tag, value in self._task_call("histograms", ctx, {}).items():
+            self.logger.histogram(tag, torch.as_tensor(value), self.step)
+        for tag, value in self._task_call("scalars", ctx, {}).items():
+            self.logger.scalar(tag, float(value), self.step)
 
     def log_images(self) -> None:
-        from coagents.figures import figure_to_array, primitive_figure
+        if not self._once_per_step("images"):
+            return
+        images = dict(self._task_call("images", self._context(), {}))
+        if "environment" not in images and _renders(self.env):
+            images["environment"] = self.env.render(0)
+        for name, image in images.items():
+            self.logger.image(f"images/{name}", image, self.step)
 
-        if self.primitives is not None and self.lidar:
-            probs = self.primitives.probabilities()[0].cpu().numpy()
-            speeds = self.primitive_speeds()[0].cpu().numpy()
-            modified = bool(self.env.env.config.modified)
-            fig = primitive_figure(
-                probs, modified=modified, speeds=speeds, title=f"trial 0, step {self.step}"
-            )
-            self.logger.image("images/motor_primitives", figure_to_array(fig), self.step)
-        if getattr(self.env.env, "render_mode", None) == "rgb_array":
-            self.logger.image("images/environment", self.env.render(0), self.step)
+    def _task_call(self, method: str, ctx: TaskContext, default):
+        """A hook call made for logging: a failure is recorded, never raised."""
+        try:
+            return self.task.call(method, ctx, default)
+        except Exception as error:  # noqa: BLE001  (logging never stops a run)
+            self.logger._failed(f"task.{method}", error)
+            return default
+
+    # -- evaluation -----------------------------------------------------------------------
+    @torch.no_grad()
+    def evaluate(self) -> list[dict[str, Any]]:
+        """Greedy evaluation episodes of every trial (module docstring); returns the rows."""
+        t0 = time.monotonic()
+        settings, env = self.settings, self.eval_env
+        torch_rng, numpy_rng = torch.random.get_rng_state(), np.random.get_state()  # noqa: NPY002
+        cuda = env.device.type == "cuda"
+        cuda_rng = torch.cuda.get_rng_state(env.device) if cuda else None
+        try:
+            learner = copy.deepcopy(self.learner)
+            learner.train(False)
+            rows = self._eval_episodes(learner, env, settings.eval_episodes, settings.eval_step_cap)
+        finally:
+            torch.random.set_rng_state(torch_rng)
+            np.random.set_state(numpy_rng)  # noqa: NPY002  (restore what others may use)
+            if cuda:
+                torch.cuda.set_rng_state(cuda_rng, env.device)
+        for row in rows:
+            row["round"] = self._eval_round
+        self.eval_table.append(rows)
+        self._log_eval(rows)
+        self._eval_round += 1
+        self.eval_seconds += time.monotonic() - t0
+        return rows
+
+    def _eval_episodes(self, learner, env, episodes: int, cap: int) -> list[dict[str, Any]]:
+        B, device = self.trials, env.device
+        stats = EpisodeStats(B, device, self.task)
+        ctx = self._context(learner, env)
+        obs = env.reset(seed=self.seed + EVAL_SEED_OFFSET)
+        everyone = torch.ones(B, dtype=torch.bool, device=device)
+        if self.task.start_metrics:
+            stats.set_start(self.task.call("episode_start", ctx, {}), everyone)
+        count = [0] * B
+        live = everyone.clone()
+        live_f = live.double()
+        rows: list[dict[str, Any]] = []
+        action = learner.act(obs)
+        while True:
+            obs, reward, terminated, truncated, info = self._env_step(env, action)
+            stats.add(reward, info, live, live_f)
+            ended = (terminated | truncated) & live
+            cut = (stats.steps >= cap) & live & ~ended
+            if bool(ended.any()) or bool(cut.any()):
+                wall = round(self.elapsed + time.monotonic() - self._t0, 3)
+                out = ended | cut
+                trials = out.nonzero().flatten().tolist()
+                fields = {
+                    i: {
+                        "trial": i,
+                        "episode": count[i],
+                        "terminated": bool(terminated[i]),
+                        "censored": bool(cut[i]),
+                        "train_episodes": int(self.episode[i]),
+                        "global_step": self.step,
+                        "wall_time": wall,
+                    }
+                    for i in trials
+                }
+                rows += stats.rows(trials, fields)
+                for i in trials:
+                    count[i] += 1
+                stats.clear(out)
+                if bool(cut.any()):
+                    obs = env.reset(mask=cut)
+                if callable(getattr(learner, "reset", None)):
+                    learner.reset(out)
+                live = torch.tensor([c < episodes for c in count], device=device)
+                if not bool(live.any()):
+                    break
+                live_f = live.double()
+                if self.task.start_metrics:
+                    stats.set_start(self.task.call("episode_start", ctx, {}), out)
+            action = learner.act(obs)
+        stats.td.clear()
+        return [{k: v for k, v in r.items() if not k.startswith("td_abs/")} for r in rows]
+
+    def _log_eval(self, rows: list[dict[str, Any]]) -> None:
+        log, step, n = self.logger, self.step, len(rows)
+        log.scalar("eval/episode_return", sum(r["return"] for r in rows) / n, step)
+        log.scalar("eval/episode_steps", sum(r["steps"] for r in rows) / n, step)
+        log.scalar("eval/censored_fraction", sum(r["censored"] for r in rows) / n, step)
+        for m in self.task.metrics:
+            log.scalar(f"eval/{m.tag}", sum(r[m.key] for r in rows) / n, step)
+        per_trial = {}
+        for r in rows:
+            per_trial.setdefault(r["trial"], []).append(r["return"])
+        means = [sum(v) / len(v) for v in per_trial.values()]
+        mean = sum(means) / len(means)
+        sem = float(np.std(means, ddof=1) / np.sqrt(len(means))) if len(means) > 1 else 0.0
+        self._eval_summary = {
+            "round": self._eval_round,
+            "global_step": step,
+            "episodes_per_trial": self.settings.eval_episodes,
+            "return_mean": mean,
+            "return_sem": sem,
+            "steps_mean": sum(r["steps"] for r in rows) / n,
+            "censored": sum(r["censored"] for r in rows),
+        }
+        log.flush()
 
     # -- the end --------------------------------------------------------------------------
     def _final_metrics(self) -> dict[str, float]:
-        """Mean steps (and speed) over each trial's last 10% of episodes, for HParams."""
+        """Means over each trial's last 10% of episodes (and the last evaluation), for HParams."""
         window = max(self.settings.episodes // 10, 1)
         rows = [r for r in self._recent_rows if r["episode"] >= self.settings.episodes - window]
         if not rows:
             return {"hparams/final_episode_steps": float("nan")}
-        out = {"hparams/final_episode_steps": sum(r["steps"] for r in rows) / len(rows)}
-        if self.lidar:
-            out["hparams/final_movement_speed"] = sum(r["speed"] for r in rows) / len(rows)
+        n = len(rows)
+        out = {
+            "hparams/final_episode_steps": sum(r["steps"] for r in rows) / n,
+            "hparams/final_return": sum(r["return"] for r in rows) / n,
+        }
+        for m in self.task.metrics:
+            out[f"hparams/final_{m.tag}"] = sum(r[m.key] for r in rows) / n
+        if self._eval_summary is not None:
+            out["hparams/final_eval_return"] = self._eval_summary["return_mean"]
         return out
 
-    def _finish(self, start_step: int, start_time: float, interrupted: bool) -> dict[str, Any]:
-        self.table.flush()
-        seconds = time.monotonic() - start_time
+    def _summary(
+        self, start_step: int, start_time: float, stopped_by: str | None, error: str | None = None
+    ) -> dict[str, Any]:
+        seconds = max(time.monotonic() - start_time, 1e-9)
         summary = {
             "trials": self.trials,
             "episodes": self.settings.episodes,
@@ -464,24 +821,79 @@ class Trainer:
             "failed_trials": [i for i, s in enumerate(self.status) if s == FAILED],
             "step_capped_trials": [i for i, s in enumerate(self.status) if s == STEP_CAP],
             "episodes_done": self.episode.tolist(),
-            "interrupted": interrupted,
+            "censored_episodes": self.censored,
+            "interrupted": stopped_by is not None,
+            "stopped_by": stopped_by,
             "wall_seconds": round(self.elapsed + time.monotonic() - self._t0, 3),
-            "trial_steps_per_second": round(
-                self.trials * (self.step - start_step) / max(seconds, 1e-9), 1
-            ),
+            "trial_steps_per_second": round(self.trials * (self.step - start_step) / seconds, 1),
+            "task": self.task.name,
         }
-        if self.primitives is not None and self.lidar:
-            summary["primitive_speeds"] = self.primitive_speeds().tolist()
+        if self.eval_env is not None:
+            summary["eval_seconds"] = round(self.eval_seconds, 3)
+            summary["final_eval"] = self._eval_summary
+        if error is not None:
+            summary["error"] = error
+        return summary
+
+    def _finish(self, start_step: int, start_time: float, stopped_by: str | None) -> dict[str, Any]:
+        self.table.flush()
+        interrupted = stopped_by is not None
+        summary = self._summary(start_step, start_time, stopped_by)
+        summary.update(self._task_call("summary", self._context(), {}))
+        path = self.run_dir / SUMMARY_NAME
+        write_text_atomic(json.dumps(summary, indent=2) + "\n", path)  # before any final logging
         if not interrupted:
-            self.check_parameters()
             self.log_histograms()
             self.log_images()
-            if self._hparams:
-                self.logger.hparams(self._hparams, self._final_metrics())
-        write_text_atomic(json.dumps(summary, indent=2) + "\n", self.run_dir / SUMMARY_NAME)
+            params = {**(self._hparams or {}), **self.network_hparams()}
+            if params:
+                self.logger.hparams(params, self._final_metrics())
         self.logger.flush(force=True)
+        self.logger.close()
+        if self.logger.errors:
+            summary["logging_errors"] = list(self.logger.errors)
+            write_text_atomic(json.dumps(summary, indent=2) + "\n", path)
         self.table.close()
+        if self.eval_table is not None:
+            self.eval_table.close()
         return summary
+
+
+def _eval_table(run_dir: Path, offset: int | None) -> MetricsTable:
+    """``run_dir/eval/metrics.jsonl``: new, or cut back to ``offset`` bytes on resume."""
+    directory = run_dir / EVAL_DIR
+    exists = (directory / "metrics.jsonl").is_file()
+    return MetricsTable(directory, resume_offset=offset if offset is not None and exists else None)
+
+
+def _legacy_stats(t: dict[str, Any], task) -> dict[str, Any]:
+    """The accumulators of a checkpoint written before the task hook (LIDAR keys or none).
+
+    The in-progress episode's metrics the old trainer did not keep (the speed
+    moved) count from the resume on.
+    """
+    steps = t["ep_steps"]
+    zeros = torch.zeros(steps.shape, dtype=torch.float64, device=steps.device)
+    old = {"speed": t.get("ep_speed"), "straight_steps": t.get("straight")}
+    return {
+        "steps": steps,
+        "returns": t["ep_return"],
+        "sums": {m.key: _or(old.get(m.key), zeros) for m in task.step_metrics},
+        "start": {m.key: _or(old.get(m.key), zeros) for m in task.start_metrics},
+        "td": dict(t.get("ep_td", {})),
+    }
+
+
+def _or(value, default):
+    return default if value is None else value
+
+
+def _renders(env) -> bool:
+    raw = getattr(env, "unwrapped", env)
+    if getattr(raw, "render_mode", None) == "rgb_array":
+        return True
+    copies = getattr(raw, "envs", None)
+    return bool(copies) and getattr(copies[0], "render_mode", None) == "rgb_array"
 
 
 def _any(mask: torch.Tensor | None) -> bool:

@@ -23,14 +23,26 @@ Autoreset (``autoreset_mode``, also in ``metadata["autoreset_mode"]``):
 * ``AutoresetMode.SAME_STEP``: a room that ends is reset within the same
   step; the returned ``obs`` row is the new episode's first observation,
   ``reward``/``terminated``/``truncated`` are those of the final transition,
-  and ``info`` holds ``"final_obs"`` (float32 ``[N, 20]``, the terminal
+  and ``info`` also holds ``"final_obs"`` (float32 ``[N, 20]``, the terminal
   observations in the rows that ended), ``"_final_obs"`` (bool ``[N]``,
   which rows ended) and ``"final_episode_steps"`` (int64 ``[N]``, the length
   of the episodes that ended, 0 elsewhere).
 
-``info`` is an empty dict on every step where no room ended (always, in
-``NEXT_STEP`` mode). One device synchronisation per step remains: whether any
-room ended (it decides the cheap path); resets synchronise a little more.
+Every step's ``info`` holds two speeds of the transition just taken, float32
+``[N]`` (0 for a room restarting in ``NEXT_STEP`` mode):
+
+* ``"speed"``: the noise-free **commanded** speed ``|action_velocity(a)|``
+  (the paper's "movement speed": what the actuators command, walls ignored);
+* ``"moved_speed"``: the speed the agent **moved**, ``|p' - p| / dt``, with
+  the velocity noise and the walls (a room pushed into a wall moves less).
+
+The ``final_*`` keys appear only on steps where a room ended. One device
+synchronisation per step remains: whether any room ended (it decides the
+cheap path); resets synchronise a little more.
+
+:meth:`BatchedLidarRoom.task_hook` gives the trainer's task hook
+(:class:`envs.task.LidarRoomTask`: both speeds and the straight-line steps
+per episode, the motor-primitive pictures).
 
 Randomness comes from one ``torch.Generator`` on the device, seeded by
 ``reset(seed=...)``: the same seed and actions give the same trajectories on
@@ -272,7 +284,8 @@ class BatchedLidarRoom(VectorEnv):
         Returns:
             ``(obs, reward, terminated, truncated, info)``: float32 ``[N, 20]``,
             float32 ``[N]``, bool ``[N]``, bool ``[N]``, dict (see the module
-            docstring for the autoreset modes and ``info``).
+            docstring for the autoreset modes and ``info``: always
+            ``"speed"`` and ``"moved_speed"``, ``[N]``).
 
         Raises:
             RuntimeError: before :meth:`reset`.
@@ -286,12 +299,18 @@ class BatchedLidarRoom(VectorEnv):
         if self._pending_any:  # NEXT_STEP: restart the rooms that ended last step
             frozen = self._pending
             self._reset_rooms(frozen)
-        obs, reward, terminated, d2s = self._dynamics(self._pos, self._d2s, acts, scale, frozen)
+        start = self._pos.clone()
+        obs, reward, terminated, d2s, commanded = self._dynamics(
+            self._pos, self._d2s, acts, scale, frozen, speed=True
+        )
         self._d2s = d2s
+        # the speed moved: displacement per unit time, walls and noise included
+        moved = torch.linalg.vector_norm(self._pos - start, dim=1).div_(DT)
         steps = self._steps.add_(1)
         if frozen is not None:
             reward.masked_fill_(frozen, 0.0)
             steps.masked_fill_(frozen, 0)
+            commanded.masked_fill_(frozen, 0.0)
         if self.max_episode_steps is None:
             truncated = torch.zeros_like(terminated)
             done = terminated
@@ -300,19 +319,23 @@ class BatchedLidarRoom(VectorEnv):
             done = terminated | truncated
         self._last_actions = acts
         any_done = bool(done.any())
-        info: dict[str, Any] = {}
+        info: dict[str, Any] = {"speed": commanded, "moved_speed": moved}
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
             if any_done:
-                info = {
-                    "final_obs": obs.clone(),
-                    "_final_obs": done.clone(),
-                    "final_episode_steps": steps.masked_fill(~done, 0),
-                }
+                info["final_obs"] = obs.clone()
+                info["_final_obs"] = done.clone()
+                info["final_episode_steps"] = steps.masked_fill(~done, 0)
                 self._reset_rooms(done, obs)
         else:
             self._pending = done.clone() if any_done else self._no_pending
             self._pending_any = any_done
         return obs, reward, terminated, truncated, info
+
+    def task_hook(self):
+        """The trainer's task hook for these rooms (see :mod:`coagents.task`)."""
+        from envs.task import LidarRoomTask
+
+        return LidarRoomTask()
 
     def render(self, index: int = 0) -> np.ndarray | None:
         """The frame of room ``index`` (default 0): uint8 ``[400, 400, 3]``.
@@ -374,7 +397,7 @@ class BatchedLidarRoom(VectorEnv):
                 f"scales must be a number or finite values of shape ({m},), ({m}, 1) or "
                 f"({m}, {N_ACTUATORS}), got shape {tuple(scales.shape)}"
             )
-        obs, reward, terminated, _ = self._dynamics(
+        obs, reward, terminated, _, _ = self._dynamics(
             pos, self._squared_distance_to_q(pos), acts, scales, None
         )
         return pos, obs, reward, terminated
@@ -386,7 +409,8 @@ class BatchedLidarRoom(VectorEnv):
         acts: torch.Tensor,
         scale: torch.Tensor | None,
         frozen: torch.Tensor | None,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        speed: bool = False,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The rules for ``M`` rooms; moves ``pos`` ``[M, 2]`` in place.
 
         Args:
@@ -396,11 +420,16 @@ class BatchedLidarRoom(VectorEnv):
             scale: ``[M, 1]`` (whole velocity) or ``[M, 50]`` (per actuator)
                 factors, or ``None`` for no noise.
             frozen: bool ``[M]`` rooms that must not move, or ``None``.
+            speed: also compute the noise-free commanded speed ``[M]``
+                (``|action_velocity(acts)|``).
 
         Returns:
-            ``(obs [M, 20], reward [M], terminated [M], d2s_new [M])``.
+            ``(obs [M, 20], reward [M], terminated [M], d2s_new [M], speed [M] or None)``.
         """
         acting = (acts @ self._suppress).clamp_(min=0.0) if self.config.modified else acts
+        commanded = None
+        if speed:  # the same product as action_velocity, so the same numbers
+            commanded = (acting @ self._velocity).norm(dim=-1)
         if scale is not None and scale.shape[1] != 1:
             acting = acting * scale
         disp = acting @ self._displacement  # [M, 2]
@@ -417,7 +446,7 @@ class BatchedLidarRoom(VectorEnv):
         d2s_next = d2s.masked_fill(terminated, 0.0) if self._zero_terminal else d2s
         reward = torch.sub(d2s_old, d2s_next, alpha=self.config.gamma)
         reward.mul_(self.config.shaping_scale).add_(terminated)
-        return self._lidar(pos), reward, terminated, d2s
+        return self._lidar(pos), reward, terminated, d2s, commanded
 
     def _lidar(self, pos: torch.Tensor) -> torch.Tensor:
         """LIDAR readings ``[M, 20]`` from positions ``[M, 2]``, as :func:`envs.dynamics.lidar`."""

@@ -11,7 +11,9 @@ choices argued in ``docs/envs.md``):
 * reward: ``1`` on reaching the goal plus the shaping ``gamma*Phi(s') - Phi(s)``;
 * ``terminated`` when the agent is within distance 1 of ``(5, 5)``;
   ``truncated`` is always ``False`` (no time limit unless one is asked of
-  ``gymnasium.make``); ``info`` is an empty dict.
+  ``gymnasium.make``); ``info`` holds the step's noise-free commanded speed
+  ``"speed"`` and the speed the agent moved, ``"moved_speed"`` (``|p' - p| /
+  dt``, noise and walls included), as floats (the reset's ``info`` is empty).
 
 Beyond the Gymnasium API it offers what a trainer and the tests need:
 :meth:`~LidarRoomEnv.transition` (the deterministic step given a noise scale),
@@ -26,6 +28,7 @@ the numpy work four small calls (decode, rule, matrix product, LIDAR).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -45,7 +48,7 @@ from envs.dynamics import (
     step_displacement_matrix,
 )
 from envs.render import render_frame
-from envs.room_config import MAX_LIDAR, N_ACTUATORS, N_RAYS, ROOM_SIZE, RoomConfig
+from envs.room_config import DT, MAX_LIDAR, N_ACTUATORS, N_RAYS, ROOM_SIZE, RoomConfig
 
 RENDER_MODES = ("rgb_array",)
 STATE_KEYS = ("positions", "rng_state", "episode_steps", "needs_reset")
@@ -150,7 +153,7 @@ class LidarRoomEnv(gym.Env[np.ndarray, np.ndarray]):
 
         Returns:
             ``(obs, reward, terminated, truncated, info)``: float32 ``[20]``,
-            ``float``, ``bool``, ``False``, ``{}``.
+            ``float``, ``bool``, ``False``, ``{"speed": float, "moved_speed": float}``.
 
         Raises:
             RuntimeError: before :meth:`reset` or after the episode terminated.
@@ -165,14 +168,20 @@ class LidarRoomEnv(gym.Env[np.ndarray, np.ndarray]):
             scale = self._noise_low + self._noise_width * self.np_random.random(N_ACTUATORS)
         else:
             scale = self._noise_low + self._noise_width * self.np_random.random()
-        x, y, obs, reward, terminated, phi = self._advance(
-            self._x, self._y, self._phi, active, scale
-        )
+        x0, y0 = self._x, self._y
+        x, y, obs, reward, terminated, phi, speed = self._advance(x0, y0, self._phi, active, scale)
         self._x, self._y, self._phi = x, y, phi
         self._episode_steps += 1
         self._needs_reset = terminated
         self._last_active = active
-        return obs, reward, terminated, False, {}
+        info = {"speed": speed, "moved_speed": math.hypot(x - x0, y - y0) / DT}
+        return obs, reward, terminated, False, info
+
+    def task_hook(self):
+        """The trainer's task hook for this room (see :mod:`coagents.task`)."""
+        from envs.task import LidarRoomTask
+
+        return LidarRoomTask()
 
     def render(self) -> np.ndarray | None:
         """The current frame, uint8 ``[400, 400, 3]`` (``render_mode="rgb_array"``).
@@ -230,25 +239,29 @@ class LidarRoomEnv(gym.Env[np.ndarray, np.ndarray]):
                     f"got shape {scale.shape}"
                 )
         phi = potential(x, y, self.config)
-        x, y, obs, reward, terminated, _ = self._advance(x, y, phi, active, scale)
+        x, y, obs, reward, terminated, _, _ = self._advance(x, y, phi, active, scale)
         return np.array([x, y]), obs, reward, terminated
 
     def _advance(
         self, x: float, y: float, phi: float, active: np.ndarray, scale: float | np.ndarray
-    ) -> tuple[float, float, np.ndarray, float, bool, float]:
-        """One step of the rules from ``(x, y)`` (potential ``phi``): the shared hot path."""
+    ) -> tuple[float, float, np.ndarray, float, bool, float, float]:
+        """One step of the rules from ``(x, y)`` (potential ``phi``): the shared hot path.
+
+        Returns ``(x', y', obs, reward, terminated, phi', commanded speed)``,
+        the last the noise-free ``|action_velocity(active)|``.
+        """
         acting = effective_actuators(active, self._modified)
+        dx0, dy0 = (acting @ self._displacement).tolist()  # noise-free
         if type(scale) is float:
-            dx, dy = (acting @ self._displacement).tolist()
-            dx *= scale
-            dy *= scale
+            dx, dy = dx0 * scale, dy0 * scale
         else:
             dx, dy = ((acting * scale) @ self._displacement).tolist()
         x, y = clip_to_room(x + dx, y + dy)
         terminated = in_goal(x, y)
         phi_next = potential(x, y, self.config)
         reward = float(terminated) + shaping_reward(phi, phi_next, terminated, self.config)
-        return x, y, lidar(x, y), reward, terminated, phi_next
+        speed = math.hypot(dx0, dy0) / DT
+        return x, y, lidar(x, y), reward, terminated, phi_next, speed
 
     def action_velocity(self, actions: object) -> np.ndarray:
         """Noise-free commanded velocity of actuator patterns, after the modified-task rule.
