@@ -1,20 +1,44 @@
-"""Plots across trials from run directories: ``python -m coagents.plot RUN_DIR...``.
+"""Publication plots from run directories: ``python -m coagents.plot RUN_OR_SWEEP...``.
 
-- ``steps_to_goal.png``: steps per episode against episode, mean +- standard
-  error across trials, log y (the paper's Figure 2), one curve per run;
-- ``primitives_<label>.png``: the motor primitives of one trial of each run that
-  has them, in the style of the paper's Figure 3.
+For every metric asked for (default: the episode length and the return) one
+figure, ``<metric>.png``: the metric per episode, one curve per run with the
+mean +- standard error across its trials, smoothed by a trailing moving
+average (default 10 episodes, as the README's Figure 2), with a title saying
+what is plotted, a y-label that follows the task and the legend outside the
+curves. Labels come from the run's ``task.json`` (written by the trainer from
+the task hook): lengths are "steps to goal" only for tasks with a goal (the
+LIDAR room; file ``steps_to_goal.png``, log y), otherwise "episode length"
+(``episode_length.png``); ``--goal`` / ``--no-goal`` override it.
+
+A **multirun directory** (Hydra's ``-m`` output: job directories with
+``metrics.jsonl``) is plotted as one curve per config: jobs whose overrides
+differ only in ``seed`` (and in run-control keys: ``logger.*``,
+``hydra/...``, ``trainer.resume``) form one config; each job is first
+averaged over its trials and the curve is the mean +- standard error over the
+seeds (n = the number of jobs that reached the episode). A config with a
+single job falls back to the spread over its trials; the legend gives n and
+what it counts.
+
+Censored episodes (a trial's episode in progress when it failed or hit its
+step cap, ``"censored": true``) are included with the length they reached (a
+lower bound); the legend says how many.
+
+``primitives_<label>.png``: the motor primitives of one trial of each LIDAR
+run with a checkpoint, in the style of the paper's Figure 3, each with its
+thresholded and its expected speed, labelled.
 
 Examples::
 
     python -m coagents.plot outputs/.../run_a outputs/.../run_b --labels CN "CN'" --out figs
-    python -m coagents.plot multirun/.../0-seed=0 --smooth 20
+    python -m coagents.plot multirun/2026-12-20/10-00-00-sweep --metric return --smooth 20
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -23,17 +47,22 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+import yaml  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from coagents.checkpoint import load_checkpoint  # noqa: E402
-from coagents.metrics import read_metrics  # noqa: E402
+from coagents.metrics import METRICS_NAME, read_metrics  # noqa: E402
+
+TASK_NAME = "task.json"
+#: overrides that do not make a different config (run control, not the experiment)
+RUN_CONTROL = ("seed", "logger.", "hydra/", "hydra.", "trainer.resume", "trainer.stop_after")
 
 
 def save_figure(fig, out: Path) -> Path:
     """Save ``fig`` as ``out`` atomically (a temporary file renamed over it) and close it."""
     tmp = out.with_name(f".{out.name}.tmp{out.suffix}")
     try:
-        fig.savefig(tmp, dpi=150)
+        fig.savefig(tmp, dpi=150, bbox_inches="tight")
         tmp.replace(out)
     finally:
         tmp.unlink(missing_ok=True)
@@ -42,7 +71,11 @@ def save_figure(fig, out: Path) -> Path:
 
 
 def episode_matrix(rows: list[dict], key: str = "steps") -> np.ndarray:
-    """``[trials, episodes]`` of ``key``, NaN where a trial has no such episode."""
+    """``[trials, episodes]`` of ``key``, NaN where a trial has no such episode.
+
+    Censored rows count at their episode index (their value is what the
+    episode reached before its trial stopped).
+    """
     trials = 1 + max(r["trial"] for r in rows)
     episodes = 1 + max(r["episode"] for r in rows)
     out = np.full((trials, episodes), np.nan)
@@ -53,9 +86,11 @@ def episode_matrix(rows: list[dict], key: str = "steps") -> np.ndarray:
 
 
 def mean_and_sem(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-episode mean and standard error over trials (NaN-aware)."""
+    """Per-column mean and standard error over rows (NaN-aware; 0 where one row has data)."""
     count = np.sum(~np.isnan(matrix), axis=0)
-    mean = np.nanmean(matrix, axis=0)
+    with warnings.catch_warnings():  # columns no row reached are NaN, silently
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(matrix, axis=0)
     std = np.zeros_like(mean)
     several = count > 1  # episodes only one trial reached have no spread
     std[several] = np.nanstd(matrix[:, several], axis=0, ddof=1)
@@ -72,31 +107,184 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
     return np.convolve(padded, kernel, mode="valid")
 
 
-def plot_steps(runs: list[tuple[str, list[dict]]], out: Path, window: int = 1) -> Path:
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for label, rows in runs:
-        mean, sem = mean_and_sem(episode_matrix(rows))
-        mean, sem = smooth(mean, window), smooth(sem, window)
+# -- runs and sweeps --------------------------------------------------------------------
+class Curve:
+    """One curve: a label, per-episode mean and s.e., and what the spread is over."""
+
+    def __init__(self, label: str, mean, sem, n: int, unit: str, censored: int) -> None:
+        self.label, self.mean, self.sem = label, mean, sem
+        self.n, self.unit, self.censored = n, unit, censored
+
+    def legend(self) -> str:
+        text = f"{self.label} (n = {self.n} {self.unit}"
+        if self.censored:
+            text += f"; {self.censored} censored ep."
+        return text + ")"
+
+
+def is_run(path: Path) -> bool:
+    return (path / METRICS_NAME).is_file()
+
+
+def sweep_jobs(path: Path) -> list[Path]:
+    """The job directories of a multirun directory (those with a metrics table)."""
+    return sorted((p for p in path.iterdir() if p.is_dir() and is_run(p)), key=_job_order)
+
+
+def _job_order(path: Path):
+    head = path.name.split("-", 1)[0]
+    return (int(head), path.name) if head.isdigit() else (math.inf, path.name)
+
+
+def job_overrides(job: Path) -> list[str]:
+    """The job's command-line overrides (``.hydra/overrides.yaml``, a YAML list; no code runs)."""
+    path = job / ".hydra" / "overrides.yaml"
+    if not path.is_file():
+        return [job.name]
+    return [str(item) for item in (yaml.safe_load(path.read_text()) or [])]
+
+
+def config_key(overrides: list[str]) -> str:
+    """The overrides that define the experiment (seed and run-control keys dropped)."""
+    kept = []
+    for item in overrides:
+        key = item.lstrip("+~").split("=", 1)[0]
+        if not key.startswith(RUN_CONTROL):
+            kept.append(item)
+    return ", ".join(sorted(kept)) or "defaults"
+
+
+def run_curve(label: str, rows: list[dict], key: str) -> Curve:
+    matrix = episode_matrix(rows, key)
+    mean, sem = mean_and_sem(matrix)
+    censored = sum(bool(r.get("censored")) for r in rows)
+    return Curve(label, mean, sem, matrix.shape[0], "trials", censored)
+
+
+def sweep_curves(path: Path, key: str, label: str | None = None) -> list[Curve]:
+    """One curve per config of a multirun directory: mean +- s.e. over its seeds."""
+    groups: dict[str, list[Path]] = {}
+    for job in sweep_jobs(path):
+        groups.setdefault(config_key(job_overrides(job)), []).append(job)
+    curves = []
+    for name, jobs in groups.items():
+        tables = [rows for rows in (read_metrics(job) for job in jobs) if rows]
+        if not tables:
+            continue
+        text = name if label is None else (label if len(groups) == 1 else f"{label}: {name}")
+        censored = sum(bool(r.get("censored")) for rows in tables for r in rows)
+        if len(tables) == 1:
+            curve = run_curve(text, tables[0], key)
+            curve.label = f"{text} (one seed)"
+            curves.append(curve)
+            continue
+        per_seed = [mean_and_sem(episode_matrix(rows, key))[0] for rows in tables]
+        width = max(len(m) for m in per_seed)
+        stacked = np.full((len(per_seed), width), np.nan)
+        for i, m in enumerate(per_seed):
+            stacked[i, : len(m)] = m
+        mean, sem = mean_and_sem(stacked)
+        curves.append(Curve(text, mean, sem, len(tables), "seeds", censored))
+    return curves
+
+
+def curves_for(paths: list[Path], labels: list[str] | None, key: str) -> list[Curve]:
+    out = []
+    for index, path in enumerate(paths):
+        label = labels[index] if labels else None
+        if is_run(path):
+            rows = read_metrics(path)
+            if rows:
+                out.append(run_curve(label or path.name, rows, key))
+        else:
+            out.extend(sweep_curves(path, key, label))
+    return out
+
+
+# -- labels from the task ------------------------------------------------------------------
+def task_description(path: Path) -> dict | None:
+    """The ``task.json`` of a run (or of the first job of a sweep), if any."""
+    for run in [path] if is_run(path) else sweep_jobs(path)[:1]:
+        file = run / TASK_NAME
+        if file.is_file():
+            return json.loads(file.read_text())
+    return None
+
+
+def env_id(path: Path) -> str | None:
+    """The env id in the run's (or first job's) saved config, read as YAML only."""
+    for run in [path] if is_run(path) else sweep_jobs(path)[:1]:
+        cfg = run_config(run)
+        if cfg is not None:
+            value = OmegaConf.select(cfg, "env.id", default=None, throw_on_missing=False)
+            return None if value is None else str(value)
+    return None
+
+
+def metric_label(key: str, task: dict | None, goal: bool | None) -> str:
+    if key == "steps":
+        if goal is None:
+            goal = bool(task and task.get("goal"))
+        return "steps to goal" if goal else "episode length"
+    if key == "return":
+        return "return"
+    labels = (task or {}).get("labels", {})
+    return labels.get(key, key.replace("_", " "))
+
+
+def file_name(key: str, label: str) -> str:
+    """``steps_to_goal`` / ``episode_length`` for lengths, else the column's name."""
+    if key == "steps":
+        return "steps_to_goal" if label == "steps to goal" else "episode_length"
+    return _slug(key)
+
+
+def plot_metric(
+    curves: list[Curve],
+    out: Path,
+    label: str,
+    window: int = 10,
+    title: str | None = None,
+    log: bool | None = None,
+) -> Path:
+    """One figure of ``curves`` (mean +- s.e.), smoothed over ``window`` episodes."""
+    if log is None:
+        log = label == "steps to goal"
+    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    units = sorted({c.unit for c in curves})
+    for curve in curves:
+        mean, sem = smooth(curve.mean, window), smooth(curve.sem, window)
         episodes = np.arange(1, len(mean) + 1)
-        trials = 1 + max(r["trial"] for r in rows)
-        (line,) = ax.plot(episodes, mean, label=f"{label} ({trials} trials)", lw=1.2)
-        ax.fill_between(
-            episodes,
-            np.maximum(mean - sem, 1e-3),
-            mean + sem,
-            color=line.get_color(),
-            alpha=0.25,
-            lw=0,
-        )
-    ax.set_yscale("log")
+        (line,) = ax.plot(episodes, mean, label=curve.legend(), lw=1.2)
+        low = np.maximum(mean - sem, 1e-3) if log else mean - sem
+        ax.fill_between(episodes, low, mean + sem, color=line.get_color(), alpha=0.25, lw=0)
+    if log:
+        ax.set_yscale("log")
     ax.set_xlabel("episode")
-    ax.set_ylabel("steps to goal (mean ± s.e.)")
+    ax.set_ylabel(f"{label} (mean ± s.e.)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    spread = " and ".join(units)
+    smoothing = f"{window}-episode moving average" if window > 1 else "no smoothing"
+    ax.set_title(title or f"{label[0].upper()}{label[1:]} per episode", fontsize=11)
+    fig.text(0.01, -0.02, f"shaded: ± one standard error over {spread}; {smoothing}", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
     return save_figure(fig, out)
 
 
+def plot_steps(
+    runs: list[tuple[str, list[dict]]],
+    out: Path,
+    window: int = 10,
+    label: str = "steps to goal",
+    title: str | None = None,
+) -> Path:
+    """Steps per episode of several runs (``(label, rows)``), mean +- s.e. across trials."""
+    curves = [run_curve(name, rows, "steps") for name, rows in runs]
+    return plot_metric(curves, out, label, window, title)
+
+
+# -- primitives ------------------------------------------------------------------------
 def run_config(run_dir: Path):
     path = run_dir / ".hydra" / "config.yaml"
     return OmegaConf.load(path) if path.is_file() else None
@@ -121,15 +309,26 @@ def primitive_probabilities(run_dir: Path, node: str = "primitives") -> torch.Te
 
 
 def plot_primitives(run_dir: Path, label: str, out_dir: Path, trial: int = 0) -> Path | None:
-    from coagents.figures import primitive_figure
+    """The LIDAR primitives of one trial, thresholded and expected speeds labelled."""
+    from envs.batched_room import BatchedLidarRoom
+    from envs.figures import primitive_figure
+    from envs.task import expected_primitive_speeds
 
+    task = task_description(run_dir)
+    if task is not None and task.get("task") != "lidar_room":
+        return None
     probs = primitive_probabilities(run_dir)
-    if probs is None:
+    if probs is None or probs.shape[-1] != 50:
         return None
     cfg = run_config(run_dir)
     modified = cfg is not None and "Modified" in str(cfg.env.id)
+    room = BatchedLidarRoom(1, modified=modified)
+    expected = expected_primitive_speeds(room.action_velocity, probs[trial]).numpy()
     fig = primitive_figure(
-        probs[trial].numpy(), modified=modified, title=f"{label}: motor primitives of trial {trial}"
+        probs[trial].numpy(),
+        modified=modified,
+        expected=expected,
+        title=f"{label}: motor primitives of trial {trial}",
     )
     out = out_dir / f"primitives_{_slug(label)}.png"
     return save_figure(fig, out)
@@ -145,32 +344,63 @@ def main(argv: list[str] | None = None) -> list[Path]:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("runs", nargs="+", type=Path, help="run directories (with metrics.jsonl)")
-    parser.add_argument("--labels", nargs="+", help="one label per run (default: dir names)")
-    parser.add_argument("--out", type=Path, help="output directory (default: the first run)")
-    parser.add_argument("--smooth", type=int, default=1, help="moving-average window (episodes)")
+    parser.add_argument(
+        "runs", nargs="+", type=Path, help="run directories or multirun directories"
+    )
+    parser.add_argument("--labels", nargs="+", help="one label per argument (default: names)")
+    parser.add_argument("--out", type=Path, help="output directory (default: the first argument)")
+    parser.add_argument(
+        "--smooth", type=int, default=10, help="moving-average window in episodes (1: none)"
+    )
+    parser.add_argument(
+        "--metric",
+        nargs="+",
+        default=["steps", "return"],
+        help="columns to plot (default: steps return; any metrics.jsonl column)",
+    )
+    goal = parser.add_mutually_exclusive_group()
+    goal.add_argument(
+        "--goal", dest="goal", action="store_true", default=None, help="lengths: 'steps to goal'"
+    )
+    goal.add_argument("--no-goal", dest="goal", action="store_false", help="'episode length'")
+    parser.add_argument("--title", help="the figure title (default: what is plotted)")
     parser.add_argument("--trial", type=int, default=0, help="trial whose primitives to draw")
     parser.add_argument("--no-primitives", action="store_true", help="skip primitive pictures")
     args = parser.parse_args(argv)
-    labels = args.labels or [run.name for run in args.runs]
-    if len(labels) != len(args.runs):
+    labels = args.labels
+    if labels and len(labels) != len(args.runs):
         parser.error(f"{len(args.runs)} runs but {len(labels)} labels")
-    if args.smooth < 1 or not math.isfinite(args.smooth):
+    if args.smooth < 1:
         parser.error("--smooth must be >= 1")
-    runs = []
-    for run, label in zip(args.runs, labels, strict=True):
-        try:
-            runs.append((label, read_metrics(run)))
-        except FileNotFoundError as error:
-            parser.error(str(error))
-        if not runs[-1][1]:
-            parser.error(f"{run}: the metrics table has no finished episode yet")
+    for run in args.runs:
+        if not run.is_dir():
+            parser.error(f"{run}: not a directory")
+        if not is_run(run) and not sweep_jobs(run):
+            parser.error(f"{run}: no metrics.jsonl here nor in any job directory below it")
+    task = task_description(args.runs[0])
+    envs = {e for e in (env_id(run) for run in args.runs) if e}
     out_dir = args.out or args.runs[0]
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = [plot_steps(runs, out_dir / "steps_to_goal.png", args.smooth)]
+    written = []
+    for key in args.metric:
+        curves = curves_for(args.runs, labels, key)
+        if not curves:
+            parser.error("the metrics tables have no finished episode yet")
+        if all(np.isnan(c.mean).all() for c in curves):
+            parser.error(f"--metric {key}: no run has values in that column")
+        label = metric_label(key, task, args.goal)
+        title = args.title
+        if title is None:
+            title = f"{label[0].upper()}{label[1:]} per episode"
+            if len(envs) == 1:
+                title += f", {next(iter(envs))}"
+        out = out_dir / f"{file_name(key, label)}.png"
+        written.append(plot_metric(curves, out, label, args.smooth, title))
     if not args.no_primitives:
-        for run, label in zip(args.runs, labels, strict=True):
-            path = plot_primitives(run, label, out_dir, args.trial)
+        for index, run in enumerate(args.runs):
+            if not is_run(run):
+                continue
+            path = plot_primitives(run, labels[index] if labels else run.name, out_dir, args.trial)
             if path is not None:
                 written.append(path)
     for path in written:

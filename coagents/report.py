@@ -7,25 +7,43 @@
 Writes, into ``--out``:
 
 - ``figure2.png``: steps to goal against episode, mean +- standard error
-  across trials, log y (the paper's Figure 2), for every run given;
+  across trials, log y, a 10-episode moving average (the paper's Figure 2),
+  for every run given;
 - ``figure3_original.png`` / ``figure3_modified.png``: the learned motor
-  primitives of one trial of each task (the paper's Figure 3);
-- ``results.md``: the table of average movement speeds next to the paper's,
-  steps to goal next to the straight-line optimum, the control's ratio, the
-  trials that failed or hit a step cap, and each experiment's wall time.
+  primitives of one trial of each task (the paper's Figure 3), each with its
+  thresholded and its expected speed;
+- ``results.md``: the table of speeds next to the paper's, steps to goal next
+  to the straight-line optimum, the control's ratio, the censored episodes
+  counted, the trials that failed or hit a step cap, and each experiment's
+  wall time.
 
 Definitions used in the table (also in docs/paper_network.md):
 
-- **average movement speed**: the noise-free speed of the actuator pattern the
-  agent executed, averaged over every step of the last 100 episodes of each
-  trial, then over trials (the speed the agent actually moved at; walls
-  ignored), with the standard error across trials; also the episode-weighted
-  mean (each episode's mean speed, averaged), and the mean expected speed of
-  the ten primitives (each the mean speed of its Bernoulli draws), unweighted.
+- **commanded speed** (the paper's "average movement speed"): the noise-free
+  speed ``|action_velocity(a)|`` of the actuator pattern the agent executed
+  (what the actuators command; walls and the velocity noise ignored),
+  averaged over every step of the last 100 episodes of each trial, then over
+  trials, with the standard error across trials; also the episode-weighted
+  mean (each episode's mean speed, averaged). Each executed pattern is a draw
+  of the primitive the agent selected, so this is the **usage-weighted** mean
+  of the primitives' expected speeds (each primitive weighted by how often it
+  was selected).
+- **speed moved**: the speed the agent actually moved at, ``|p' - p| / dt``
+  (walls and the velocity noise included), averaged the same way.
+- **primitive speed, unweighted**: the mean over the ten primitives (and the
+  trials) of each one's expected speed (the mean noise-free speed of its
+  Bernoulli draws) at the end of training, every primitive counting once
+  whether the agent uses it or not.
 - **steps to goal**: mean episode length over the last 100 episodes, next to
   the mean of ``ceil((|p0 - (5, 5)| - 1) / 0.398)`` over the same episodes: the
   steps an agent moving straight at the maximum speed 3.98 would need from the
   same start states.
+- **censored episodes**: the episode a trial had in progress when it failed or
+  hit its step cap (``"censored": true`` in ``metrics.jsonl``). It is counted
+  like any other, in the curves (at its episode index) and in the last-100
+  figures (as the trial's last episode), with the steps it had taken: a lower
+  bound of its length, so a run with censored episodes reports a lower bound
+  of its steps to goal. The table says how many there are.
 """
 
 from __future__ import annotations
@@ -69,11 +87,15 @@ def run_numbers(run: Path, count: int = 100) -> dict:
     )
     trials = sorted({r["trial"] for r in rows})
     per_trial = {t: [r for r in tail if r["trial"] == t] for t in trials}
+    per_trial_all = {t: [r for r in rows if r["trial"] == t] for t in trials}
     steps, steps_sem = _mean_sem([np.mean([r["steps"] for r in rs]) for rs in per_trial.values()])
     out = {
+        "censored_last": sum(bool(r.get("censored")) for r in tail),
+        "censored": sum(bool(r.get("censored")) for r in rows),
         "trials": len(trials),
-        "episodes": 1 + max(r["episode"] for r in rows),
-        "episodes_min": min(1 + max(r["episode"] for r in rs) for rs in per_trial.values()),
+        # finished episodes (a censored one is counted in the figures, not here)
+        "episodes": max(_finished(rs) for rs in per_trial_all.values()),
+        "episodes_min": min(_finished(rs) for rs in per_trial_all.values()),
         "steps_last": steps,
         "steps_last_sem": steps_sem,
         "failed": summary.get("failed_trials", []),
@@ -81,20 +103,33 @@ def run_numbers(run: Path, count: int = 100) -> dict:
         "wall_seconds": summary.get("wall_seconds"),
         "steps_per_trial": float(np.nansum(episode_matrix(rows), axis=1).mean()),
     }
+    # step-weighted within a trial (every executed step counts once), then the
+    # mean over trials; the episode-weighted figure for comparison
     if "speed" in tail[0]:
-        # step-weighted within a trial (every executed step counts once), then
-        # the mean over trials; the episode-weighted figure for comparison
-        speeds = [
-            sum(r["speed"] * r["steps"] for r in rs) / max(sum(r["steps"] for r in rs), 1)
-            for rs in per_trial.values()
-        ]
-        out["speed"], out["speed_sem"] = _mean_sem(speeds)
+        out["speed"], out["speed_sem"] = _mean_sem(_step_weighted(per_trial, "speed"))
         out["speed_per_episode"] = float(np.mean([r["speed"] for r in tail]))
         out["straight_last"] = float(np.mean([r["straight_steps"] for r in tail]))
+    if "moved_speed" in tail[0]:
+        out["moved_speed"], out["moved_speed_sem"] = _mean_sem(
+            _step_weighted(per_trial, "moved_speed")
+        )
     if "primitive_speeds" in summary:
         out["primitive_speed_mean"] = float(np.mean(summary["primitive_speeds"]))
         out["primitive_speed_best"] = float(np.mean(np.max(summary["primitive_speeds"], 1)))
     return out
+
+
+def _finished(rows: list[dict]) -> int:
+    """Episodes a trial finished: one more than its last uncensored episode's index."""
+    return 1 + max((r["episode"] for r in rows if not r.get("censored")), default=-1)
+
+
+def _step_weighted(per_trial: dict[int, list[dict]], key: str) -> list[float]:
+    """Per trial: the mean of ``key`` over every step of its episodes (length-weighted)."""
+    return [
+        sum(r[key] * r["steps"] for r in rs) / max(sum(r["steps"] for r in rs), 1)
+        for rs in per_trial.values()
+    ]
 
 
 def _fmt(value, digits: int = 2) -> str:
@@ -111,10 +146,12 @@ CONTROLS = {
 def table(numbers: dict[str, dict]) -> str:
     """The results table (markdown)."""
     lines = [
-        "| run | trials x episodes | avg speed, last 100 ep. (± s.e.) | episode-weighted | paper "
-        "| random | mean primitive speed | steps to goal, last 100 ep. (± s.e.) | straight-line "
-        "steps | ratio | failed / capped trials | wall time |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| run | trials x episodes | commanded speed (usage-weighted), last 100 ep. (± s.e.) "
+        "| episode-weighted | paper | random | speed moved, last 100 ep. (± s.e.) "
+        "| primitive speed, unweighted | steps to goal, last 100 ep. (± s.e.) "
+        "| straight-line steps | ratio | censored episodes (last 100 / all) "
+        "| failed / capped trials | wall time |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, n in numbers.items():
         task = "modified" if "modified" in label.lower() else "original"
@@ -128,6 +165,9 @@ def table(numbers: dict[str, dict]) -> str:
         speed = _fmt(n.get("speed"))
         if n.get("speed_sem"):
             speed += f" ± {n['speed_sem']:.2f}"
+        moved = _fmt(n.get("moved_speed"))
+        if n.get("moved_speed_sem"):
+            moved += f" ± {n['moved_speed_sem']:.2f}"
         steps = _fmt(n["steps_last"], 1)
         if n.get("steps_last_sem"):
             steps += f" ± {n['steps_last_sem']:.1f}"
@@ -138,16 +178,23 @@ def table(numbers: dict[str, dict]) -> str:
             _fmt(n.get("speed_per_episode")),
             _fmt(paper),
             _fmt(RANDOM_SPEED[task]),
+            moved,
             _fmt(n.get("primitive_speed_mean")),
             steps,
             _fmt(straight, 1),
             _fmt(ratio),
+            f"{n.get('censored_last', 0)} / {n.get('censored', 0)}",
             f"{len(n['failed'])} / {len(n['step_capped'])}",
             "-" if wall is None else f"{wall:.1f} min",
         ]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(f"Maximum possible speed: {MAX_SPEED} (both tasks).")
+    if any(n.get("censored") for n in numbers.values()):
+        lines.append(
+            "Censored episodes (in progress when their trial failed or hit its step cap) are "
+            "counted with the steps they had taken: those runs' steps to goal are lower bounds."
+        )
     for label, note in CONTROLS.items():
         if label in numbers and "CN" in numbers:
             ratio = numbers[label]["steps_last"] / numbers["CN"]["steps_last"]
@@ -202,14 +249,18 @@ def main(argv: list[str] | None = None) -> str:
         [(label, read_metrics(path)) for label, path in runs.items()],
         args.out / "figure2.png",
         window=args.smooth,
+        label="steps to goal",
+        title="Steps to goal per episode (the paper's Figure 2)",
     )
-    plot_primitives(args.original, "original task", args.out).rename(
-        args.out / "figure3_original.png"
-    )
-    if args.modified:
-        plot_primitives(args.modified, "modified task", args.out).rename(
-            args.out / "figure3_modified.png"
-        )
+    for name, path, task in (
+        ("original", args.original, "original task"),
+        ("modified", args.modified, "modified task"),
+    ):
+        if path is None:
+            continue
+        picture = plot_primitives(path, task, args.out)
+        if picture is not None:
+            picture.rename(args.out / f"figure3_{name}.png")
     numbers = {label: run_numbers(path) for label, path in runs.items()}
     text = table(numbers)
     write_text_atomic(text, args.out / "results.md")
