@@ -10,7 +10,7 @@ on, and the run ends when every trial has stopped.
 The trainer knows no task: the return and the episode length are recorded for
 every task, and whatever else a task wants (per-step ``info`` values, values
 at each episode's start, pictures, model statistics, labels) comes from its
-task hook (:mod:`coagents.task`; the LIDAR room's is :mod:`envs.task`).
+task hook (:mod:`coagents.task`; the paper's case study has :mod:`envs.task`).
 
 Step caps (all optional):
 
@@ -290,7 +290,12 @@ class Trainer:
         self.step = int(t["step"])
         self.episode = t["episode"].cpu()
         self.status = list(t["status"])
-        self.stats.load_state_dict(t["stats"] if "stats" in t else _legacy_stats(t, self.task))
+        if "stats" not in t:
+            raise RuntimeError(
+                "this checkpoint was written by an older trainer (before task hooks: no "
+                "'stats'); resume it with the version that wrote it"
+            )
+        self.stats.load_state_dict(t["stats"])
         self.trial_steps = t["trial_steps"].to(device)
         self.censored = int(t.get("censored", 0))
         self.elapsed = float(t["elapsed"])
@@ -864,28 +869,6 @@ def _eval_table(run_dir: Path, offset: int | None) -> MetricsTable:
     directory = run_dir / EVAL_DIR
     exists = (directory / "metrics.jsonl").is_file()
     return MetricsTable(directory, resume_offset=offset if offset is not None and exists else None)
-
-
-def _legacy_stats(t: dict[str, Any], task) -> dict[str, Any]:
-    """The accumulators of a checkpoint written before the task hook (LIDAR keys or none).
-
-    The in-progress episode's metrics the old trainer did not keep (the speed
-    moved) count from the resume on.
-    """
-    steps = t["ep_steps"]
-    zeros = torch.zeros(steps.shape, dtype=torch.float64, device=steps.device)
-    old = {"speed": t.get("ep_speed"), "straight_steps": t.get("straight")}
-    return {
-        "steps": steps,
-        "returns": t["ep_return"],
-        "sums": {m.key: _or(old.get(m.key), zeros) for m in task.step_metrics},
-        "start": {m.key: _or(old.get(m.key), zeros) for m in task.start_metrics},
-        "td": dict(t.get("ep_td", {})),
-    }
-
-
-def _or(value, default):
-    return default if value is None else value
 
 
 def _renders(env) -> bool:

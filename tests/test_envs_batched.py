@@ -16,6 +16,7 @@ from envs import BatchedLidarRoom, LidarRoomEnv
 from envs.dynamics import in_goal, lidar
 
 SAME, NEXT = AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP
+SPEEDS = {"speed", "moved_speed"}  # in every step's info
 TOL = 1e-5
 GOAL = np.array([5.0, 5.0])
 
@@ -197,7 +198,7 @@ def test_same_step_autoreset():
     # rewards by hand (see test_envs_dynamics): 1 - Phi(6.02, 5); shaping of 2 -> 2.025
     assert reward[0].item() == pytest.approx(1.101204, abs=1e-5)
     assert reward[1].item() == pytest.approx(0.0005888125, abs=1e-6)
-    assert set(info) == {"final_obs", "_final_obs", "final_episode_steps"}
+    assert set(info) == {"final_obs", "_final_obs", "final_episode_steps"} | SPEEDS
     assert info["_final_obs"].tolist() == [True, False, False]
     np.testing.assert_allclose(info["final_obs"][0].numpy(), lidar(5.995, 5.0), atol=TOL)
     torch.testing.assert_close(info["final_obs"][1:], obs[1:])
@@ -208,9 +209,10 @@ def test_same_step_autoreset():
     np.testing.assert_allclose(pos[1:], [[2.025, 6.0], [10.0, 5.0]], atol=TOL)
     assert env.episode_steps.tolist() == [0, 1, 1]
     assert env.get_state()["needs_reset"].tolist() == [False, False, False]
-    # the next step is an ordinary one, with an empty info
+    # the next step is an ordinary one, with only the speeds in info
     obs2, reward2, terminated2, _, info2 = env.step(torch.zeros(3, 50))
-    assert info2 == {} and not terminated2.any()
+    assert set(info2) == SPEEDS and not terminated2.any()
+    assert info2["speed"].tolist() == [0, 0, 0] and info2["moved_speed"].tolist() == [0, 0, 0]
     torch.testing.assert_close(obs2[0], obs[0])  # no actuator on: room 0 stays at its start
     assert env.episode_steps.tolist() == [1, 2, 2]
 
@@ -218,7 +220,7 @@ def test_same_step_autoreset():
 def test_next_step_autoreset():
     env, a = _three_rooms(NEXT)
     obs, reward, terminated, _, info = env.step(a)
-    assert terminated.tolist() == [True, False, False] and info == {}
+    assert terminated.tolist() == [True, False, False] and set(info) == SPEEDS
     np.testing.assert_allclose(obs[0].numpy(), lidar(5.995, 5.0), atol=TOL)  # terminal obs
     np.testing.assert_allclose(env.positions[0].numpy(), [5.995, 5.0], atol=TOL)
     assert env.get_state()["needs_reset"].tolist() == [True, False, False]
@@ -231,7 +233,10 @@ def test_next_step_autoreset():
     assert not in_goal(*pos[0])
     np.testing.assert_allclose(obs[0].numpy(), lidar(*pos[0]), atol=TOL)
     np.testing.assert_allclose(pos[1:], [[2.05, 6.0], [10.0, 5.0]], atol=TOL)  # others moved on
-    assert env.episode_steps.tolist() == [0, 2, 2] and info == {}
+    assert env.episode_steps.tolist() == [0, 2, 2] and set(info) == SPEEDS
+    # the restarting room did not move and its (ignored) action commanded nothing
+    assert info["speed"][0].item() == 0 and info["moved_speed"][0].item() == 0
+    assert info["moved_speed"][1].item() == pytest.approx(0.25, abs=1e-5)
     # the restarted room ignored its action: another action gives the same start
     env.set_state(checkpoint)
     other = a.clone()
@@ -242,13 +247,54 @@ def test_next_step_autoreset():
 
 
 @pytest.mark.parametrize("mode", [SAME, NEXT])
+def test_info_speeds_commanded_and_moved_by_hand(mode):
+    """Three rooms, one actuator each at speed 1/4, no noise: commanded 0.25 everywhere;
+    moved |p' - p| / 0.1: 0.25 into the goal and in free space, 0.1 into the wall at x = 10."""
+    env, a = _three_rooms(mode)
+    _, _, _, _, info = env.step(a)
+    assert info["speed"].dtype == torch.float32 and info["speed"].shape == (3,)
+    np.testing.assert_allclose(info["speed"].numpy(), [0.25, 0.25, 0.25], atol=1e-6)
+    np.testing.assert_allclose(info["moved_speed"].numpy(), [0.25, 0.25, 0.1], atol=1e-5)
+    # the commanded speed is action_velocity's norm, bit for bit
+    torch.testing.assert_close(info["speed"], env.action_velocity(a).norm(dim=-1), rtol=0, atol=0)
+
+
+def test_info_moved_speed_includes_the_noise():
+    """Global noise scales the velocity by s in [0.9, 1.1]: moved = s * commanded."""
+    env = BatchedLidarRoom(64, noise=0.1)
+    env.reset(seed=3)
+    env.set_state({"positions": np.full((64, 2), 2.0)})
+    a = torch.zeros(64, 50)
+    a[:, :5] = 1
+    _, _, _, _, info = env.step(a)
+    ratio = (info["moved_speed"] / info["speed"]).numpy()
+    assert ratio.min() >= 0.9 - 1e-5 and ratio.max() <= 1.1 + 1e-5
+    assert ratio.std() > 0.02  # the factors differ between rooms: the noise is in it
+
+
+def test_info_speeds_agree_with_the_single_room():
+    single, batched = LidarRoomEnv(noise=0.0), BatchedLidarRoom(1, noise=0.0, modified=False)
+    single.reset(seed=0)
+    batched.reset(seed=0)
+    rng = np.random.default_rng(5)
+    for position in ([9.95, 3.0], [4.0, 0.02], [2.0, 8.0]):
+        single.set_state({"positions": np.array(position)})
+        batched.set_state({"positions": np.array([position])})
+        a = rng.integers(0, 2, 50)
+        _, _, _, _, info_s = single.step(a)
+        _, _, _, _, info_b = batched.step(torch.tensor(a[None]))
+        for key in SPEEDS:
+            assert info_b[key][0].item() == pytest.approx(info_s[key], abs=1e-5), key
+
+
+@pytest.mark.parametrize("mode", [SAME, NEXT])
 def test_truncation_by_max_episode_steps(mode):
     env, _ = _three_rooms(mode, max_episode_steps=3)
     still = torch.zeros(3, 50)
     env.set_state({"positions": [[1.0, 1.0], [2.0, 2.0], [8.0, 8.0]]})
     for _ in range(2):
         _, _, terminated, truncated, info = env.step(still)
-        assert not truncated.any() and not terminated.any() and info == {}
+        assert not truncated.any() and not terminated.any() and set(info) == SPEEDS
     obs, _, terminated, truncated, info = env.step(still)
     assert truncated.all() and not terminated.any()
     if mode is SAME:

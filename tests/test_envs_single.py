@@ -30,7 +30,8 @@ def test_step_return_types():
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     assert obs.dtype == np.float32 and obs.shape == (20,)
     assert type(reward) is float
-    assert terminated is False and truncated is False and info == {}
+    assert terminated is False and truncated is False and set(info) == {"speed", "moved_speed"}
+    assert type(info["speed"]) is float and type(info["moved_speed"]) is float
     assert obs in env.observation_space
 
 
