@@ -101,7 +101,7 @@ def test_both_baselines_train_resume_exactly_and_plot_with_the_network(tmp_path)
         summary = json.loads((run / "summary.json").read_text())
         assert summary["failed_trials"] == [] and not summary["interrupted"]
         found = tags(run)
-        for tag in ("charts/episode_steps", "trials/episode_steps/01", "charts/movement_speed"):
+        for tag in ("charts/episode_steps", "trials/episode_steps/01", "charts/commanded_speed"):
             assert tag in found["scalars"], tag
         assert "coagents/policy/weight" in found["histograms"]
         checkpoint = torch.load(run / "checkpoint.pt", weights_only=True)

@@ -63,7 +63,8 @@ def test_tiny_cartpole_run_writes_events_table_checkpoint_and_plot(tmp_path):
         timeout=300,
     )
     assert result.returncode == 0, result.stderr
-    assert (out / "steps_to_goal.png").stat().st_size > 10_000
+    assert (out / "episode_length.png").stat().st_size > 10_000  # CartPole has no goal
+    assert (out / "return.png").is_file()
 
 
 def test_lidar_run_logs_speeds_primitives_and_images(tmp_path):
@@ -80,10 +81,11 @@ def test_lidar_run_logs_speeds_primitives_and_images(tmp_path):
     )
     found = tags(run)
     for tag in (
-        "charts/movement_speed",
+        "charts/commanded_speed",
+        "charts/moved_speed",
         "charts/straight_line_steps",
-        "coagents/primitives/speed_1",
-        "coagents/primitives/speed_10",
+        "coagents/primitives/expected_speed/01",
+        "coagents/primitives/expected_speed/10",
         "losses/td_abs/critic",
         "losses/td_abs/features",
     ):
