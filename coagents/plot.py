@@ -247,7 +247,19 @@ def plot_metric(
     title: str | None = None,
     log: bool | None = None,
 ) -> Path:
-    """One figure of ``curves`` (mean +- s.e.), smoothed over ``window`` episodes."""
+    """Save :func:`metric_figure` as ``out``."""
+    return save_figure(metric_figure(curves, label, window, title, log), out)
+
+
+def metric_figure(
+    curves: list[Curve],
+    label: str,
+    window: int = 10,
+    title: str | None = None,
+    log: bool | None = None,
+):
+    """One figure of ``curves`` (mean +- s.e.), smoothed over ``window`` episodes; log y
+    for steps to goal (unless ``log`` says otherwise), the legend right of the axes."""
     if log is None:
         log = label == "steps to goal"
     fig, ax = plt.subplots(figsize=(7.0, 4.2))
@@ -269,7 +281,7 @@ def plot_metric(
     fig.text(0.01, -0.02, f"shaded: ± one standard error over {spread}; {smoothing}", fontsize=8)
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
-    return save_figure(fig, out)
+    return fig
 
 
 def plot_steps(

@@ -60,3 +60,40 @@ def test_command_rejects_a_directory_without_metrics(tmp_path, capsys):
         main(["--original", str(tmp_path / "empty"), "--out", str(tmp_path / "out")])
     assert "no metrics.jsonl" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_censored_episodes_count_in_the_last_100_and_are_said(tmp_path):
+    """Trial 1 stops with a 500-step episode in progress: it is its last episode."""
+    run = write_run(tmp_path / "coin", {0: [(10, 1.0, 5.0), (30, 1.0, 5.0)], 1: [(20, 1.0, 5.0)]})
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    rows.append(
+        {"trial": 1, "episode": 1, "steps": 500, "speed": 2.0, "straight_steps": 9.0,
+         "censored": True, "moved_speed": 1.0}
+    )  # fmt: skip
+    for r in rows[:-1]:
+        r["moved_speed"] = 0.5
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    n = run_numbers(run, count=2)
+    assert n["steps_last"] == pytest.approx(((10 + 30) / 2 + (20 + 500) / 2) / 2)  # 140
+    assert (n["censored_last"], n["censored"]) == (1, 1)
+    assert (n["episodes"], n["episodes_min"]) == (2, 1)  # finished episodes only
+    trial1 = (20 * 1.0 + 500 * 2.0) / 520
+    assert n["speed"] == pytest.approx((1.0 + trial1) / 2)
+    assert n["moved_speed"] == pytest.approx((0.5 + (20 * 0.5 + 500 * 1.0) / 520) / 2)
+    text = table({"random features (coin)": n})
+    assert "| 1 / 1 |" in text and "lower bounds" in text
+
+
+def test_table_heads_say_which_speed_is_which(tmp_path):
+    run = write_run(tmp_path / "cn", {0: [(10, 3.0, 5.0)], 1: [(30, 2.8, 5.0)]})
+    summary = json.loads((run / "summary.json").read_text())
+    summary["primitive_speeds"] = [[1.0, 3.0], [2.0, 2.0]]
+    (run / "summary.json").write_text(json.dumps(summary))
+    n = run_numbers(run)
+    assert n["primitive_speed_mean"] == pytest.approx(2.0)  # unweighted over primitives
+    head = table({"CN": n}).splitlines()[0]
+    for words in ("commanded speed (usage-weighted)", "speed moved", "primitive speed, unweighted"):
+        assert words in head
+    from coagents import report
+
+    assert "actually moved at" not in report.__doc__.split("**speed moved**")[0]

@@ -1,0 +1,127 @@
+"""Publication plots: task labels, one curve per config of a sweep (mean +- s.e. over
+seeds, by hand), titles, smoothing, the legend outside the curves, censored episodes."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import coagents.plot as plot
+from coagents.plot import config_key, main, metric_figure, run_curve, sweep_curves
+
+
+def write_run(path, steps, task=None, overrides=None, censored=()):
+    """``steps``: {trial: [length per episode]}; ``censored``: (trial, episode) pairs."""
+    path.mkdir(parents=True)
+    rows = [
+        {
+            "trial": t,
+            "episode": e,
+            "steps": s,
+            "return": -s,
+            "censored": (t, e) in censored,
+        }
+        for t, lengths in steps.items()
+        for e, s in enumerate(lengths)
+    ]
+    (path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    if task is not None:
+        (path / "task.json").write_text(json.dumps(task))
+    if overrides is not None:
+        (path / ".hydra").mkdir()
+        (path / ".hydra" / "overrides.yaml").write_text(
+            "".join(f"- {item}\n" for item in overrides)
+        )
+    return path
+
+
+GOAL = {"task": "lidar_room", "goal": True, "labels": {"steps": "steps to goal"}}
+NO_GOAL = {"task": "generic", "goal": False, "labels": {"steps": "episode length"}}
+
+
+def test_config_key_drops_seed_and_run_control():
+    items = ["seed=3", "trainer.k=1", "logger.progress=false", "hydra/launcher=joblib", "+a=2"]
+    assert config_key(items) == "+a=2, trainer.k=1"
+    assert config_key(["seed=0"]) == "defaults"
+
+
+def test_a_sweep_is_one_curve_per_config_with_the_spread_over_seeds(tmp_path):
+    sweep = tmp_path / "sweep"
+    # config k=0: seeds 0 and 1, two trials each; config k=1: one seed
+    write_run(sweep / "0-seed=0,k=0", {0: [10, 4], 1: [20, 6]}, overrides=["seed=0", "k=0"])
+    write_run(sweep / "1-seed=1,k=0", {0: [30, 8], 1: [40]}, overrides=["seed=1", "k=0"])
+    write_run(sweep / "2-seed=0,k=1", {0: [5, 5], 1: [7, 9]}, overrides=["seed=0", "k=1"])
+    (sweep / "multirun.yaml").write_text("not a job\n")
+    curves = {c.label: c for c in sweep_curves(sweep, "steps")}
+    assert set(curves) == {"k=0", "k=1 (one seed)"}
+    k0 = curves["k=0"]
+    # per seed, the mean over its trials: seed 0 -> 15, 5; seed 1 -> 35, 8
+    np.testing.assert_allclose(k0.mean, [25.0, 6.5])
+    np.testing.assert_allclose(k0.sem, [np.std([15, 35], ddof=1) / math.sqrt(2), 1.5])
+    assert (k0.n, k0.unit) == (2, "seeds")
+    k1 = curves["k=1 (one seed)"]
+    assert (k1.n, k1.unit) == (2, "trials")  # one seed: the spread over its trials
+    np.testing.assert_allclose(k1.mean, [6.0, 7.0])
+
+
+def test_labels_follow_the_task_and_files_are_named_after_them(tmp_path, monkeypatch):
+    calls = []
+
+    def record(curves, out, label, window, title):
+        calls.append((out.name, label, window, title))
+        return out
+
+    monkeypatch.setattr(plot, "plot_metric", record)
+    goal = write_run(tmp_path / "goal", {0: [10, 5]}, task=GOAL)
+    plain = write_run(tmp_path / "plain", {0: [10, 5]}, task=NO_GOAL)
+    main([str(goal), "--no-primitives"])
+    assert calls == [
+        ("steps_to_goal.png", "steps to goal", 10, "Steps to goal per episode"),
+        ("return.png", "return", 10, "Return per episode"),
+    ]
+    calls.clear()
+    main([str(plain), "--no-primitives", "--metric", "steps"])
+    assert calls == [("episode_length.png", "episode length", 10, "Episode length per episode")]
+    calls.clear()
+    main([str(plain), "--no-primitives", "--metric", "steps", "--goal", "--smooth", "3"])
+    assert calls[0][:3] == ("steps_to_goal.png", "steps to goal", 3)
+
+
+def test_figure_has_a_title_log_y_for_goals_and_the_legend_outside(tmp_path):
+    rows = [
+        {"trial": t, "episode": e, "steps": 100 - e + t, "censored": (t, e) == (1, 19)}
+        for t in range(2)
+        for e in range(20)
+    ]
+    curve = run_curve("CN", rows, "steps")
+    assert curve.legend() == "CN (n = 2 trials; 1 censored ep.)"
+    fig = metric_figure([curve], "steps to goal", window=10, title="Steps to goal per episode")
+    ax = fig.axes[0]
+    assert ax.get_title() == "Steps to goal per episode" and ax.get_yscale() == "log"
+    assert ax.get_ylabel() == "steps to goal (mean ± s.e.)"
+    fig.canvas.draw()
+    legend = ax.get_legend().get_window_extent()
+    assert legend.x0 >= ax.get_window_extent().x1  # right of the axes, not over the curves
+    notes = " ".join(t.get_text() for t in fig.texts)
+    assert "10-episode moving average" in notes and "standard error over trials" in notes
+    # per-episode mean 100.5 - e; the trailing 10-episode average at e = 10 covers e = 1..10
+    line = ax.get_lines()[0].get_ydata()
+    assert line[0] == pytest.approx(100.5) and line[10] == pytest.approx(100.5 - 5.5)
+    fig = metric_figure([run_curve("CN", rows, "steps")], "return")
+    assert fig.axes[0].get_yscale() == "linear"
+
+
+def test_command_writes_the_figures_for_runs_and_sweeps(tmp_path):
+    run = write_run(tmp_path / "run", {0: [10, 5, 3], 1: [12, 6, 4]}, task=GOAL)
+    sweep = tmp_path / "sweep"
+    write_run(sweep / "0-seed=0", {0: [9, 4, 2]}, task=GOAL, overrides=["seed=0"])
+    write_run(sweep / "1-seed=1", {0: [11, 5, 3]}, task=GOAL, overrides=["seed=1"])
+    out = tmp_path / "figs"
+    written = main([str(run), str(sweep), "--labels", "one run", "sweep", "--out", str(out)])
+    assert [p.name for p in written] == ["steps_to_goal.png", "return.png"]
+    assert all(p.stat().st_size > 0 for p in written)
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "figs")])  # neither a run nor a sweep
