@@ -37,14 +37,18 @@ class EpisodeStats:
         self.start = {m.key: torch.zeros(batch, **f64) for m in task.start_metrics}
         self.td: dict[str, torch.Tensor] = {}
         self._checked = not self.sums
+        self._keys = [(key, "_" + key) for key in self.sums]
 
     # -- per step (the hot path: in-place tensor work only) ----------------------------------
     def add(self, reward: torch.Tensor, info: dict, live: torch.Tensor, live_f: torch.Tensor):
         """Count one step of the live copies (``live`` bool ``[B]``; ``live_f`` it as float64)."""
         self.steps += live
         self.returns += reward * live
-        for key, total in self.sums.items():
-            value = info_value(info, key, self.device)
+        plain = "final_info" not in info
+        for key, mask in self._keys:
+            value = info.get(key)
+            if not (plain and type(value) is torch.Tensor and mask not in info):
+                value = info_value(info, key, self.device)  # masks, final_info, arrays
             if value is None:
                 if not self._checked:
                     raise ValueError(
@@ -53,7 +57,7 @@ class EpisodeStats:
                         f"{sorted(info)})"
                     )
                 continue
-            total.addcmul_(value, live_f)
+            self.sums[key].addcmul_(value, live_f)
         self._checked = True
 
     def add_signals(self, signals: dict[str, torch.Tensor], live: torch.Tensor):

@@ -667,8 +667,8 @@ class Trainer:
         return out
 
     def log_histograms(self) -> None:
-        if not self._once_per_step("histograms"):
-            return
+        if self.logger.writer is None or not self._once_per_step("histograms"):
+            return  # nothing is drawn for a disabled logger
         for tag, value in self._node_tensors(hyper=False):
             self.logger.histogram(tag, value, self.step)
         ctx = self._context()
@@ -678,7 +678,7 @@ class Trainer:
             self.logger.scalar(tag, float(value), self.step)
 
     def log_images(self) -> None:
-        if not self._once_per_step("images"):
+        if self.logger.writer is None or not self._once_per_step("images"):
             return
         images = dict(self._task_call("images", self._context(), {}))
         if "environment" not in images and _renders(self.env):
