@@ -712,8 +712,6 @@ class Trainer:
             np.random.set_state(numpy_rng)  # noqa: NPY002  (restore what others may use)
             if cuda:
                 torch.cuda.set_rng_state(cuda_rng, env.device)
-        for row in rows:
-            row["round"] = self._eval_round
         self.eval_table.append(rows)
         self._log_eval(rows)
         self._eval_round += 1
@@ -744,6 +742,7 @@ class Trainer:
                 trials = out.nonzero().flatten().tolist()
                 fields = {
                     i: {
+                        "round": self._eval_round,
                         "trial": i,
                         "episode": count[i],
                         "terminated": bool(terminated[i]),

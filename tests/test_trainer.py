@@ -300,6 +300,21 @@ def test_evaluation_is_greedy_learns_nothing_and_leaves_training_untouched(tmp_p
     assert summary["final_eval"]["return_sem"] == pytest.approx(1.0)
 
 
+def test_evaluation_resumes_exactly(tmp_path):
+    """Stopped after 3 episodes and resumed: the evaluation table equals an uninterrupted run's."""
+    settings = dict(episodes=6, progress=False, failure_steps=None, eval_every=2, eval_episodes=1)
+    counter_trainer(tmp_path / "whole", [3, 2], TrainerSettings(**settings))[0].run()
+    part = TrainerSettings(**settings, stop_after_episodes=3)
+    counter_trainer(tmp_path / "part", [3, 2], part)[0].run()
+    assert [r["round"] for r in read_metrics(tmp_path / "part" / "eval")] == [0, 0]
+    trainer = counter_trainer(tmp_path / "part", [3, 2], TrainerSettings(**settings))[0]
+    trainer.run(resume=True)
+    whole = read_metrics(tmp_path / "whole" / "eval")
+    assert [r["round"] for r in whole] == [0, 0, 1, 1, 2, 2]
+    resumed = read_metrics(tmp_path / "part" / "eval")
+    assert without_wall_time(resumed) == without_wall_time(whole)
+
+
 def test_evaluation_episodes_are_cut_at_the_eval_step_cap(tmp_path):
     """Copy 1 never ends: in training it fails at 10 steps, in evaluation it is cut at 5."""
     settings = TrainerSettings(
