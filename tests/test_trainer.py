@@ -380,7 +380,8 @@ def test_huge_finite_weights_and_failing_pictures_do_not_kill_a_finished_run(tmp
 
     env = make_vector_env("CartPole-v1", 2)
     settings = TrainerSettings(episodes=2, progress=False, image_every=1, histogram_every=1)
-    summary = Trainer(Huge(), env, tmp_path, settings, task=BadPictures()).run()
+    with pytest.warns(RuntimeWarning, match="logging skipped task.images"):
+        summary = Trainer(Huge(), env, tmp_path, settings, task=BadPictures()).run()
     assert json.loads((tmp_path / "summary.json").read_text())["logging_errors"] == [
         "task.images: RuntimeError: no pictures today"
     ]
