@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-from coagents.network import CoagentNetwork, Node
+from coagents.network import CoagentNetwork, Wire
 from coagents.nodes import BasisNode, Concat, Multiplexer
 from coagents.units import BernoulliActor, QLambda, TDCritic
 
@@ -78,31 +78,31 @@ class GenericNetwork:
 
     def nodes(
         self, observation_space: spaces.Box, action_space: spaces.Space
-    ) -> tuple[dict[str, Node], str]:
+    ) -> tuple[dict[str, Wire], str]:
         """The node spec and output name for these spaces."""
         coupled = self.coupled
         if coupled == "auto":
             d = int(np.prod(observation_space.shape))
             coupled = (self.basis["order"] + 1) ** d <= self.max_coupled_terms
-        nodes = {"basis": Node(BasisNode(coupled=coupled, **self.basis), ["obs"])}
+        nodes = {"basis": Wire(BasisNode(coupled=coupled, **self.basis), ["obs"])}
         state = "basis"
         if self.n_features > 0:
-            nodes["features"] = Node(QLambda(self.n_features, 2, **self.features), ["basis"])
-            nodes["state"] = Node(Concat(), ["basis", "features"])
+            nodes["features"] = Wire(QLambda(self.n_features, 2, **self.features), ["basis"])
+            nodes["state"] = Wire(Concat(), ["basis", "features"])
             state = "state"
         if isinstance(action_space, spaces.Discrete):
-            nodes["agent"] = Node(QLambda(1, int(action_space.n), **self.agent), [state])
+            nodes["agent"] = Wire(QLambda(1, int(action_space.n), **self.agent), [state])
             return nodes, "agent"
         if isinstance(action_space, spaces.MultiBinary):
             shape = (self.n_primitives, *(int(d) for d in np.atleast_1d(action_space.n)))
-            nodes["agent"] = Node(QLambda(1, self.n_primitives, **self.agent), [state])
-            nodes["critic"] = Node(TDCritic(**self.critic), [state])
-            nodes["primitives"] = Node(
+            nodes["agent"] = Wire(QLambda(1, self.n_primitives, **self.agent), [state])
+            nodes["critic"] = Wire(TDCritic(**self.critic), [state])
+            nodes["primitives"] = Wire(
                 BernoulliActor(shape, state_independent=True, **self.primitives),
                 [state],
                 critic="critic",
             )
-            nodes["action"] = Node(Multiplexer(), ["agent", "primitives"])
+            nodes["action"] = Wire(Multiplexer(), ["agent", "primitives"])
             return nodes, "action"
         raise TypeError(
             f"GenericNetwork supports Discrete and MultiBinary action spaces, got {action_space}"

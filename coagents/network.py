@@ -1,6 +1,6 @@
 """The coagent network: a graph of nodes, evaluated in topological order.
 
-A network is built from a spec that maps node names to
+A network is built from a spec that maps node names to a :class:`Wire`:
 
 - ``module``: a :class:`~coagents.node.Node` (a unit population, a structural
   node or another network);
@@ -13,14 +13,18 @@ In Python::
 
     net = CoagentNetwork(
         nodes={
-            "features": Node(QLambda(1000, 2), inputs=["obs"]),
-            "critic": Node(TDCritic(), inputs=["features"]),
-            "agent": Node(SoftmaxActor(1, 10), inputs=["features"], critic="critic"),
+            "features": Wire(QLambda(1000, 2), inputs=["obs"]),
+            "critic": Wire(TDCritic(), inputs=["features"]),
+            "agent": Wire(SoftmaxActor(1, 10), inputs=["features"], critic="critic"),
             ...
         },
         output="agent",
     )
     net.setup(env.observation_space, env.action_space, batch_size=30, seed=0)
+
+(``Wire`` was called ``Node`` before; that name now belongs to the node base
+class :class:`coagents.node.Node` alone, and ``from coagents.network import
+Node`` raises an error that says so.)
 
 or from YAML through Hydra (``conf/network/*.yaml``), where each ``module`` is
 a ``_target_``. Everything is checked when the network is set up: unknown
@@ -32,6 +36,20 @@ every node's output for the new observation; ``learn`` first lets every
 critic compute its TD error, then every learning node applies its local
 rule to the transition just completed. There is no backpropagation between
 nodes: their outputs are sampled tensors and every update is local.
+``net(obs)`` is ``net.act(obs)``.
+
+Time limits (:mod:`coagents.learner`): on a step where some replica's
+episode was truncated, ``act(obs, final_obs=...)`` first runs a pass at the
+final observations (every node's ``act_final``: the TD learners cache their
+values there, Sarsa units draw ``a_final``; no other cache changes), then
+the usual pass at ``obs``; ``learn(reward, terminated, truncated)`` then
+bootstraps the truncated replicas from those values. The final pass draws
+its own noise, so only steps with a truncation consume extra draws.
+
+Greedy mode (``net.eval()``): every node acts greedily, no noise is drawn and
+no state changes, so ``net.train()`` resumes training exactly; ``learn``
+raises. :meth:`CoagentNetwork.select_trials` / :meth:`CoagentNetwork.trial`
+take trials out of a batched network as a network of their own.
 
 APCA(k): ``apca={"k": k, "groups": [[agent nodes], [coagent nodes], ...]}``
 assigns learning nodes to groups that take turns by
@@ -39,11 +57,14 @@ assigns learning nodes to groups that take turns by
 first, then the coagents). Nodes in no group, and critics always, learn every
 step: a critic evaluates the current joint policy, whichever part of it is
 changing. When a group's turn begins its eligibility traces are cleared, so
-credit never flows across a block in which the group did not learn.
+credit never flows across a block in which the group did not learn. ``k > 0``
+needs at least two groups (with fewer, nothing would alternate: an error
+says so rather than running APCA(0) silently).
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -52,7 +73,7 @@ from gymnasium import spaces
 
 from coagents.apca import APCASchedule
 from coagents.node import BuildContext, OutputSpec
-from coagents.node import Node as NodeBase
+from coagents.node import Node as _Node  # (not exported: Node was the old name of Wire)
 from coagents.nodes.multiplexer import Multiplexer
 from coagents.noise import UniformNoise
 from coagents.spaces import check_action_space, spec_from_space
@@ -61,19 +82,29 @@ INPUT = "obs"
 
 
 @dataclass
-class Node:
-    """One entry of a network spec: a module, the names it reads, its critic."""
+class Wire:
+    """One entry of a network spec: a node module, the names it reads, its critic."""
 
-    module: NodeBase
+    module: _Node
     inputs: list[str] = field(default_factory=list)
     critic: str | None = None
 
 
-def _as_node(name: str, entry) -> Node:
-    if isinstance(entry, Node):
+def __getattr__(name: str):
+    if name == "Node":  # the old name of Wire: say what it became
+        raise ImportError(
+            "coagents.network.Node was renamed coagents.network.Wire (one entry of a network "
+            "spec: a module, its inputs, its critic); Node now names only the node base class, "
+            "coagents.node.Node"
+        )
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _as_wire(name: str, entry) -> Wire:
+    if isinstance(entry, Wire):
         node = entry
-    elif isinstance(entry, NodeBase):
-        node = Node(entry)
+    elif isinstance(entry, _Node):
+        node = Wire(entry)
     elif isinstance(entry, Mapping):
         unknown = set(entry) - {"module", "inputs", "critic"}
         if unknown:
@@ -82,12 +113,12 @@ def _as_node(name: str, entry) -> Node:
             )
         if "module" not in entry:
             raise ValueError(f"node '{name}': missing 'module'")
-        node = Node(entry["module"], list(entry.get("inputs") or []), entry.get("critic"))
+        node = Wire(entry["module"], list(entry.get("inputs") or []), entry.get("critic"))
     else:
         raise TypeError(
-            f"node '{name}': expected a Node, a node module or a mapping, got {entry!r}"
+            f"node '{name}': expected a Wire, a node module or a mapping, got {entry!r}"
         )
-    if not isinstance(node.module, NodeBase):
+    if not isinstance(node.module, _Node):
         raise TypeError(
             f"node '{name}': module must be a coagents node (Population, Multiplexer, ...), "
             f"got {type(node.module).__name__}"
@@ -98,7 +129,7 @@ def _as_node(name: str, entry) -> Node:
     return node
 
 
-def _topological_order(graph: dict[str, Node]) -> list[str]:
+def _topological_order(graph: dict[str, Wire]) -> list[str]:
     """Kahn's algorithm over input edges (and critic edges); raises on a cycle."""
     deps = {name: set(node.inputs) - {INPUT} for name, node in graph.items()}
     for name, node in graph.items():
@@ -119,14 +150,14 @@ def _topological_order(graph: dict[str, Node]) -> list[str]:
     return order
 
 
-class CoagentNetwork(NodeBase):
+class CoagentNetwork(_Node):
     """A coagent network; a learner, and itself a node of bigger networks.
 
     Args:
-        nodes: ``{name: Node | mapping(module=, inputs=, critic=) | module}``.
+        nodes: ``{name: Wire | mapping(module=, inputs=, critic=) | module}``.
         output: the node whose output is the network's action.
-        apca: ``{"k": int, "groups": [[names], ...]}`` or an
-            :class:`~coagents.apca.APCASchedule` (default: APCA(0), no groups).
+        apca: ``{"k": int, "groups": [[names], ...]}`` (``k > 0`` needs two
+            groups or more), or ``APCASchedule(k=0)``; default: APCA(0).
         observation_space, action_space, batch_size, seed, device, dtype: if
             ``observation_space`` is given the network is set up at once
             (see :meth:`setup`).
@@ -151,7 +182,7 @@ class CoagentNetwork(NodeBase):
         super().__init__()
         if not isinstance(nodes, Mapping) or not nodes:
             raise ValueError("a CoagentNetwork needs a non-empty mapping of nodes")
-        graph = {str(name): _as_node(str(name), entry) for name, entry in nodes.items()}
+        graph = {str(name): _as_wire(str(name), entry) for name, entry in nodes.items()}
         if INPUT in graph:
             raise ValueError(f"'{INPUT}' names the network input and cannot be a node name")
         for name, node in graph.items():
@@ -173,6 +204,8 @@ class CoagentNetwork(NodeBase):
         self._acts = 0  # act() calls since setup; learn() needs two (one transition)
         self.multiplexers = [n for n in self.order if isinstance(graph[n].module, Multiplexer)]
         self._group_was_learning = [True] * len(self.groups)
+        self._final_pass = False  # act() ran a pass at final observations for the next learn()
+        self.device, self.dtype = torch.device(device), dtype  # (where setup() builds it)
         if observation_space is not None:
             self.setup(
                 observation_space,
@@ -185,7 +218,7 @@ class CoagentNetwork(NodeBase):
 
     # -- validation -------------------------------------------------------------------
     @staticmethod
-    def _check_learning_signals(graph: dict[str, Node]) -> None:
+    def _check_learning_signals(graph: dict[str, Wire]) -> None:
         for name, node in graph.items():
             module = node.module
             if node.critic is None:
@@ -209,17 +242,33 @@ class CoagentNetwork(NodeBase):
                 )
 
     @staticmethod
-    def _parse_apca(apca, graph: dict[str, Node]) -> tuple[APCASchedule, list[list[str]]]:
+    def _parse_apca(apca, graph: dict[str, Wire]) -> tuple[APCASchedule, list[list[str]]]:
+        learners = sorted(
+            name for name, node in graph.items() if node.module.learns and not node.module.is_critic
+        )
+        example = (
+            f"e.g. apca={{'k': K, 'groups': [[agent nodes], [coagent nodes]]}} from {learners}"
+        )
         if apca is None:
             return APCASchedule(k=0, n_groups=1), []
         if isinstance(apca, APCASchedule):
+            if apca.k:
+                raise ValueError(
+                    f"apca: APCASchedule(k={apca.k}) says how long each turn lasts but not whose "
+                    f"turns they are; pass the groups of nodes that alternate, {example} "
+                    "(Algorithm 1: the agent, then the coagents), or use k=0"
+                )
             return apca, []
+        if not isinstance(apca, Mapping):
+            raise TypeError(f"apca: expected a mapping with k and groups, got {apca!r}")
         unknown = set(apca) - {"k", "groups"}
         if unknown:
             raise ValueError(f"apca: unknown keys {sorted(unknown)}; expected k, groups")
         groups = [list(g) for g in (apca.get("groups") or [])]
         seen: dict[str, int] = {}
         for index, group in enumerate(groups):
+            if not group:
+                raise ValueError(f"apca.groups[{index}] is empty; every group needs a node")
             for name in group:
                 if name not in graph:
                     raise ValueError(f"apca.groups[{index}]: unknown node '{name}'")
@@ -236,6 +285,13 @@ class CoagentNetwork(NodeBase):
                     raise ValueError(f"apca.groups[{index}]: node '{name}' does not learn")
                 seen[name] = index
         schedule = APCASchedule(k=int(apca.get("k", 0)), n_groups=max(len(groups), 1))
+        if schedule.k and len(groups) < 2:
+            given = "no groups" if not groups else f"one group, {groups[0]}"
+            raise ValueError(
+                f"apca: k={schedule.k} makes groups of nodes take turns, but apca has {given}, "
+                f"so nothing would alternate (APCA(0) in effect); give two groups or more, "
+                f"{example.replace('K', str(schedule.k))}, or set k=0"
+            )
         return schedule, groups
 
     # -- building ---------------------------------------------------------------------
@@ -259,6 +315,10 @@ class CoagentNetwork(NodeBase):
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
         device = torch.device(device)
+        # what select_trials() needs to build the same network for other trials
+        self.__dict__["_setup"] = dict(
+            observation_space=observation_space, action_space=action_space, seed=int(seed)
+        )
         build_generator = torch.Generator().manual_seed(int(seed))
         noise = UniformNoise(int(seed) + 1, device, dtype)
         ctx = BuildContext(batch_size, device, dtype, build_generator, "network", noise)
@@ -268,9 +328,12 @@ class CoagentNetwork(NodeBase):
         return self
 
     def build(self, inputs: list[OutputSpec], ctx: BuildContext) -> OutputSpec:
-        self._begin_build(ctx)
         if len(inputs) != 1:
             raise ValueError(f"node '{ctx.name}' (CoagentNetwork) takes exactly one input")
+        if self.output is None:
+            # the unbuilt nodes, kept (not as submodules) to build copies for other trials
+            self.__dict__["_template"] = copy.deepcopy(dict(self.nodes.items()))
+        self._begin_build(ctx)
         self.noise = ctx.noise
         self.device, self.dtype = ctx.device, ctx.dtype
         specs: dict[str, OutputSpec] = {INPUT: inputs[0]}
@@ -311,26 +374,79 @@ class CoagentNetwork(NodeBase):
 
     # -- the learner protocol ---------------------------------------------------------
     @torch.no_grad()
-    def act(self, obs: torch.Tensor, noise: Mapping[str, torch.Tensor] | None = None):
+    def act(
+        self,
+        obs: torch.Tensor,
+        *,
+        final_obs: torch.Tensor | None = None,
+        noise: Mapping[str, torch.Tensor] | None = None,
+        final_noise: Mapping[str, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
         """Sample every node for observation ``obs`` ``[B, ...]``; returns the output node's.
 
-        ``noise`` optionally gives the uniform draws of stochastic nodes by name
-        (shapes from each node's ``noise_shape()``), for reproducible tests.
+        Args:
+            obs: the observations (for replicas whose episode just ended, the
+                first observation of the next episode).
+            final_obs: ``[B, ...]``, on steps where some replica was truncated:
+                the last observation of each ended episode (rows of the other
+                replicas are ignored; Gymnasium's ``info["final_obs"]``). A
+                pass at these comes first, for the next :meth:`learn`'s bootstrap.
+            noise, final_noise: optionally the uniform draws of stochastic
+                nodes by name (shapes from each node's ``noise_shape()``), for
+                the pass at ``obs`` and at ``final_obs``; reproducible tests.
+
+        In greedy mode (``eval()``) ``final_obs`` and ``noise`` are unused.
         """
         if self.output is None:
             raise RuntimeError("the network is not set up; call setup(...) first")
+        if not self.training:
+            return self._act_greedy(obs)
+        if final_obs is not None:  # a truncation: the final observations' pass first
+            if final_obs.shape != obs.shape:
+                raise ValueError(
+                    f"final_obs must have the shape of obs {tuple(obs.shape)}, "
+                    f"got {tuple(final_obs.shape)}"
+                )
+            self._act_final(final_obs, final_noise)
         values: dict[str, torch.Tensor] = {INPUT: obs}
         self.__dict__["_acts"] += 1  # (past nn.Module.__setattr__: this is the hot path)
-        shapes = [module.noise_shape() for module in self._sampled_modules]
-        if noise is None:
-            draws = dict(zip(self._sampled, self.noise.draw(shapes), strict=True))
-        else:
-            missing = [i for i, name in enumerate(self._sampled) if noise.get(name) is None]
-            drawn = self.noise.draw([shapes[i] for i in missing])
-            draws = {self._sampled[i]: d for i, d in zip(missing, drawn, strict=True)}
-            draws.update({k: v for k, v in noise.items() if v is not None})
+        draws = self._draws(noise)
         for name, module, inputs in self._acting:
             values[name] = module.act(*[values[i] for i in inputs], noise=draws.get(name))
+        return values[self.output_name]
+
+    def _draws(self, noise: Mapping[str, torch.Tensor] | None) -> dict[str, torch.Tensor]:
+        """This pass's uniform draws by node: ``noise``'s, the rest from the stream."""
+        shapes = [module.noise_shape() for module in self._sampled_modules]
+        if noise is None:
+            return dict(zip(self._sampled, self.noise.draw(shapes), strict=True))
+        missing = [i for i, name in enumerate(self._sampled) if noise.get(name) is None]
+        drawn = self.noise.draw([shapes[i] for i in missing])
+        draws = {self._sampled[i]: d for i, d in zip(missing, drawn, strict=True)}
+        draws.update({k: v for k, v in noise.items() if v is not None})
+        return draws
+
+    def _act_final(self, final_obs: torch.Tensor, noise) -> torch.Tensor:
+        """Every node's ``act_final`` at the final observations (caches only bootstrap values)."""
+        values: dict[str, torch.Tensor] = {INPUT: final_obs}
+        draws = self._draws(noise)
+        for name, module, inputs in self._acting:
+            values[name] = module.act_final(*[values[i] for i in inputs], noise=draws.get(name))
+        self.__dict__["_final_pass"] = True
+        return values[self.output_name]
+
+    @torch.no_grad()
+    def act_final(self, obs: torch.Tensor, noise=None) -> torch.Tensor:
+        """As a node of a bigger network: the pass at the final observations."""
+        if not self.training:
+            return self._act_greedy(obs)
+        return self._act_final(obs, None)
+
+    def _act_greedy(self, obs: torch.Tensor) -> torch.Tensor:
+        """Greedy mode: every node's greedy ``act``; no draws, no state changed."""
+        values: dict[str, torch.Tensor] = {INPUT: obs}
+        for name, module, inputs in self._acting:
+            values[name] = module.act(*[values[i] for i in inputs])
         return values[self.output_name]
 
     def _credit_gates(self) -> dict[str, torch.Tensor]:
@@ -347,18 +463,45 @@ class CoagentNetwork(NodeBase):
     def learn(
         self,
         reward: torch.Tensor,
-        done: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor | None,
         *,
         td_error: torch.Tensor | None = None,
         active: torch.Tensor | None = None,
         mask: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
-        """Apply every local rule to the last transition; returns the TD errors by node."""
+        """Apply every local rule to the last transition; returns the TD errors by node.
+
+        Args:
+            reward: ``[B]`` float.
+            terminated: ``[B]`` bool: terminal states (no bootstrap).
+            truncated: ``[B]`` bool: episodes cut by a time limit (bootstrap
+                from the values of the pass at ``final_obs`` that the latest
+                :meth:`act` ran); ``None`` when there are none.
+            mask: ``[B]`` bool, replicas that learn (``None``: all).
+        """
+        if not self.training:
+            raise RuntimeError(
+                "the network is in greedy (eval) mode, where it does not learn; call "
+                "net.train() before net.learn()"
+            )
         if self._acts < 2:
             raise RuntimeError(
                 "learn() needs a transition: call act() on the first observation and again on "
                 "the next one before learning (Algorithm 1 samples a' before the update)"
             )
+        state = self.__dict__
+        if state["_final_pass"]:
+            state["_final_pass"] = False
+        elif truncated is not None:
+            if bool(truncated.any()):
+                rows = truncated.nonzero().flatten().tolist()
+                raise RuntimeError(
+                    f"learn(): replicas {rows} were truncated, but the latest act() got no "
+                    "final_obs to bootstrap from; call act(obs, final_obs=info['final_obs']) on "
+                    "steps where any replica is truncated"
+                )
+            truncated = None  # (the units' cheap path: nothing truncated)
         paused = set()
         if self.schedule.k:  # APCA(k >= 1): groups take turns
             learning = self.schedule.mask()
@@ -374,13 +517,14 @@ class CoagentNetwork(NodeBase):
         gates = self._credit_gates()
         signals: dict[str, torch.Tensor] = {}
         for name in self.critics:
-            signals[name] = self.graph[name].module.learn(reward, done, mask=mask)
+            signals[name] = self.graph[name].module.learn(reward, terminated, truncated, mask=mask)
         for name, module, critic in self._learning:
             if name in paused:
                 continue
             out = module.learn(
                 reward,
-                done,
+                terminated,
+                truncated,
                 td_error=signals[critic] if critic is not None else None,
                 active=gates.get(name),
                 mask=mask,
@@ -396,7 +540,123 @@ class CoagentNetwork(NodeBase):
         for module in self.nodes.values():
             module.reset(mask)
 
+    # -- taking trials out ------------------------------------------------------------
+    def trial(self, index: int) -> CoagentNetwork:
+        """Trial ``index`` as a one-trial network (see :meth:`select_trials`)."""
+        return self.select_trials([index])
+
+    def select_trials(self, trials: Sequence[int], *, seed: int | None = None) -> CoagentNetwork:
+        """The replicas ``trials`` of this network as a new, set-up network of their own.
+
+        The new network has ``batch_size=len(trials)``, the same nodes and
+        wiring, device, dtype and kernels (native or eager), and the selected
+        replicas' state: weights, traces, per-unit hyperparameters, caches and
+        the APCA schedule's position. In greedy mode it therefore acts exactly
+        as those trials do inside this network, and its ``state_dict()`` loads
+        (``torch.load(..., weights_only=True)``) into any network built from
+        the same config with that batch size. Its run-time draws come from a
+        fresh stream seeded by ``seed`` (default: this network's seed), as the
+        batched network's stream is shared by all its trials and cannot be split.
+        It starts in the mode (train or eval) this network is in.
+        """
+        if self.output is None:
+            raise RuntimeError("the network is not set up; call setup(...) first")
+        setup = self.__dict__.get("_setup")
+        if setup is None:
+            raise RuntimeError(
+                "select_trials() works on a network set up by setup(); this one is a node of a "
+                "bigger network (select the trials of that one)"
+            )
+        B = self.batch_size
+        if isinstance(trials, int) or not isinstance(trials, Sequence) or not trials:
+            raise ValueError(f"trials must be a non-empty list of trial indices, got {trials!r}")
+        index = []
+        for trial in trials:
+            if isinstance(trial, bool) or not isinstance(trial, int) or not 0 <= trial < B:
+                raise ValueError(f"trials: {trial!r} is not a trial index in [0, {B})")
+            index.append(trial)
+        seed = setup["seed"] if seed is None else int(seed)
+        selected = self._rebuilt(len(index), seed)
+        source, target = self.state_dict(), selected.state_dict()
+        batched = self._batched_keys(source, target, len(index), seed)
+        rows = torch.tensor(index, dtype=torch.long, device=self.device)
+        state = {}
+        for key, value in target.items():
+            old = source[key]
+            if key.endswith("_extra_state"):  # the network's bookkeeping; its own noise stream
+                state[key] = {**old, **({"noise": value["noise"]} if "noise" in value else {})}
+            elif key in batched:
+                state[key] = old.index_select(0, rows.to(old.device))
+            else:
+                state[key] = old.clone()
+        selected.load_state_dict(state)
+        return selected.train(self.training)
+
+    def _rebuilt(self, batch_size: int, seed: int) -> CoagentNetwork:
+        """A fresh network of the same nodes, set up for ``batch_size`` replicas."""
+        template = self.__dict__["_template"]
+        nodes = {
+            name: Wire(copy.deepcopy(template[name]), list(wire.inputs), wire.critic)
+            for name, wire in self.graph.items()
+        }
+        apca = {"k": self.schedule.k, "groups": [list(g) for g in self.groups]}
+        network = CoagentNetwork(nodes, self.output_name, apca=apca if self.groups else None)
+        setup = self.__dict__["_setup"]
+        return network.setup(
+            setup["observation_space"],
+            setup["action_space"],
+            batch_size=batch_size,
+            seed=seed,
+            device=self.device,
+            dtype=self.dtype,
+        )
+
+    def _batched_keys(self, source: dict, target: dict, k: int, seed: int) -> set[str]:
+        """The state keys with a leading replica axis (the others, e.g. a basis's, are shared)."""
+        if self.batch_size == k:  # the same shapes either way: ask a network of k + 1
+            probe = self._rebuilt(k + 1, seed).state_dict()
+            return {
+                key for key, value in probe.items()
+                if isinstance(value, torch.Tensor) and value.shape != target[key].shape
+            }  # fmt: skip
+        batched = set()
+        for key, value in target.items():
+            old = source[key]
+            if not isinstance(value, torch.Tensor) or value.shape == old.shape:
+                continue
+            if value.shape[1:] != old.shape[1:] or value.shape[0] != k:
+                raise RuntimeError(f"select_trials: cannot tell how to slice '{key}'")
+            batched.add(key)
+        return batched
+
     # -- state --------------------------------------------------------------------------
+    def state_dict(self, *args, **kwargs):
+        if self.output is None:
+            raise RuntimeError(
+                "CoagentNetwork.state_dict(): the network is not set up, so it holds no state "
+                "yet; call setup(observation_space, action_space, batch_size=...) first"
+            )
+        return super().state_dict(*args, **kwargs)
+
+    def load_state_dict(self, state_dict, *args, **kwargs):
+        if self.output is None:
+            raise RuntimeError(
+                "CoagentNetwork.load_state_dict(): set the network up first (setup(...) with "
+                "the batch size the state was saved with), then load"
+            )
+        return super().load_state_dict(state_dict, *args, **kwargs)
+
+    def _apply(self, fn, recurse=True):
+        # .to()/.double()/.cuda(): device and dtype follow the tensors, and so do the draws
+        out = super()._apply(fn, recurse)
+        tensors = [*self.parameters(), *self.buffers()]
+        floating = next((t for t in tensors if t.is_floating_point()), None)
+        if floating is not None:
+            self.device, self.dtype = floating.device, floating.dtype
+            if self.noise is not None and self.node_name == "network":
+                self.noise.to(self.device, self.dtype)
+        return out
+
     def get_extra_state(self) -> dict:
         state = {
             "apca": self.schedule.state_dict(),

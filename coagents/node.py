@@ -13,12 +13,27 @@ At run time every node follows the learner protocol of
 ``act(*inputs)``
     compute the output for the current inputs (sampling, for stochastic
     nodes) and cache what the local learning rule will need;
-``learn(reward, done, ...)``
+``act_final(*inputs)``
+    on a step where some replica's episode was *truncated* (a time limit, not
+    a terminal state), the output at the final inputs of the ended episode,
+    computed with the current parameters before ``act`` reads the next
+    episode's first inputs; it caches only what the next ``learn`` needs to
+    bootstrap from the final state (a TD learner's value there) and leaves
+    every other cache alone;
+``learn(reward, terminated, truncated, ...)``
     update from the transition that ended with the latest ``act`` (the
     cached previous and current inputs and outputs): Algorithm 1's
-    ``theta <- Xi(s, u, a, r, s', u', a', theta)``;
+    ``theta <- Xi(s, u, a, r, s', u', a', theta)``; no bootstrap where
+    ``terminated``, a bootstrap from the final state where ``truncated``;
+    traces cleared after either;
 ``reset(mask)``
     clear episodic state (eligibility traces) of the replicas in ``mask``.
+
+Greedy mode (``node.eval()`` / ``node.train(False)``): ``act`` returns the
+most likely output (argmax for Q units, the likelier value for actors, the
+mean for Gaussian actors), draws no noise and changes no state, so training
+continues exactly where it stopped after ``train()``; ``learn`` raises.
+``node(inputs)`` is ``node.act(inputs)``.
 
 Nothing here uses autograd: outputs are sampled values that cross node
 boundaries detached, and every update is an explicit in-place rule under
@@ -136,10 +151,29 @@ class Node(nn.Module):
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         raise NotImplementedError
 
+    def forward(self, *inputs: torch.Tensor, **kwargs) -> torch.Tensor:
+        """``node(inputs)`` is :meth:`act` (a node has no other forward computation)."""
+        return self.act(*inputs, **kwargs)
+
+    def act_final(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """The output at the final inputs of a truncated episode (see the module docs).
+
+        Must not change the caches :meth:`act` keeps. Nodes whose ``act`` keeps
+        no state can set ``act_final = act`` in their class; the default raises,
+        so that a stateful node never silently corrupts its caches.
+        """
+        raise NotImplementedError(
+            f"node '{self.node_name}' ({type(self).__name__}) has no act_final, so the network "
+            "cannot bootstrap from the final observation of a truncated episode; implement "
+            "act_final (the output at the final inputs, leaving act's caches alone), or set "
+            "act_final = act in the class if act keeps no state"
+        )
+
     def learn(
         self,
         reward: torch.Tensor,
-        done: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor | None = None,
         *,
         td_error: torch.Tensor | None = None,
         active: torch.Tensor | None = None,
@@ -149,8 +183,13 @@ class Node(nn.Module):
 
         Args:
             reward: ``[B]`` float, the reward of the transition.
-            done: ``[B]`` bool, the transition ended its episode: no
-                bootstrapping, and traces are cleared after the update.
+            terminated: ``[B]`` bool, the transition reached a terminal state:
+                no bootstrapping, and traces are cleared after the update.
+            truncated: ``[B]`` bool, the episode was cut (time limit): TD
+                learners bootstrap from the values :meth:`act_final` cached,
+                then clear traces; ``None`` means no replica was truncated
+                (networks pass ``None`` on such steps). A replica with both
+                flags counts as terminated.
             td_error: ``[B]`` float, the broadcast TD error (for nodes with
                 ``needs_td_error``).
             active: bool, broadcastable to ``[B, *output.shape]``: which units'
@@ -164,6 +203,14 @@ class Node(nn.Module):
             for a population of Q-learners), or ``None``.
         """
         return None
+
+    def _check_training(self) -> None:
+        """``learn`` in greedy mode is a mistake: say so."""
+        if not self.training:
+            raise RuntimeError(
+                f"node '{self.node_name}' ({type(self).__name__}) is in greedy (eval) mode, "
+                "where it does not learn; call train() before learn()"
+            )
 
     def reset(self, mask: torch.Tensor) -> None:
         """Clear episodic state (traces) of the replicas where ``mask`` ([B] bool) is set."""

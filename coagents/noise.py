@@ -41,13 +41,31 @@ class UniformNoise:
     """Uniform ``[0, 1)`` draws for a network, from ``seed``, on ``device``."""
 
     def __init__(self, seed: int, device: torch.device, dtype: torch.dtype) -> None:
+        self.seed = int(seed)
         self.device, self.dtype = device, dtype
         cpu32 = device.type == "cpu" and dtype == torch.float32
         self.lib = native.kernels() if cpu32 else None
-        self.generator = torch.Generator(device=device).manual_seed(int(seed))
-        self.key = _mix(int(seed))
+        self.generator = torch.Generator(device=device).manual_seed(self.seed)
+        self.key = _mix(self.seed)
         self.position = 0
         self._shapes: list[tuple[int, ...]] | None = None  # of the native buffer's views
+
+    def to(self, device: torch.device, dtype: torch.dtype) -> None:
+        """Draw on ``device`` in ``dtype`` from now on (the network moved).
+
+        The source may change with the move (see the module docs); a torch
+        generator on a new device starts from the seed again, as generator
+        states do not carry over between devices.
+        """
+        device = torch.device(device)
+        if (device, dtype) == (self.device, self.dtype):
+            return
+        if device != self.generator.device:
+            self.generator = torch.Generator(device=device).manual_seed(self.seed)
+        self.device, self.dtype = device, dtype
+        cpu32 = device.type == "cpu" and dtype == torch.float32
+        self.lib = native.kernels() if cpu32 else None
+        self._shapes = None
 
     @property
     def source(self) -> str:

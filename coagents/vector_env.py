@@ -12,8 +12,12 @@ one per trial:
 
 Both run with ``AutoresetMode.SAME_STEP``: when a copy's episode ends, the
 observation returned for it already starts the next episode, which is what the
-learner protocol expects (:mod:`coagents.learner`). :class:`TorchVectorEnv`
-converts numpy results to tensors on the device and actions back.
+learner protocol expects (:mod:`coagents.learner`), and the last observation
+of the ended episode is in ``info["final_obs"]``, which a learner needs to
+bootstrap from where the episode was truncated. :class:`TorchVectorEnv`
+converts numpy results to tensors on the device and actions back, and gives
+``info["final_obs"]`` the same form for both kinds of env: one ``[B, ...]``
+float tensor.
 """
 
 from __future__ import annotations
@@ -54,6 +58,7 @@ class TorchVectorEnv:
         self.single_action_space = env.single_action_space
         self.batched = not isinstance(env, gym.vector.SyncVectorEnv)
         self.discrete_action = isinstance(self.single_action_space, spaces.Discrete)
+        self.box_action = isinstance(self.single_action_space, spaces.Box)
 
     # -- gym calls ----------------------------------------------------------------------
     def _tensor(self, value, dtype) -> torch.Tensor:
@@ -68,18 +73,47 @@ class TorchVectorEnv:
         return self._tensor(obs, torch.float32)
 
     def step(self, action: torch.Tensor):
-        """``action`` ``[B, ...]`` (a network output) -> ``(obs, reward, terminated, truncated)``"""
+        """``action`` ``[B, ...]`` (a network output) -> Gymnasium's five values, as tensors.
+
+        Returns:
+            ``(obs, reward, terminated, truncated, info)``: float32 ``[B, ...]``,
+            float32 ``[B]``, bool ``[B]``, bool ``[B]`` and the env's info
+            dict. On a step where any copy's episode ended, ``info["final_obs"]``
+            is a float32 ``[B, ...]`` tensor holding the last observation of
+            each ended episode (the other rows equal ``obs``) and
+            ``info["_final_obs"]`` a bool ``[B]`` tensor saying which rows ended;
+            on other steps neither key is present.
+        """
         if self.discrete_action:
             action = action.reshape(self.num_envs)
+        elif self.box_action:
+            action = action.reshape(self.num_envs, *self.single_action_space.shape)
         if not self.batched:
             action = action.cpu().numpy()
-        obs, reward, terminated, truncated, _ = self.env.step(action)
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        obs = self._tensor(obs, torch.float32)
+        if "_final_obs" in info:
+            info = self._final_obs(obs, info)
         return (
-            self._tensor(obs, torch.float32),
+            obs,
             self._tensor(reward, torch.float32),
             self._tensor(terminated, torch.bool),
             self._tensor(truncated, torch.bool),
+            info,
         )
+
+    def _final_obs(self, obs: torch.Tensor, info: dict) -> dict:
+        """``info`` with ``final_obs`` a ``[B, ...]`` tensor and ``_final_obs`` bool ``[B]``."""
+        ended = info["_final_obs"]
+        if self.batched:  # a torch env: already [B, ...] with obs in the rows that did not end
+            final = self._tensor(info["final_obs"], torch.float32)
+        else:  # SyncVectorEnv: an object array, None in the rows that did not end
+            final = obs.clone()
+            rows = np.flatnonzero(ended)
+            if rows.size:
+                last = np.stack([np.asarray(info["final_obs"][i]) for i in rows])
+                final[torch.as_tensor(rows, device=self.device)] = self._tensor(last, torch.float32)
+        return {**info, "final_obs": final, "_final_obs": self._tensor(ended, torch.bool)}
 
     def close(self) -> None:
         self.env.close()

@@ -5,7 +5,8 @@
 The network: a Fourier basis of the observation, 32 Q(lambda) coagents that
 learn binary features of it, and a Sarsa(lambda) agent over both. The loop
 below is the whole learner protocol (coagents/learner.py): act on the first
-observation, then env step, act on the next observation, learn.
+observation, then env step, act on the next observation (and, where a time
+limit cut an episode, on its final observation), learn.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import argparse
 import torch
 
 from coagents.hyper import LogUniform, Uniform
-from coagents.network import CoagentNetwork, Node
+from coagents.network import CoagentNetwork, Wire
 from coagents.nodes import BasisNode, Concat
 from coagents.units import QLambda
 from coagents.vector_env import make_vector_env
@@ -25,8 +26,8 @@ def build_network() -> CoagentNetwork:
     bounds = dict(low=[-2.4, -3.0, -0.21, -3.5], high=[2.4, 3.0, 0.21, 3.5])
     return CoagentNetwork(
         {
-            "basis": Node(BasisNode("fourier", order=3, coupled=True, **bounds), ["obs"]),
-            "features": Node(
+            "basis": Wire(BasisNode("fourier", order=3, coupled=True, **bounds), ["obs"]),
+            "features": Wire(
                 QLambda(
                     32,
                     2,
@@ -38,8 +39,8 @@ def build_network() -> CoagentNetwork:
                 ),
                 ["basis"],
             ),
-            "state": Node(Concat(), ["basis", "features"]),
-            "agent": Node(
+            "state": Wire(Concat(), ["basis", "features"]),
+            "agent": Wire(
                 QLambda(
                     1,
                     2,
@@ -77,10 +78,13 @@ def main() -> None:
     steps = torch.zeros(args.trials, dtype=torch.long)
     action = net.act(env.reset(seed=args.seed))
     while min(len(done) for done in lengths) < args.episodes:
-        obs, reward, terminated, truncated = env.step(action)
+        obs, reward, terminated, truncated, info = env.step(action)
         done = terminated | truncated
-        action = net.act(obs)  # for finished trials, obs already starts the next episode
-        net.learn(reward, done)
+        # for finished trials, obs already starts the next episode; where an episode was cut
+        # by the time limit, the network bootstraps from its final observation
+        final_obs = info["final_obs"] if bool(truncated.any()) else None
+        action = net.act(obs, final_obs=final_obs)
+        net.learn(reward, terminated, truncated)
         steps += 1
         for trial in done.nonzero().flatten().tolist():
             lengths[trial].append(int(steps[trial]))

@@ -68,7 +68,7 @@ def one_step_episode(learner, score: float, signs: list[int]) -> None:
     obs = torch.ones(learner.batch_size, 1)
     learner.signs.copy_(torch.tensor([signs], dtype=torch.int8))
     learner.act(obs)
-    learner.learn(torch.tensor([score]), torch.tensor([True]))
+    learner.learn(torch.tensor([score]), torch.tensor([True]), None)
 
 
 def test_learner_statistics_and_step_hand_computed():
@@ -103,7 +103,7 @@ def test_episode_scores(score, expected):
         for step, reward in enumerate([1.0, 2.0, 4.0]):
             learner.act(torch.ones(1, 1))
             done = step == 2
-            learner.learn(torch.tensor([reward]), torch.tensor([done]))
+            learner.learn(torch.tensor([reward]), torch.tensor([done]), None)
             if episode == 0:
                 # the first episode is held until its policy's second one is scored
                 assert learner.group_count.sum() == 0
@@ -182,7 +182,7 @@ def test_a_new_policy_also_draws_the_first_action_of_its_episode():
     learner.act(obs)
     before = learner.signs.clone()
     action = learner.act(obs)  # drawn from the policy being evaluated (signs `before`)
-    learner.learn(torch.zeros(3), torch.tensor([True, False, True]))
+    learner.learn(torch.zeros(3), torch.tensor([True, False, True]), None)
     after = learner.signs
     decided = after != 0
     ended = torch.tensor([True, False, True]).unsqueeze(-1)
@@ -197,7 +197,7 @@ def test_a_new_policy_also_draws_the_first_action_of_its_episode():
     lagging.act(obs)
     old = lagging.signs.clone()
     action = lagging.act(obs)
-    lagging.learn(torch.zeros(3), torch.ones(3, dtype=torch.bool))
+    lagging.learn(torch.zeros(3), torch.ones(3, dtype=torch.bool), None)
     assert torch.equal(action[old != 0], (old > 0).long()[old != 0])
 
 
@@ -213,7 +213,7 @@ def test_frozen_replicas_do_not_change():
     for _ in range(9):
         obs, reward, done = env.step(action)
         action = learner.act(obs)
-        learner.learn(reward, done, mask=~frozen)
+        learner.learn(reward, done, None, mask=~frozen)
     for key, value in learner.state_dict().items():
         if isinstance(value, torch.Tensor) and value.dim() > 0:
             assert torch.equal(value[frozen], before[key][frozen]), key
@@ -233,7 +233,7 @@ def test_state_dict_round_trip_continues_identically():
     for _ in range(137):
         obs, reward, done = env.step(action)
         action = learner.act(obs)
-        learner.learn(reward, done)
+        learner.learn(reward, done, None)
     assert (learner.iterations > 0).any() and (learner.evaluated > 0).any()
     state = learner.state_dict()
     fresh = make()
@@ -245,8 +245,8 @@ def test_state_dict_round_trip_continues_identically():
         o1, r1, d1 = env.step(a1)
         o2, r2, d2 = twin.step(a2)
         a1, a2 = learner.act(o1), fresh.act(o2)
-        learner.learn(r1, d1)
-        fresh.learn(r2, d2)
+        learner.learn(r1, d1, None)
+        fresh.learn(r2, d2, None)
         assert torch.equal(a1, a2)
     for (k1, v1), (k2, v2) in zip(
         learner.state_dict().items(), fresh.state_dict().items(), strict=True
@@ -292,4 +292,4 @@ def test_learn_before_a_transition_and_act_before_setup_fail_clearly():
     learner = KohlStone().setup(CONST, spaces.MultiBinary(2))
     learner.act(torch.ones(1, 1))
     with pytest.raises(RuntimeError, match="transition"):
-        learner.learn(torch.zeros(1), torch.zeros(1, dtype=torch.bool))
+        learner.learn(torch.zeros(1), torch.zeros(1, dtype=torch.bool), None)

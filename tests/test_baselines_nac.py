@@ -39,7 +39,7 @@ def test_the_lidar_room_system_is_1071_by_1071():
     for _ in range(6):
         obs, reward, terminated, truncated, _ = room.step(action)
         action = learner.act(obs)
-        signals = learner.learn(reward, terminated | truncated)
+        signals = learner.learn(reward, terminated | truncated, None)
     assert learner.updates.tolist() == [1, 1]
     assert torch.isfinite(learner.policy.weight).all() and signals["td"].shape == (2,)
 
@@ -87,7 +87,7 @@ def test_statistics_match_a_hand_computation(trace):
     learner.act(torch.tensor([[states[0]]], dtype=F64), noise=force(actions[0]))
     for t in range(4):
         learner.act(torch.tensor([[states[t + 1]]], dtype=F64), noise=force(actions[t + 1]))
-        learner.learn(torch.tensor([rewards[t]], dtype=F64), torch.tensor([dones[t]]))
+        learner.learn(torch.tensor([rewards[t]], dtype=F64), torch.tensor([dones[t]]), None)
         if t == 1:  # mid-episode the trace is the running sum
             assert learner.z.abs().sum() > 0
     assert int(learner.pending) == 1  # 3 terms went into A as one block, 1 waits
@@ -128,7 +128,7 @@ def fed_bandit_learner(**kwargs) -> NaturalActorCritic:
     for i, (a1, a2) in enumerate(batch):
         following = batch[(i + 1) % len(batch)]
         learner.act(obs, noise=force(following))
-        learner.learn(torch.tensor([bandit_reward(a1, a2)], dtype=F64), torch.tensor([True]))
+        learner.learn(torch.tensor([bandit_reward(a1, a2)], dtype=F64), torch.tensor([True]), None)
     return learner
 
 
@@ -283,11 +283,11 @@ def test_batched_replicas_are_independent():
     for t in range(1, 80):
         obs, reward, done = env.step(action)
         action = batched.act(obs, noise=noise[t])
-        batched.learn(reward, done)
+        batched.learn(reward, done, None)
         for i, (s, e) in enumerate(zip(singles, envs, strict=True)):
             o, r, d = e.step(actions[i])
             actions[i] = s.act(o, noise=noise[t, i : i + 1])
-            s.learn(r, d)
+            s.learn(r, d, None)
             assert torch.equal(actions[i], action[i : i + 1])
     batched.flush()
     for i, s in enumerate(singles):
@@ -306,7 +306,7 @@ def test_frozen_replicas_do_not_change():
     for _ in range(13):
         obs, reward, done = env.step(action)
         action = learner.act(obs)
-        learner.learn(reward, done)
+        learner.learn(reward, done, None)
     learner.flush()
     frozen = torch.tensor([True, False, True, False])
     keys = ("z", "A", "b", "nodes.policy.weight", "steps_since_update", "updates")
@@ -314,7 +314,7 @@ def test_frozen_replicas_do_not_change():
     for _ in range(25):
         obs, reward, done = env.step(action)
         action = learner.act(obs)
-        learner.learn(reward, done, mask=~frozen)
+        learner.learn(reward, done, None, mask=~frozen)
     learner.flush()
     after = learner.state_dict()
     for key in keys:
@@ -334,7 +334,7 @@ def test_state_dict_round_trip_continues_identically():
     for _ in range(101):
         obs, reward, done = env.step(action)
         action = learner.act(obs)
-        learner.learn(reward, done)
+        learner.learn(reward, done, None)
     assert int(learner.pending) > 0 and (learner.updates > 0).all()
     fresh = make()
     fresh.load_state_dict(learner.state_dict())
@@ -345,7 +345,7 @@ def test_state_dict_round_trip_continues_identically():
         o1, r1, d1 = env.step(a1)
         o2, r2, d2 = twin.step(a2)
         a1, a2 = learner.act(o1), fresh.act(o2)
-        s1, s2 = learner.learn(r1, d1), fresh.learn(r2, d2)
+        s1, s2 = learner.learn(r1, d1, None), fresh.learn(r2, d2, None)
         assert torch.equal(a1, a2) and torch.equal(s1["td"], s2["td"])
     assert (learner.updates >= 6).all()
     for (k1, v1), (k2, v2) in zip(

@@ -42,9 +42,9 @@ def test_network_and_env_configs_instantiate_and_act(network, env):
     learner = build_learner(cfg, vec)
     assert isinstance(learner, CoagentNetwork) and learner.batch_size == 2
     action = learner.act(vec.reset(seed=0))
-    obs, reward, terminated, truncated = vec.step(action)
-    learner.act(obs)
-    learner.learn(reward, terminated | truncated)
+    obs, reward, terminated, truncated, info = vec.step(action)
+    learner.act(obs, final_obs=info["final_obs"] if bool(truncated.any()) else None)
+    learner.learn(reward, terminated, truncated)
     vec.close()
 
 

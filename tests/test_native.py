@@ -3,10 +3,12 @@
 Each population is built twice from the same seed, once with
 ``kernel="eager"`` and once with ``kernel="native"``, and both are fed the
 same inputs, uniform draws, rewards, episode ends, credit gates and masks.
-They must choose the same actions and keep the same weights and traces up to
-float rounding: the kernels sum dot products in another order, so 1e-5
-relative (a few hundred float ulps after tens of steps) is the tolerance; a
-wrong rule (a missing decay, a trace on the wrong action) is off by far more.
+On about a third of the steps some replicas are truncated, after a pass at
+random final inputs (``act_final``). They must choose the same actions and
+keep the same weights and traces up to float rounding: the kernels sum dot
+products in another order, so 1e-5 relative (a few hundred float ulps after
+tens of steps) is the tolerance; a wrong rule (a missing decay, a trace on
+the wrong action) is off by far more.
 """
 
 from __future__ import annotations
@@ -44,6 +46,13 @@ def _drive(eager, fast, make_inputs, *, gates=None, masks=False, critic=False, s
     """Step both populations identically; compare every output and all state."""
     g = torch.Generator().manual_seed(seed)
     for step in range(STEPS):
+        truncated = None
+        if step and torch.rand((), generator=g) < 0.3:  # a truncation: the final pass first
+            final, truncated = make_inputs(g), torch.rand(B, generator=g) < 0.5
+            noise = torch.rand(fast.noise_shape(), generator=g) if fast.stochastic else None
+            final_e = eager.act_final(*final, noise=noise)
+            final_f = fast.act_final(*final, noise=noise)
+            torch.testing.assert_close(final_f, final_e, rtol=1e-5, atol=1e-6)
         inputs = make_inputs(g)
         noise = torch.rand(fast.noise_shape(), generator=g) if fast.stochastic else None
         out_e = eager.act(*inputs, noise=noise)
@@ -63,8 +72,8 @@ def _drive(eager, fast, make_inputs, *, gates=None, masks=False, critic=False, s
             kwargs["mask"] = torch.rand(B, generator=g) < 0.7
         if critic:
             kwargs["td_error"] = torch.randn(B, generator=g)
-        delta_e = eager.learn(reward, done, **kwargs)
-        delta_f = fast.learn(reward, done, **kwargs)
+        delta_e = eager.learn(reward, done, truncated, **kwargs)
+        delta_f = fast.learn(reward, done, truncated, **kwargs)
         if delta_e is not None:
             torch.testing.assert_close(delta_f, delta_e, rtol=1e-5, atol=1e-5)
         if step % 7 == 0:  # attribute reads see the deferred update applied
@@ -193,14 +202,23 @@ def test_network_on_native_kernels_matches_eager():
     g = torch.Generator().manual_seed(0)
     for step in range(60):
         obs = torch.rand(B, 6, generator=g) * 2 - 1
-        noise = {
-            name: torch.rand(fast.nodes[name].noise_shape(), generator=g)
-            for name in ("features", "agent", "primitives")
-        }
-        assert torch.equal(eager.act(obs, noise=noise), fast.act(obs, noise=noise)), step
+        noise, final_noise = (
+            {
+                name: torch.rand(fast.nodes[name].noise_shape(), generator=g)
+                for name in ("features", "agent", "primitives")
+            }
+            for _ in range(2)
+        )
+        final, truncated = None, None
+        if step and step % 4 == 0:  # some replicas truncated: a pass at final observations
+            final = torch.rand(B, 6, generator=g) * 2 - 1
+            truncated = torch.rand(B, generator=g) < 0.6
+        kwargs = dict(final_obs=final, noise=noise, final_noise=final_noise)
+        assert torch.equal(eager.act(obs, **kwargs), fast.act(obs, **kwargs)), step
         if step:
             reward, done = torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.1
-            signals_e, signals_f = eager.learn(reward, done), fast.learn(reward, done)
+            signals_e = eager.learn(reward, done, truncated)
+            signals_f = fast.learn(reward, done, truncated)
             for key in signals_e:
                 torch.testing.assert_close(signals_f[key], signals_e[key], rtol=1e-5, atol=1e-5)
     for key, value in eager.state_dict().items():
@@ -316,7 +334,7 @@ def test_networks_on_native_kernels_copy_and_pickle():
 
     env, net = paper_setup(2, "cpu")
     run_steps(env, net, net.act(env.reset(seed=0)), 5)
-    net.learn(torch.zeros(2), torch.zeros(2, dtype=torch.bool))  # leaves an update pending
+    net.learn(torch.zeros(2), torch.zeros(2, dtype=torch.bool), None)  # leaves an update pending
     buffer = io.BytesIO()
     torch.save(net, buffer)
     buffer.seek(0)
@@ -329,4 +347,4 @@ def test_networks_on_native_kernels_copy_and_pickle():
         actions = [n.act(obs) for n in (net, *copies)]
         assert all(torch.equal(actions[0], a) for a in actions[1:])
         for n in (net, *copies):
-            n.learn(reward, done)
+            n.learn(reward, done, None)

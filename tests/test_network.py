@@ -9,7 +9,7 @@ import torch
 from gymnasium import spaces
 
 from coagents.apca import APCASchedule
-from coagents.network import CoagentNetwork, Node
+from coagents.network import CoagentNetwork, Wire
 from coagents.nodes import BasisNode, Concat, Multiplexer, RandomFeatures
 from coagents.units import BernoulliActor, QLambda, SoftmaxActor, TDCritic
 
@@ -20,16 +20,16 @@ ACT = spaces.MultiBinary(50)
 def small_paper_nodes(n_features=40, n_primitives=4):
     """The paper's Figure 1 at a smaller size."""
     return {
-        "scaled": Node(BasisNode("identity"), ["obs"]),
-        "features": Node(QLambda(n_features, 2, alpha=0.05, init_std=0.3), ["scaled"]),
-        "critic": Node(TDCritic(alpha=0.01), ["features"]),
-        "agent": Node(QLambda(1, n_primitives, alpha=0.01), ["features"]),
-        "primitives": Node(
+        "scaled": Wire(BasisNode("identity"), ["obs"]),
+        "features": Wire(QLambda(n_features, 2, alpha=0.05, init_std=0.3), ["scaled"]),
+        "critic": Wire(TDCritic(alpha=0.01), ["features"]),
+        "agent": Wire(QLambda(1, n_primitives, alpha=0.01), ["features"]),
+        "primitives": Wire(
             BernoulliActor((n_primitives, 50), alpha=0.5, state_independent=True),
             ["features"],
             critic="critic",
         ),
-        "action": Node(Multiplexer(), ["agent", "primitives"]),
+        "action": Wire(Multiplexer(), ["agent", "primitives"]),
     }
 
 
@@ -52,7 +52,7 @@ def drive(net, steps, seed=0):
     for _ in range(steps):
         obs = torch.rand(B, 20, generator=g) * 14
         outputs.append(net.act(obs))
-        net.learn(torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.05)
+        net.learn(torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.05, None)
     return outputs
 
 
@@ -99,13 +99,13 @@ def test_batched_network_equals_separate_networks():
         }
         out = batched.act(obs, noise=noise)
         if step:
-            batched.learn(reward, done)
+            batched.learn(reward, done, None)
         for b, single in enumerate(singles):
             sl = slice(b, b + 1)
             single_out = single.act(obs[sl], noise={k: v[sl] for k, v in noise.items()})
             assert torch.equal(out[sl], single_out)
             if step:
-                single.learn(reward[sl], done[sl])
+                single.learn(reward[sl], done[sl], None)
     for b, single in enumerate(singles):
         for key, value in single.state_dict().items():
             if isinstance(value, torch.Tensor) and value.dim() > 0:
@@ -168,7 +168,7 @@ def test_learn_before_a_transition_is_an_error():
     net = network()
     net.act(torch.rand(2, 20))
     with pytest.raises(RuntimeError, match="learn\\(\\) needs a transition"):
-        net.learn(torch.zeros(2), torch.zeros(2, dtype=torch.bool))
+        net.learn(torch.zeros(2), torch.zeros(2, dtype=torch.bool), None)
 
 
 def test_apca_k1_alternates_which_group_learns():
@@ -180,7 +180,7 @@ def test_apca_k1_alternates_which_group_learns():
         features_before = net.nodes["features"].weight.clone()
         critic_before = net.nodes["critic"].weight.clone()
         net.act(torch.rand(1, 20, generator=g) * 14)
-        net.learn(torch.tensor([1.0]), torch.tensor([False]))
+        net.learn(torch.tensor([1.0]), torch.tensor([False]), None)
         agent_learned = not torch.equal(agent_before, net.nodes["agent"].weight)
         features_learned = not torch.equal(features_before, net.nodes["features"].weight)
         assert agent_learned == (count % 2 == 0), count
@@ -191,15 +191,15 @@ def test_apca_k1_alternates_which_group_learns():
 
 def test_a_network_is_a_node_of_a_bigger_network():
     inner = CoagentNetwork(
-        {"features": Node(QLambda(8, 2, alpha=0.1, init_std=0.3), ["obs"])}, output="features"
+        {"features": Wire(QLambda(8, 2, alpha=0.1, init_std=0.3), ["obs"])}, output="features"
     )
     outer = CoagentNetwork(
         {
-            "scaled": Node(BasisNode("identity"), ["obs"]),
-            "inner": Node(inner, ["scaled"]),
-            "both": Node(Concat(), ["inner", "scaled"]),
-            "critic": Node(TDCritic(alpha=0.01), ["both"]),
-            "agent": Node(SoftmaxActor(1, 3, alpha=0.1), ["both"], critic="critic"),
+            "scaled": Wire(BasisNode("identity"), ["obs"]),
+            "inner": Wire(inner, ["scaled"]),
+            "both": Wire(Concat(), ["inner", "scaled"]),
+            "critic": Wire(TDCritic(alpha=0.01), ["both"]),
+            "agent": Wire(SoftmaxActor(1, 3, alpha=0.1), ["both"], critic="critic"),
         },
         output="agent",
         observation_space=OBS,
@@ -216,14 +216,14 @@ def test_a_network_is_a_node_of_a_bigger_network():
 def test_random_features_never_change():
     net = CoagentNetwork(
         {
-            "scaled": Node(BasisNode("identity"), ["obs"]),
-            "features": Node(RandomFeatures(30), ["scaled"]),
-            "critic": Node(TDCritic(alpha=0.01), ["features"]),
-            "agent": Node(QLambda(1, 4, alpha=0.01), ["features"]),
-            "primitives": Node(
+            "scaled": Wire(BasisNode("identity"), ["obs"]),
+            "features": Wire(RandomFeatures(30), ["scaled"]),
+            "critic": Wire(TDCritic(alpha=0.01), ["features"]),
+            "agent": Wire(QLambda(1, 4, alpha=0.01), ["features"]),
+            "primitives": Wire(
                 BernoulliActor((4, 50), state_independent=True), [], critic="critic"
             ),
-            "action": Node(Multiplexer(), ["agent", "primitives"]),
+            "action": Wire(Multiplexer(), ["agent", "primitives"]),
         },
         output="action",
         observation_space=OBS,
@@ -263,7 +263,7 @@ def test_cycle_is_reported():
 
 def test_shape_mismatch_names_the_node():
     nodes = small_paper_nodes()
-    nodes["critic"] = Node(TDCritic(in_features=999), ["features"])
+    nodes["critic"] = Wire(TDCritic(in_features=999), ["features"])
     with pytest.raises(
         ValueError, match="node 'critic': in_features=999 but its inputs provide 40"
     ):
@@ -277,7 +277,7 @@ def test_action_space_mismatch():
 
 def test_multiplexer_selector_must_match_the_sources():
     nodes = small_paper_nodes()
-    nodes["agent"] = Node(QLambda(1, 3), ["features"])
+    nodes["agent"] = Wire(QLambda(1, 3), ["features"])
     with pytest.raises(ValueError, match="node 'action'.*selector takes 3 values but there are 4"):
         build(nodes)
 
@@ -310,9 +310,31 @@ def test_bad_apca_groups():
         build(small_paper_nodes(), apca={"k": 1, "groups": [["agent"], ["critic"]]})
 
 
+def test_apca_with_nothing_to_alternate_is_an_error_that_names_the_fix():
+    """APCA(k > 0) needs two groups or more: never a silent APCA(0)."""
+    fix = r"give two groups or more, e.g. apca=\{'k': 2, 'groups': \[\[agent nodes\]"
+    for apca in ({"k": 2}, {"k": 2, "groups": []}, {"k": 2, "groups": None}):
+        with pytest.raises(ValueError, match=r"k=2 makes groups.*apca has no groups.*" + fix):
+            build(small_paper_nodes(), apca=apca)
+    with pytest.raises(ValueError, match=r"apca has one group, \['agent'\].*" + fix):
+        build(small_paper_nodes(), apca={"k": 2, "groups": [["agent"]]})
+    with pytest.raises(ValueError, match=r"APCASchedule\(k=1\) says how long each turn lasts"):
+        build(small_paper_nodes(), apca=APCASchedule(k=1))
+    # the learners are named, to choose the groups from
+    with pytest.raises(ValueError, match=r"from \['agent', 'features', 'primitives'\]"):
+        build(small_paper_nodes(), apca={"k": 1})
+    with pytest.raises(ValueError, match=r"apca.groups\[1\] is empty"):
+        build(small_paper_nodes(), apca={"k": 1, "groups": [["agent"], []]})
+    # what is allowed: APCA(0) in any of its forms, and two groups or more
+    for apca in (None, {"k": 0}, APCASchedule(k=0), {"k": 0, "groups": [["agent"]]}):
+        assert build(small_paper_nodes(), apca=apca).schedule.k == 0
+    net = build(small_paper_nodes(), apca={"k": 2, "groups": [["agent"], ["features"]]})
+    assert net.schedule.n_groups == 2
+
+
 def test_bad_hyperparameter_names_the_node_and_key():
     nodes = small_paper_nodes()
-    nodes["features"] = Node(QLambda(10, 2, lam=1.5), ["scaled"])
+    nodes["features"] = Wire(QLambda(10, 2, lam=1.5), ["scaled"])
     with pytest.raises(ValueError, match="features.lam: values must lie in \\[0.0, 1.0\\]"):
         build(nodes)
 
@@ -330,7 +352,7 @@ def test_random_features_kinds():
     assert RandomFeatures(10, kind="coin").stochastic
     assert not RandomFeatures(10).stochastic
     coin = RandomFeatures(4, kind="coin")
-    net = CoagentNetwork({"f": Node(coin, ["obs"])}, output="f")
+    net = CoagentNetwork({"f": Wire(coin, ["obs"])}, output="f")
     net.setup(spaces.Box(0.0, 1.0, (3,)), spaces.MultiBinary(4), batch_size=2)
     noise = torch.tensor([[0.1, 0.6, 0.49, 0.5], [0.9, 0.0, 0.7, 0.2]])
     out = net.act(torch.zeros(2, 3), noise={"f": noise})

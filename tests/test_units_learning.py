@@ -12,7 +12,7 @@ import math
 import pytest
 import torch
 
-from coagents.network import CoagentNetwork, Node
+from coagents.network import CoagentNetwork, Wire
 from coagents.units import BernoulliActor, QLambda, SoftmaxActor, TDCritic
 from tests.toy_envs import Chain, ShortCorridor, TwoArmedBandit, run
 
@@ -23,8 +23,8 @@ def test_bernoulli_actor_critic_picks_the_better_arm():
     env = TwoArmedBandit(16, means=(0.0, 1.0), seed=0)
     net = CoagentNetwork(
         {
-            "critic": Node(TDCritic(alpha=0.1, gamma=0.0, lam=0.0), ["obs"]),
-            "arm": Node(BernoulliActor(1, alpha=0.1, lam=0.0), ["obs"], critic="critic"),
+            "critic": Wire(TDCritic(alpha=0.1, gamma=0.0, lam=0.0), ["obs"]),
+            "arm": Wire(BernoulliActor(1, alpha=0.1, lam=0.0), ["obs"], critic="critic"),
         },
         output="arm",
         observation_space=env.observation_space,
@@ -40,7 +40,7 @@ def test_bernoulli_actor_critic_picks_the_better_arm():
 def test_watkins_q_lambda_solves_a_chain_and_learns_optimal_values():
     env = Chain(8, n=6)
     net = CoagentNetwork(
-        {"q": Node(QLambda(1, 2, alpha=0.3, gamma=0.9, lam=0.8, epsilon=0.1, bias=False), ["obs"])},
+        {"q": Wire(QLambda(1, 2, alpha=0.3, gamma=0.9, lam=0.8, epsilon=0.1, bias=False), ["obs"])},
         output="q",
         observation_space=env.observation_space,
         action_space=env.action_space,
@@ -58,7 +58,7 @@ def test_sarsa_lambda_solves_the_chain():
     env = Chain(8, n=6)
     net = CoagentNetwork(
         {
-            "q": Node(
+            "q": Wire(
                 QLambda(
                     1, 2, alpha=0.3, gamma=0.9, lam=0.8, epsilon=0.1, bias=False, algorithm="sarsa"
                 ),
@@ -88,8 +88,8 @@ def test_softmax_actor_critic_approaches_the_short_corridor_optimum():
     env = ShortCorridor(16)
     net = CoagentNetwork(
         {
-            "critic": Node(TDCritic(alpha=0.05, gamma=1.0, lam=0.9), ["obs"]),
-            "pi": Node(
+            "critic": Wire(TDCritic(alpha=0.05, gamma=1.0, lam=0.9), ["obs"]),
+            "pi": Wire(
                 SoftmaxActor(1, 2, alpha=0.001, gamma=1.0, lam=0.9, state_independent=True),
                 [],
                 critic="critic",

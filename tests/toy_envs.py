@@ -92,5 +92,5 @@ def run(learner, env, steps: int):
     for _ in range(steps):
         obs, reward, done = env.step(action)
         action = learner.act(obs)
-        learner.learn(reward, done)
+        learner.learn(reward, done, None)
     return learner

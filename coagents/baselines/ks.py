@@ -33,7 +33,12 @@ state only. Minus the step count is what the paper's Figure 2 measures.
 Batching: each replica runs its own iterations; all per-replica state is a
 tensor with a leading ``B``, and the only per-step work is accumulating the
 episode score (the per-dimension statistics change only at episode ends).
-Episode ends come from ``learn(done=...)``. Because the trainer samples the
+
+Episode ends come from ``learn(reward, terminated, truncated)``: both end the
+evaluation episode. K&S has no value estimate to bootstrap from, so a
+truncated episode is scored by what it collected up to the cut, as Kohl &
+Stone scored their fixed-length trials; ``final_obs`` given to ``act`` is
+not used. Because the trainer samples the
 first action of a new episode (``act``) *before* it reports the end of the
 previous one (``learn``), that action was drawn from the previous
 perturbation; with ``resample_first_action=True`` (default) ``learn``
@@ -42,6 +47,9 @@ replicas that switched policy, so every episode is run entirely by the policy
 it scores (the trainer steps the environment with that same tensor). Callers
 that copy the action before ``learn`` see the previous policy's draw for that
 one step.
+
+Greedy mode (``eval()``): the unperturbed policy ``theta``'s likelier actions
+(1 where ``p > 1/2``), no draws, no state changed; ``learn`` raises.
 
 Everything (``theta``, the current signs, the group sums and counts, the
 running episode scores, counters, the generator) is in ``state_dict``.
@@ -232,12 +240,23 @@ class KohlStone(torch.nn.Module):
 
     # -- the learner protocol ---------------------------------------------------------
     @torch.no_grad()
-    def act(self, obs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+    def act(
+        self,
+        obs: torch.Tensor,
+        *,
+        final_obs: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Sample the evaluated policy at ``obs`` ``[B, d]``: 0/1 long ``[B, U]``.
 
         ``noise`` optionally gives the uniform draws ``[B, U]`` (``a = noise < p``).
+        ``final_obs`` is accepted for the learner protocol and not needed (no
+        bootstrap). In greedy mode: ``theta``'s likelier actions.
         """
         self._check_setup()
+        if not self.training:
+            phi = self.policy.features(obs)
+            return (torch.bmm(self.policy.weight, phi.unsqueeze(-1)).squeeze(-1) > 0).long()
         phi = self.policy.features(obs)
         p = self.policy.probabilities(phi, self.evaluation_weight())
         if noise is None:
@@ -249,13 +268,21 @@ class KohlStone(torch.nn.Module):
 
     @torch.no_grad()
     def learn(
-        self, reward: torch.Tensor, done: torch.Tensor, *, mask: torch.Tensor | None = None
+        self,
+        reward: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor | None,
+        *,
+        mask: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Add the step to the running episode score; at episode ends, score and maybe step.
 
-        Returns ``{}``: K&S has no per-step learning signal.
+        An episode ends where ``terminated`` or ``truncated`` (``None``: none
+        truncated). Returns ``{}``: K&S has no per-step learning signal.
         """
         self._check_setup()
+        if not self.training:
+            raise RuntimeError("K&S is in greedy (eval) mode; call train() before learn()")
         if self._acts < 2:
             raise RuntimeError(
                 "learn() needs a transition: call act() on the first observation and again on "
@@ -263,6 +290,7 @@ class KohlStone(torch.nn.Module):
             )
         live = self._mask(mask)
         reward = reward.reshape(self.batch_size).to(self.device, torch.float64)
+        done = terminated if truncated is None else terminated | truncated
         done = done.reshape(self.batch_size).to(self.device, torch.bool)
         if self.score_kind == "return":
             self.episode_score += reward * live

@@ -4,11 +4,12 @@ Per replica, with a Bernoulli-logistic policy over state features ``phi``
 (:mod:`coagents.baselines.policy`; ``U m`` parameters) and ``D = m + U m``:
 
     phi_hat_t   = [phi(s_t); grad_theta log pi(a_t | s_t)]     compatible features
-    phi_tilde_t = [phi(s_t+1); 0]                               (0 if the episode ended)
+    phi_tilde_t = [phi(s_t+1); 0]       (0 if s_t+1 is terminal; phi(s_final),
+                                         the episode's last state, if truncated)
     z  <- gamma lambda z + phi_hat_t                            (trace="gamma_lambda")
     A  <- A + z (phi_hat_t - gamma phi_tilde_t)^T
     b  <- b + z r_t
-    z  <- 0 at episode ends (after the step's update)
+    z  <- 0 at episode ends, terminated or truncated (after the step's update)
     [v; w] = argmin ||A x - b||^2 + mu ||x||^2                  (see lstdq_solve)
     on a policy update:  theta <- theta + alpha w;  z, A, b <- beta (z, A, b)
 
@@ -40,6 +41,12 @@ Choices (docs/baselines.md has the reasoning):
 ``learn`` returns ``{"td": r + gamma v.phi(s') - v.phi(s) - w.psi(s, a)}``
 with the latest critic solution (0 before the first solve): the trainer logs
 it as ``td_abs/td``.
+
+Time limits: ``act(obs, final_obs=...)`` on a step where some replica was
+truncated keeps ``phi(final_obs)`` for the next ``learn``, which uses it as
+``phi(s_t+1)`` for the truncated replicas. Greedy mode (``eval()``): the
+policy's likelier actions (1 where ``p > 1/2``), no draws, no state changed;
+``learn`` raises.
 """
 
 from __future__ import annotations
@@ -179,6 +186,7 @@ class NaturalActorCritic(torch.nn.Module):
         self.generator: torch.Generator | None = None
         self.nodes = torch.nn.ModuleDict()
         self._acts = 0
+        self._phi_final: torch.Tensor | None = None  # phi(final_obs) for the next learn
 
     # -- building ---------------------------------------------------------------------
     def setup(
@@ -246,9 +254,24 @@ class NaturalActorCritic(torch.nn.Module):
 
     # -- the learner protocol ---------------------------------------------------------
     @torch.no_grad()
-    def act(self, obs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
-        """Sample ``pi(. | obs)``: 0/1 long ``[B, U]``; ``noise``: optional uniforms ``[B, U]``."""
+    def act(
+        self,
+        obs: torch.Tensor,
+        *,
+        final_obs: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Sample ``pi(. | obs)``: 0/1 long ``[B, U]``; ``noise``: optional uniforms ``[B, U]``.
+
+        ``final_obs`` ``[B, d]``: on a step where some replica was truncated,
+        the last observations of the ended episodes (kept for ``learn``).
+        """
         self._check_setup()
+        if not self.training:
+            phi = self.policy.features(obs)
+            return (torch.bmm(self.policy.weight, phi.unsqueeze(-1)).squeeze(-1) > 0).long()
+        if final_obs is not None:
+            self._phi_final = self.policy.features(final_obs)
         phi = self.policy.features(obs)
         p = self.policy.probabilities(phi)
         if noise is None:
@@ -270,10 +293,21 @@ class NaturalActorCritic(torch.nn.Module):
 
     @torch.no_grad()
     def learn(
-        self, reward: torch.Tensor, done: torch.Tensor, *, mask: torch.Tensor | None = None
+        self,
+        reward: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor | None,
+        *,
+        mask: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
-        """Add the transition to ``z, A, b``; update the policy where it is due."""
+        """Add the transition to ``z, A, b``; update the policy where it is due.
+
+        ``terminated``: no successor state; ``truncated`` (``None``: none): the
+        successor is the final observation given to the latest ``act``.
+        """
         self._check_setup()
+        if not self.training:
+            raise RuntimeError("NAC is in greedy (eval) mode; call train() before learn()")
         if self._acts < 2:
             raise RuntimeError(
                 "learn() needs a transition: call act() on the first observation and again on "
@@ -282,9 +316,23 @@ class NaturalActorCritic(torch.nn.Module):
         B, m, sd = self.batch_size, self.n_state_features, self.stats_dtype
         live = self._mask(mask)
         reward = reward.reshape(B).to(self.device, self.dtype)
-        done = done.reshape(B).to(self.device, torch.bool)
+        terminated = terminated.reshape(B).to(self.device, torch.bool)
+        phi_final, self._phi_final = self._phi_final, None
+        next_phi = self.phi_cur
+        done = terminated
+        if truncated is not None:
+            truncated = truncated.reshape(B).to(self.device, torch.bool)
+            if phi_final is not None:
+                next_phi = torch.where(truncated.unsqueeze(-1), phi_final, next_phi)
+            elif bool(truncated.any()):
+                raise RuntimeError(
+                    f"NAC: replicas {truncated.nonzero().flatten().tolist()} were truncated, but "
+                    "the latest act() got no final_obs to bootstrap from; call "
+                    "act(obs, final_obs=info['final_obs']) on steps with a truncation"
+                )
+            done = terminated | truncated
         phi_hat = self.compatible_features()
-        next_phi = self.phi_cur * (~done).unsqueeze(-1)
+        next_phi = next_phi * (~terminated).unsqueeze(-1)
         # the TD error of the latest critic: r + gamma V(s') - Q(s, a)
         q = (phi_hat[:, :m] * self.v).sum(-1) + (phi_hat[:, m:] * self.w).sum(-1)
         td = reward + self.gamma * (next_phi * self.v).sum(-1) - q

@@ -414,35 +414,40 @@ void qlambda_step(int threads, i64 B, i64 D, i64 n, i64 A, float *weight, float 
 
 /* The per-unit part of qlambda_learn for one replica. (A separate function:
  * GCC trusts `restrict` on parameters, so this loop vectorises.) */
-static void qlambda_unit_factors(i64 n, float r, float not_done, float norm, float learns,
-                                 const float *restrict alpha, const float *restrict gamma,
-                                 const float *restrict lam, const float *restrict q_sa_prev,
-                                 const float *restrict target, const float *restrict cut,
-                                 float *restrict delta, float *restrict step,
-                                 float *restrict decay)
+static void qlambda_unit_factors(i64 n, float r, float not_done, float keep, float norm,
+                                 float learns, const float *restrict alpha,
+                                 const float *restrict gamma, const float *restrict lam,
+                                 const float *restrict q_sa_prev, const float *restrict target,
+                                 const float *restrict cut, float *restrict delta,
+                                 float *restrict step, float *restrict decay)
 {
     for (i64 u = 0; u < n; u++) {
         const float d = (r + gamma[u] * not_done * target[u]) - q_sa_prev[u];
         delta[u] = d;
         step[u] = alpha[u] / norm * learns * d;
-        decay[u] = gamma[u] * lam[u] * not_done * cut[u];
+        decay[u] = gamma[u] * lam[u] * keep * cut[u];
     }
 }
 
 /*
  * The TD errors and the pending update of one Q(lambda) / Sarsa(lambda) step
  * (coagents.units.q_lambda.QLambda.learn), for inputs x [B, D]:
- *   delta = r + gamma (1 - done) target - q_sa_prev,
- *       target = q_max_cur (Watkins) or q_cur[a_cur] (Sarsa);
+ *   delta = r + gamma (1 - terminated) target - q_sa_prev,
+ *       target = q_max_cur (Watkins) or q_cur[a_cur] (Sarsa), or, for a
+ *       truncated replica, final_target [B, n] (the same target at the final
+ *       observation of its episode, computed by QLambda.act_final);
  *   step = alpha [/ |x|^2] [* mask] * delta;
- *   decay = gamma lambda (1 - done) [* greedy_cur (Watkins: cut after exploring)].
+ *   decay = gamma lambda (1 - terminated) (1 - truncated)
+ *           [* greedy_cur (Watkins: cut after exploring)].
+ * truncated and final_target are NULL on steps where no replica was truncated
+ * (the common case: then this is the rule without truncation, exactly).
  */
 void qlambda_learn(i64 B, i64 D, i64 n, i64 A, const float *x, const float *reward,
                    const uint8_t *done, const float *q_cur, const float *q_max_cur,
                    const float *q_sa_prev, const i64 *a_cur, const float *alpha,
                    const float *gamma, const float *lam, int normalize, int sarsa,
-                   const uint8_t *mask, const uint8_t *greedy_cur, float *delta, float *step,
-                   float *decay)
+                   const uint8_t *mask, const uint8_t *greedy_cur, const uint8_t *truncated,
+                   const float *final_target, float *delta, float *step, float *decay)
 {
     /* the per-unit loop is branch-free so that it vectorises: an absent mask
      * or cut multiplies by 1 and no normalisation divides by 1, both exact */
@@ -451,6 +456,8 @@ void qlambda_learn(i64 B, i64 D, i64 n, i64 A, const float *x, const float *rewa
     for (i64 b = 0; b < B; b++) {
         const i64 o = b * n;
         const float not_done = done[b] ? 0.0f : 1.0f, r = reward[b];
+        const int cut_here = truncated && truncated[b]; /* bootstrap at s_final, clear traces */
+        const float keep = cut_here ? 0.0f : not_done;
         const float learns = mask ? (float)mask[b] : 1.0f;
         float norm = 1.0f;
         if (normalize) {
@@ -461,7 +468,9 @@ void qlambda_learn(i64 B, i64 D, i64 n, i64 A, const float *x, const float *rewa
             target[u] = sarsa ? q_cur[(o + u) * A + a_cur[o + u]] : q_max_cur[o + u];
             cut[u] = greedy_cur ? (float)greedy_cur[o + u] : 1.0f;
         }
-        qlambda_unit_factors(n, r, not_done, norm, learns, alpha + o, gamma + o, lam + o,
+        if (cut_here)
+            for (i64 u = 0; u < n; u++) target[u] = final_target[o + u];
+        qlambda_unit_factors(n, r, not_done, keep, norm, learns, alpha + o, gamma + o, lam + o,
                              q_sa_prev + o, target, cut, delta + o, step + o, decay + o);
     }
     free(scratch);
@@ -481,21 +490,26 @@ void linear_value(i64 B, i64 D, const float *x, const float *weight, float *valu
 
 /*
  * One TD(lambda) update (coagents.units.critic.TDCritic.learn):
- *   delta = r + gamma (1 - done) w.x_cur - w.x;
+ *   delta = r + gamma (1 - terminated) v' - w.x,  v' = w.x_cur, or v_final[b]
+ *       for a truncated replica (its value at the final observation);
  *   trace += x (or = x where x != 0); weight += alpha [/ |x|^2] [* mask] delta trace;
- *   trace *= gamma (1 - done) lambda.
+ *   trace *= gamma (1 - terminated) (1 - truncated) lambda.
+ * truncated and v_final are NULL on steps where no replica was truncated.
  * Small (one unit per replica): always on the calling thread.
  */
 void td_critic_learn(i64 B, i64 D, const float *x, const float *x_cur, float *weight,
                      float *trace, const float *reward, const uint8_t *done, const float *alpha,
                      const float *gamma, const float *lam, int normalize, const uint8_t *mask,
-                     int replacing, float *delta)
+                     int replacing, const uint8_t *truncated, const float *v_final,
+                     float *delta)
 {
     const fp_mode saved = flush_subnormals();
     for (i64 b = 0; b < B; b++) {
         const float *xb = x + b * D, *xn = x_cur + b * D;
         float *restrict w = weight + b * D, *restrict z = trace + b * D;
-        const float v = dot(xb, w, D), v_next = dot(xn, w, D), ss = dot(xb, xb, D);
+        const int cut = truncated && truncated[b];
+        const float v = dot(xb, w, D), ss = dot(xb, xb, D);
+        const float v_next = cut ? v_final[b] : dot(xn, w, D);
         const float discount = gamma[b] * (done[b] ? 0.0f : 1.0f);
         const float dl = (reward[b] + discount * v_next) - v;
         delta[b] = dl;
@@ -503,7 +517,7 @@ void td_critic_learn(i64 B, i64 D, const float *x, const float *x_cur, float *we
         if (normalize) s /= ss < 1e-12f ? 1e-12f : ss;
         if (mask) s *= (float)mask[b];
         s *= dl;
-        const float dc = discount * lam[b];
+        const float dc = cut ? 0.0f : discount * lam[b];
         for (i64 d = 0; d < D; d++) {
             const float e = replacing ? (xb[d] != 0.0f ? xb[d] : z[d]) : z[d] + xb[d];
             w[d] += e * s;

@@ -52,9 +52,9 @@ SIGNATURES = {
     + [_ptr] * 4
     + [_i64, _int]
     + [_ptr] * 6,
-    "qlambda_learn": [_i64] * 4 + [_ptr] * 10 + [_int, _int] + [_ptr] * 5,
+    "qlambda_learn": [_i64] * 4 + [_ptr] * 10 + [_int, _int] + [_ptr] * 7,
     "linear_value": [_i64] * 2 + [_ptr] * 3,
-    "td_critic_learn": [_i64] * 2 + [_ptr] * 9 + [_int, _ptr, _int, _ptr],
+    "td_critic_learn": [_i64] * 2 + [_ptr] * 9 + [_int, _ptr, _int, _ptr, _ptr, _ptr],
     "bernoulli_act": [_i64] * 3 + [_ptr] * 5,
     "bernoulli_learn": [_i64] * 3 + [_ptr] * 12,
     "uniform_fill": [ctypes.c_uint64, ctypes.c_uint64, _i64, _ptr],

@@ -73,5 +73,7 @@ class BasisNode(Node):
     def act(self, x: torch.Tensor, noise=None) -> torch.Tensor:
         return self.basis(x.reshape(x.shape[0], -1))
 
+    act_final = act  # a pure function of its input
+
     def extra_repr(self) -> str:
         return ", ".join(f"{k}={v}" for k, v in self.config.items())

@@ -33,6 +33,8 @@ class Concat(Node):
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         return torch.cat([x.reshape(x.shape[0], -1).to(self.dtype) for x in inputs], dim=1)
 
+    act_final = act  # a pure function of its inputs
+
 
 def _bound(spec: OutputSpec, value: torch.Tensor) -> torch.Tensor:
     return torch.as_tensor(value, dtype=torch.float64).flatten().expand(spec.features)

@@ -83,11 +83,18 @@ class Multiplexer(Node):
         return out
 
     def act(self, selector: torch.Tensor, *sources: torch.Tensor, noise=None) -> torch.Tensor:
+        if not self.training:  # greedy mode: select, remember nothing
+            return self.act_final(selector, *sources)
         choice = selector.reshape(-1)
         b = self._buffers
         b["selection_prev"], b["selection_cur"] = b["selection_cur"], choice
         stacked = sources[0] if self.grouped else torch.stack(sources, dim=1)
         return stacked[self._replicas, choice]  # [B, G, ...] -> [B, ...]
+
+    def act_final(self, selector: torch.Tensor, *sources: torch.Tensor, noise=None):
+        """The selected output, without recording the selection (no credit for it is due)."""
+        stacked = sources[0] if self.grouped else torch.stack(sources, dim=1)
+        return stacked[self._replicas, selector.reshape(-1)]
 
     def source_masks(self, source_specs: list[OutputSpec]) -> list[torch.Tensor] | None:
         """Which units of each source were selected at the previous ``act``.

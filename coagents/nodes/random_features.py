@@ -19,6 +19,10 @@ On the LIDAR room the hyperplane control learns almost as well as the coagent
 network, while the coin control fails as the paper reports (the numbers are
 in the README's results section); ``network=paper_cn_random_features`` is the
 coin control, ``network=paper_cn_random_hyperplanes`` the other.
+
+Greedy mode (``eval()``): hyperplanes are deterministic anyway; a coin has
+no likelier side, so greedy coins output 0 (the lowest value, as tied greedy
+Q units do) and draw nothing.
 """
 
 from __future__ import annotations
@@ -69,6 +73,9 @@ class RandomFeatures(Node):
 
     def act(self, *inputs: torch.Tensor, noise=None) -> torch.Tensor:
         if self.kind == "coin":
+            if not self.training:  # greedy mode: a fair coin has no likelier side; 0 (no draw)
+                return torch.zeros(self.batch_size, self.n_features, dtype=torch.long,
+                                   device=self.weight.device)  # fmt: skip
             if noise is None:
                 noise = torch.rand(self.noise_shape(), device=self.weight.device)
             return (noise < 0.5).long()
@@ -81,3 +88,5 @@ class RandomFeatures(Node):
             )
         x = torch.cat(parts, dim=1)
         return (torch.matmul(self.weight, x.unsqueeze(-1)).squeeze(-1) > 0).long()
+
+    act_final = act  # no state: the same draw rule at the final inputs

@@ -9,7 +9,10 @@ transition whose first action was ``a`` drawn from input ``x``::
 
     z = gamma * lambda * z + grad log pi(a | x)     (only if the unit's output was used)
     theta += alpha * delta * z
-    z = 0 if done
+    z = 0 if terminated or truncated
+
+(The critic's TD error already bootstraps from the final state of a
+truncated episode; the actor only clears its traces there.)
 
 Two policies:
 
@@ -23,6 +26,10 @@ Two policies:
 The gradient is taken at the parameters the action was sampled with (cached at
 ``act`` time), so the update is exactly the on-policy score of the action
 that was taken.
+
+Greedy mode (``eval()``): the most likely output, with no draws: a Bernoulli
+unit outputs 1 where ``p > 1/2`` (0 at ``p = 1/2`` exactly), a softmax unit
+the first action of largest probability.
 """
 
 from __future__ import annotations
@@ -82,6 +89,19 @@ class _Actor(Population):
     def _read(self, inputs: Sequence[torch.Tensor]) -> torch.Tensor:
         return self._read_inputs(() if self.state_independent else inputs)
 
+    def _input_vector(self, inputs: Sequence[torch.Tensor]) -> torch.Tensor:
+        return super()._input_vector(() if self.state_independent else inputs)
+
+    def act_final(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """A sample at the final inputs of a truncated episode (for the nodes it feeds).
+
+        An actor bootstraps from nothing itself (its TD error comes from the
+        critic), so it caches nothing; in greedy mode, the greedy output.
+        """
+        if not self.training:
+            return self._act_greedy(inputs)
+        return self._sample(self._input_vector(inputs), noise)[0]
+
     def _shift_actions(self, action: torch.Tensor) -> None:
         # rebind instead of copying: the previous step's tensor becomes "prev"
         b = self._buffers
@@ -91,7 +111,13 @@ class _Actor(Population):
         """``grad log pi(a_prev | x_prev)`` with the weight's shape ``[B, n, ..., D]``."""
         raise NotImplementedError
 
-    def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> None:
+    def learn(
+        self, reward, terminated, truncated=None, *, td_error=None, active=None, mask=None
+    ) -> None:
+        if not self.training:
+            self._check_training()
+        # traces end with the episode either way; the bootstrap is the critic's
+        done = terminated if truncated is None else terminated | truncated
         if td_error is None:
             raise ValueError(
                 f"node '{self.node_name}' ({type(self).__name__}) needs a TD error from a "
@@ -176,21 +202,35 @@ class BernoulliActor(_Actor):
         return torch.sigmoid(logits).view(-1, *self.unit_shape)
 
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        if not self.training:
+            return self._act_greedy(inputs)
         x = self._read(inputs)
         weight = self._parameters["weight"]
         if self._native is not None:
             return self._act_native(x, weight, noise)
+        out, action, p = self._sample(x, noise)
+        self._shift_actions(action)
+        b = self._buffers
+        b["p_prev"], b["p_cur"] = b["p_cur"], p
+        return out
+
+    def _sample(self, x: torch.Tensor, noise: torch.Tensor | None):
+        """``(output, actions [B, n], p [B, n])`` drawn at input vectors ``x`` ``[B, D]``."""
+        weight = self._parameters["weight"]
         if self.state_independent:
             p = torch.sigmoid(weight[..., 0])
         else:
             p = torch.sigmoid(torch.matmul(weight, x.unsqueeze(-1)).squeeze(-1))
         if noise is None:
             noise = torch.rand(p.shape, device=p.device, dtype=p.dtype)
-        action = (noise < p).long()  # noise [B, n]
-        self._shift_actions(action)
-        b = self._buffers
-        b["p_prev"], b["p_cur"] = b["p_cur"], p
-        return action.view(-1, *self.unit_shape)
+        action = (noise.reshape(p.shape) < p).long()  # noise [B, n]
+        return action.view(-1, *self.unit_shape), action, p
+
+    def _act_greedy(self, inputs) -> torch.Tensor:
+        """Greedy mode: 1 where ``p > 1/2``, i.e. where the logit is positive."""
+        x = self._input_vector(inputs)
+        logits = torch.matmul(self._parameters["weight"], x.unsqueeze(-1)).squeeze(-1)
+        return (logits > 0).long().view(-1, *self.unit_shape)
 
     def _act_native(self, x, weight, noise) -> torch.Tensor:
         """:meth:`act` by the fused kernel (same rule; see ``kernels.c``)."""
@@ -303,15 +343,28 @@ class SoftmaxActor(_Actor):
         return pi.view(B, *self.unit_shape, A)
 
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
-        x = self._read(inputs)
+        if not self.training:
+            return self._act_greedy(inputs)
+        out, action, pi = self._sample(self._read(inputs), noise)
+        self._shift_actions(action)
+        b = self._buffers
+        b["pi_prev"], b["pi_cur"] = b["pi_cur"], pi
+        return out
+
+    def _sample(self, x: torch.Tensor, noise: torch.Tensor | None):
+        """``(output, actions [B, n], pi [B, n, A])`` drawn at input vectors ``x`` ``[B, D]``."""
         pi = self.probabilities(x).view(x.shape[0], self.n_units, self.n_actions)
         if noise is None:
             noise = torch.rand(self.noise_shape(), device=pi.device, dtype=pi.dtype)
         action = (pi.cumsum(-1) < noise).sum(-1).clamp_max_(self.n_actions - 1)
-        self._shift_actions(action)
-        b = self._buffers
-        b["pi_prev"], b["pi_cur"] = b["pi_cur"], pi
-        return action.view(-1, *self.unit_shape)
+        return action.view(-1, *self.unit_shape), action, pi
+
+    def _act_greedy(self, inputs) -> torch.Tensor:
+        """Greedy mode: the first action of largest probability (largest logit)."""
+        x = self._input_vector(inputs)
+        B, n, A, D = self.weight.shape
+        logits = torch.matmul(self.weight.view(B, n * A, D), x.unsqueeze(-1)).view(B, n, A)
+        return logits.argmax(-1).view(-1, *self.unit_shape)
 
     def _score(self) -> torch.Tensor:
         taken = torch.nn.functional.one_hot(self.a_prev, self.n_actions).to(self.pi_prev.dtype)

@@ -158,6 +158,45 @@ class Population(Node):
             start = stop
         return x
 
+    def _input_vector(self, inputs: Sequence[torch.Tensor]) -> torch.Tensor:
+        """A new input vector ``[B, D]`` (bias included) for ``inputs``, caches untouched.
+
+        For :meth:`act_final` and greedy ``act`` (rare or evaluation-only
+        calls: the allocation does not matter there).
+        """
+        ref = self._buffers["x_cur"]
+        parts = [value.reshape(value.shape[0], -1).to(ref.dtype) for value in inputs]
+        if self.bias:
+            parts.append(torch.ones(ref.shape[0], 1, device=ref.device, dtype=ref.dtype))
+        x = torch.cat(parts, 1)
+        if x.shape != ref.shape:
+            raise ValueError(
+                f"node '{self.node_name}': inputs give {x.shape[1] - int(self.bias)} features for "
+                f"{x.shape[0]} replicas; expected {self.in_features} for {ref.shape[0]}"
+            )
+        return x
+
+    def _take_final(self, key: str, truncated: torch.Tensor | None) -> torch.Tensor | None:
+        """The bootstrap values :meth:`act_final` cached under ``key``, for this ``learn``.
+
+        ``None`` when no replica is truncated. Raises when some replica is
+        truncated but ``act_final`` gave no values (the bootstrap would be lost).
+        """
+        state = self.__dict__  # (past nn.Module.__getattr__: learn is the hot path)
+        final = state.get(key)
+        if final is not None:
+            state[key] = None  # consumed by this learn, whatever it does
+        if truncated is None or final is not None:
+            return final if truncated is not None else None
+        if bool(truncated.any()):
+            rows = truncated.nonzero().flatten().tolist()
+            raise RuntimeError(
+                f"node '{self.node_name}' ({type(self).__name__}): replicas {rows} were "
+                "truncated, but act_final() gave no values at their final inputs to bootstrap "
+                "from; call act_final (CoagentNetwork.act(obs, final_obs=...) does) before learn"
+            )
+        return None
+
     @staticmethod
     def _step_size(
         alpha: torch.Tensor, x: torch.Tensor, normalize: bool, mask: torch.Tensor | None

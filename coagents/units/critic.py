@@ -6,20 +6,23 @@ its TD error to every actor wired to it ("much like the dopamine system").
 
 For the transition ``(x, r, x')``::
 
-    delta = r + gamma * (1 - done) * w . x' - w . x
+    delta = r + gamma * (1 - terminated) * w . x' - w . x
+        (where truncated: w . x_f, the value at the episode's final input,
+        cached by act_final, instead of w . x')
     z = gamma * lambda * z + x          (accumulating; replacing: z = x where x != 0)
     w += alpha * delta * z
-    z = 0 if done
+    z = 0 if terminated or truncated
 
 Both values use the current weights. The critic's output is its value
-estimate ``v(x)`` ``[B, 1]`` at ``act`` time, which other nodes may read.
+estimate ``v(x)`` ``[B, 1]`` at ``act`` time, which other nodes may read (in
+greedy mode too: it is deterministic).
 """
 
 from __future__ import annotations
 
 import torch
 
-from coagents.native import as_kernel_input, pointer
+from coagents.native import as_kernel_input, contiguous_as, pointer
 from coagents.node import BuildContext, OutputSpec
 from coagents.units.base import Population
 
@@ -80,6 +83,8 @@ class TDCritic(Population):
         return torch.bmm(x.unsqueeze(1), self.weight.unsqueeze(-1)).view(-1)
 
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        if not self.training:  # greedy mode: the value, no caches touched
+            return self.value(self._input_vector(inputs)).unsqueeze(-1)
         x = self._read_inputs(inputs)
         if self._native is None:
             return self.value(x).unsqueeze(-1)
@@ -90,14 +95,30 @@ class TDCritic(Population):
         )
         return value
 
-    def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> torch.Tensor:
+    def act_final(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """``v(x_f)`` ``[B, 1]`` at the final inputs of a truncated episode, cached for learn."""
+        value = self.value(self._input_vector(inputs))
+        if self.training:
+            self.__dict__["_final_value"] = value.contiguous()
+        return value.unsqueeze(-1)
+
+    def learn(
+        self, reward, terminated, truncated=None, *, td_error=None, active=None, mask=None
+    ) -> torch.Tensor:
+        if not self.training:
+            self._check_training()
+        final = self._take_final("_final_value", truncated)  # [B] or None
         if self._native is not None:
-            return self._learn_native(reward, done, mask)
+            return self._learn_native(reward, terminated, truncated, final, mask)
         b = self._buffers
         x, trace, weight = b["x_prev"], b["trace"], self._parameters["weight"]
         both = torch.bmm(torch.stack((x, b["x_cur"]), 1), weight.unsqueeze(-1))  # [B, 2, 1]
         v, v_next = both[:, 0, 0], both[:, 1, 0]
-        discount = b["gamma"][:, 0] * ~done
+        discount = b["gamma"][:, 0] * ~terminated
+        keep = discount  # the traces' factor besides lambda
+        if final is not None:  # truncated replicas bootstrap at their final input
+            v_next = torch.where(truncated, final, v_next)
+            keep = discount * ~truncated
         delta = torch.addcmul(reward, discount, v_next).sub_(v)  # [B]
         if self.traces == "accumulating":
             trace.add_(x)
@@ -105,13 +126,15 @@ class TDCritic(Population):
             trace.copy_(torch.where(x != 0, x, trace))
         step = self._step_size(b["alpha"], x, self.normalize_step, mask)[:, 0] * delta
         weight.addcmul_(trace, step.unsqueeze(-1))
-        trace.mul_((discount * b["lam"][:, 0]).unsqueeze(-1))
+        trace.mul_((keep * b["lam"][:, 0]).unsqueeze(-1))
         return delta
 
-    def _learn_native(self, reward, done, mask) -> torch.Tensor:
+    def _learn_native(self, reward, done, truncated, final, mask) -> torch.Tensor:
         """:meth:`learn` by the fused kernel (same rule; see ``kernels.c``)."""
         b = self._buffers
         reward, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
+        if final is not None:
+            truncated = contiguous_as(truncated, torch.bool)
         delta = torch.empty_like(reward)
         x = b["x_prev"]
         self._native.td_critic_learn(
@@ -119,7 +142,7 @@ class TDCritic(Population):
             self._parameters["weight"].data_ptr(), b["trace"].data_ptr(), reward.data_ptr(),
             done.data_ptr(), b["alpha"].data_ptr(), b["gamma"].data_ptr(), b["lam"].data_ptr(),
             int(self.normalize_step), pointer(mask), int(self.traces == "replacing"),
-            delta.data_ptr(),
+            None if final is None else truncated.data_ptr(), pointer(final), delta.data_ptr(),
         )  # fmt: skip
         return delta
 

@@ -9,13 +9,16 @@ one unit with ten actions.
 Learning rule, for the transition ``(x, a, r, x', a')`` (``a'`` already drawn
 from ``x'``, as in Algorithm 1)::
 
-    delta = r + gamma * (1 - done) * target - w[a] . x
+    delta = r + gamma * (1 - terminated) * target - w[a] . x
         target = max_b w[b] . x'     (watkins)   or   w[a'] . x'   (sarsa)
+        where truncated: the same at the episode's final input x_f instead
+        of x' (max_b w[b] . x_f, or w[a_f] . x_f with a_f drawn at x_f by
+        act_final), as x' already starts the next episode
     z[a] += x                        (accumulating traces), or
     z[a] = x where x != 0, z[b != a] = 0 where x != 0   (replacing traces)
     w += alpha * delta * z
     z *= gamma * lambda              (sarsa; watkins: z = 0 if a' was exploratory)
-    z = 0 if done
+    z = 0 if terminated or truncated
 
 This is *Watkins's* Q(lambda): traces are cut after an exploratory action
 (one that is not greedy with respect to the current Q(x', .); ties count as
@@ -25,7 +28,9 @@ under the name ``watkins``.
 Exploration: epsilon-greedy (``epsilon`` per unit) or softmax over
 ``Q / temperature`` (``temperature`` per unit). Both draw from uniform noise
 of :meth:`QLambda.noise_shape`, so tests can feed the same draws to a
-population and to single units.
+population and to single units. Greedy mode (``eval()``): the first action
+of maximal value, with no draws (ties go to the lowest index, whatever
+``tie_break`` says for training).
 """
 
 from __future__ import annotations
@@ -194,6 +199,8 @@ class QLambda(Population):
         return self.weight.view(B, D, self.n_units, self.n_actions).permute(0, 2, 3, 1).clone()
 
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        if not self.training:
+            return self._act_greedy(inputs)
         x = self._read_inputs(inputs)
         if self._native is not None:
             return self._act_native(x, noise)
@@ -205,8 +212,21 @@ class QLambda(Population):
         weight = self._parameters["weight"]
         both = torch.bmm(torch.stack((b["x_prev"], x), 1), weight).view(B, 2, n, A)
         q_prev, q = both[:, 0], both[:, 1]
+        action, q_max = self._select(q, noise)
+        # Rebind the caches instead of copying into them (the previous step's
+        # tensors become the "prev" ones).
+        b["a_prev"], b["a_cur"] = b["a_cur"], action
+        b["q_sa_prev"] = _pick(q_prev, b["a_prev"])
+        b["q_cur"], b["q_max_cur"] = q, q_max
+        b["greedy_cur"] = _pick(q, action) >= q_max
+        return action.view(-1, *self.unit_shape)
+
+    def _select(self, q: torch.Tensor, noise: torch.Tensor | None):
+        """Sampled actions ``[B, n]`` and ``max_a Q`` ``[B, n]`` for values ``q`` ``[B, n, A]``."""
+        b = self._buffers
+        A = self.n_actions
         if noise is None:
-            noise = torch.rand(self.noise_shape(), device=x.device, dtype=x.dtype)
+            noise = torch.rand(self.noise_shape(), device=q.device, dtype=q.dtype)
         u = noise[..., 0]
         if A == 2:  # binary units (the paper's features): elementwise, no reductions
             q_max, greedy = torch.maximum(q[..., 0], q[..., 1]), (q[..., 1] > q[..., 0]).long()
@@ -222,12 +242,29 @@ class QLambda(Population):
         else:
             probs = torch.softmax(q / b["temperature"].unsqueeze(-1), dim=-1)
             action = (probs.cumsum(-1) < u.unsqueeze(-1)).sum(-1).clamp_max_(A - 1)
-        # Rebind the caches instead of copying into them (the previous step's
-        # tensors become the "prev" ones).
-        b["a_prev"], b["a_cur"] = b["a_cur"], action
-        b["q_sa_prev"] = _pick(q_prev, b["a_prev"])
-        b["q_cur"], b["q_max_cur"] = q, q_max
-        b["greedy_cur"] = _pick(q, action) >= q_max
+        return action, q_max
+
+    def _act_greedy(self, inputs) -> torch.Tensor:
+        """Greedy mode: the first maximising action; no draws, no state changed."""
+        q = self.q_values(self._input_vector(inputs))  # (reading weight applies a pending update)
+        greedy = (q[..., 1] > q[..., 0]).long() if self.n_actions == 2 else q.argmax(-1)
+        return greedy.view(-1, *self.unit_shape)
+
+    def act_final(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
+        """The action at the final inputs of a truncated episode; caches the bootstrap target.
+
+        Watkins: ``max_a Q(x_f, a)``; Sarsa: ``Q(x_f, a_f)`` for the action
+        ``a_f`` drawn here (with ``noise`` as :meth:`act` draws it). Computed
+        by the torch code on both paths (a rare step; the native path's
+        pending update is applied first), under the weights the next
+        ``learn`` bootstraps with.
+        """
+        if not self.training:
+            return self._act_greedy(inputs)
+        q = self.q_values(self._input_vector(inputs))
+        action, q_max = self._select(q, noise)
+        target = q_max if self.algorithm == "watkins" else _pick(q, action)
+        self.__dict__["_final_target"] = target.contiguous()
         return action.view(-1, *self.unit_shape)
 
     def _act_native(self, x: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
@@ -259,7 +296,7 @@ class QLambda(Population):
         b["a_prev"], b["a_cur"] = a_prev, action
         return action.view(-1, *self.unit_shape)
 
-    def _learn_native(self, reward, done, active, mask) -> torch.Tensor:
+    def _learn_native(self, reward, done, truncated, final, active, mask) -> torch.Tensor:
         """:meth:`learn` by the native kernels: the TD errors now, the update pending.
 
         The weights and traces are updated by the next :meth:`act` in the same
@@ -271,6 +308,8 @@ class QLambda(Population):
         B, n, A, D = reward.shape[0], self.n_units, self.n_actions, self.input_dim
         self.flush()  # (a second learn without an act in between)
         reward, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
+        if final is not None:
+            truncated = contiguous_as(truncated, torch.bool)
         x = b["x_prev"]
         delta = torch.empty(B, n, dtype=x.dtype)
         # the pending update's own storage: its last use (the flush above) is over
@@ -281,8 +320,9 @@ class QLambda(Population):
             b["q_max_cur"].data_ptr(), b["q_sa_prev"].data_ptr(), b["a_cur"].data_ptr(),
             b["alpha"].data_ptr(), b["gamma"].data_ptr(), b["lam"].data_ptr(),
             int(self.normalize_step), int(not watkins), pointer(mask),
-            b["greedy_cur"].data_ptr() if watkins else None, delta.data_ptr(), step.data_ptr(),
-            decay.data_ptr(),
+            b["greedy_cur"].data_ptr() if watkins else None,
+            None if final is None else truncated.data_ptr(), pointer(final),
+            delta.data_ptr(), step.data_ptr(), decay.data_ptr(),
         )  # fmt: skip
         # x_prev's storage is reused by the next act: the update keeps a copy
         x_old.copy_(x)
@@ -329,9 +369,14 @@ class QLambda(Population):
         self.flush()
         super()._save_to_state_dict(*args, **kwargs)
 
-    def learn(self, reward, done, *, td_error=None, active=None, mask=None) -> torch.Tensor:
+    def learn(
+        self, reward, terminated, truncated=None, *, td_error=None, active=None, mask=None
+    ) -> torch.Tensor:
+        if not self.training:
+            self._check_training()
+        final = self._take_final("_final_target", truncated)  # [B, n] or None
         if self._native is not None:
-            return self._learn_native(reward, done, active, mask)
+            return self._learn_native(reward, terminated, truncated, final, active, mask)
         b = self._buffers
         x, weight, trace = b["x_prev"], self._parameters["weight"], b["trace"]
         B, D, _ = weight.shape
@@ -339,7 +384,12 @@ class QLambda(Population):
         watkins = self.algorithm == "watkins"
         target = b["q_max_cur"] if watkins else _pick(b["q_cur"], b["a_cur"])
         gamma = b["gamma"]
-        not_done = (~done).unsqueeze(-1)
+        not_done = (~terminated).unsqueeze(-1)
+        keep = not_done  # traces survive the step
+        if final is not None:  # truncated replicas bootstrap at their final input
+            cut = truncated.unsqueeze(-1)
+            target = torch.where(cut, final, target)
+            keep = not_done & ~cut
         discount = gamma * not_done  # [B, n]
         delta = torch.addcmul(reward.unsqueeze(-1), discount, target).sub_(b["q_sa_prev"])
 
@@ -367,7 +417,7 @@ class QLambda(Population):
         # broadcasting over the innermost axis of size A is far slower.
         step = self._step_size(b["alpha"], x, self.normalize_step, mask) * delta
         weight.addcmul_(trace, self._per_column(step))
-        decay = gamma * b["lam"] * not_done
+        decay = gamma * b["lam"] * keep
         if watkins:
             decay = decay * b["greedy_cur"]
         trace.mul_(self._per_column(decay))
