@@ -244,7 +244,7 @@ class Trainer:
 
     def _step(self, action: torch.Tensor, live: torch.Tensor):
         """One batch step: env, act, learn, bookkeeping. Returns (next action, any ended)."""
-        obs, reward, terminated, truncated = self.env.step(action)
+        obs, reward, terminated, truncated, info = self.env.step(action)
         self.step += 1
         self.ep_steps += live
         self.trial_steps += live
@@ -253,8 +253,9 @@ class Trainer:
             speed = self.env.env.action_velocity(action).norm(dim=-1)
             self.ep_speed += speed * live
         done = terminated | truncated
-        next_action = self.learner.act(obs)
-        signals = self.learner.learn(reward, done, mask=live)
+        final_obs = info["final_obs"] if "final_obs" in info and bool(truncated.any()) else None
+        next_action = self.learner.act(obs, final_obs=final_obs)
+        signals = self.learner.learn(reward, terminated, truncated, mask=live)
         self._accumulate(signals, live)
         ended = done & live
         failing = None
