@@ -46,7 +46,7 @@ from hydra import compose, initialize_config_dir
 
 from coagents.config import register_configs
 from coagents.experiment import build_env, build_learner
-from coagents.network import CoagentNetwork, Node
+from coagents.network import CoagentNetwork, Wire
 from coagents.nodes import BasisNode, Concat, Multiplexer
 from coagents.units import BernoulliActor, QLambda, TDCritic
 
@@ -77,9 +77,9 @@ def time_steps(env, learner, steps: int, repeats: int = 30) -> float:
 def run_steps(env, learner, action: torch.Tensor, n: int) -> torch.Tensor:
     """``n`` full learning steps from ``action``; returns the next action."""
     for _ in range(n):
-        obs, reward, terminated, truncated = env.step(action)
+        obs, reward, terminated, truncated, _ = env.step(action)  # (no time limit here)
         action = learner.act(obs)
-        learner.learn(reward, terminated | truncated)
+        learner.learn(reward, terminated, truncated)
     _synchronize(env.device)
     return action
 
@@ -168,7 +168,7 @@ class UnitLoop:
 
     def __init__(self, n_features: int = 1000, n_primitives: int = 10) -> None:
         features = [f"f{i}" for i in range(n_features)]
-        nodes = {"lidar": Node(BasisNode("identity"), ["obs"])}
+        nodes = {"lidar": Wire(BasisNode("identity"), ["obs"])}
         for name in features:
             unit = QLambda(
                 1,
@@ -180,16 +180,16 @@ class UnitLoop:
                 tie_break="first",
                 normalize_step=True,
             )
-            nodes[name] = Node(unit, ["lidar"])
-        nodes["critic"] = Node(TDCritic(alpha=0.1, normalize_step=True), features)
-        nodes["agent"] = Node(QLambda(1, n_primitives, alpha=0.1, normalize_step=True), features)
+            nodes[name] = Wire(unit, ["lidar"])
+        nodes["critic"] = Wire(TDCritic(alpha=0.1, normalize_step=True), features)
+        nodes["agent"] = Wire(QLambda(1, n_primitives, alpha=0.1, normalize_step=True), features)
         for p in range(n_primitives):
             units = [f"b{p}_{j}" for j in range(50)]
             for name in units:
-                nodes[name] = Node(BernoulliActor(1, state_independent=True), [], critic="critic")
-            nodes[f"p{p}"] = Node(Concat(), units)  # primitive p: its 50 units side by side
+                nodes[name] = Wire(BernoulliActor(1, state_independent=True), [], critic="critic")
+            nodes[f"p{p}"] = Wire(Concat(), units)  # primitive p: its 50 units side by side
         sources = [f"p{p}" for p in range(n_primitives)]
-        nodes["action"] = Node(Multiplexer(gate_credit=False), ["agent", *sources])
+        nodes["action"] = Wire(Multiplexer(gate_credit=False), ["agent", *sources])
         self.network = CoagentNetwork(nodes, output="action")
 
 

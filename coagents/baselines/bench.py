@@ -165,10 +165,10 @@ def bench_one(which: str, trials: int, steps: int, warmup: int, count_steps: int
     action = learner.act(obs)
 
     def step(action):
-        obs, reward, terminated, truncated = env.step(action)
+        obs, reward, terminated, truncated, _ = env.step(action)  # (no time limit here)
         t0 = time.perf_counter()
         action = learner.act(obs)
-        learner.learn(reward, terminated | truncated)
+        learner.learn(reward, terminated, truncated)
         return action, time.perf_counter() - t0
 
     for _ in range(warmup):
@@ -200,10 +200,10 @@ def bench_one(which: str, trials: int, steps: int, warmup: int, count_steps: int
         action = learner.act(obs)
     counter = OpCounter()
     for _ in range(count_steps):
-        obs, reward, terminated, truncated = env.step(action)
+        obs, reward, terminated, truncated, _ = env.step(action)
         with counter:
             action = learner.act(obs)
-            learner.learn(reward, terminated | truncated)
+            learner.learn(reward, terminated, truncated)
     per = trials * count_steps
     result["macs_per_step"] = counter.total / per
     result["matmul_macs_per_step"] = counter.matmul / per
