@@ -34,6 +34,7 @@ _EXPORTS = {
     "TDCritic": "coagents.units",
     "BernoulliActor": "coagents.units",
     "SoftmaxActor": "coagents.units",
+    "GaussianActor": "coagents.units",
     # structural nodes
     "BasisNode": "coagents.nodes",
     "Concat": "coagents.nodes",
@@ -61,6 +62,7 @@ __all__ = [  # (a literal list, for tools that read it without running this file
     "CoagentNetwork",
     "Concat",
     "Fixed",
+    "GaussianActor",
     "GenericNetwork",
     "KohlStone",
     "Learner",
@@ -103,5 +105,12 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerl
     from coagents.network import CoagentNetwork, Wire
     from coagents.node import BuildContext, Node, OutputSpec
     from coagents.nodes import BasisNode, Concat, Multiplexer, RandomFeatures
-    from coagents.units import BernoulliActor, Population, QLambda, SoftmaxActor, TDCritic
+    from coagents.units import (
+        BernoulliActor,
+        GaussianActor,
+        Population,
+        QLambda,
+        SoftmaxActor,
+        TDCritic,
+    )
     from coagents.vector_env import TorchVectorEnv, make_vector_env

@@ -8,11 +8,20 @@ CartPole, Acrobot, the LIDAR room and any other ``Box``-observation task::
     obs -> basis (Fourier, inputs scaled by their bounds)
         -> features: Q(lambda) coagents learning binary features of the basis
         -> state = [basis, features]
-        -> agent: Q(lambda) over the state
-           Discrete(n) actions: the agent picks the action;
-           MultiBinary(m) actions: the agent picks one of ``n_primitives``
-           motor primitives (state-independent Bernoulli actor-critic coagents
-           on a TD(lambda) critic over the state), as in the paper's network.
+        -> agent, over the state:
+           Discrete(n) actions: a Q(lambda) agent picks the action;
+           MultiBinary(m) actions: a Q(lambda) agent picks one of
+           ``n_primitives`` motor primitives (state-independent Bernoulli
+           actor-critic coagents on a TD(lambda) critic over the state), as in
+           the paper's network;
+           Box actions: a Gaussian actor (one unit per action dimension, a
+           mean linear in the state, a learned standard deviation, actions
+           clipped to the space's bounds) on a TD(lambda) critic over the state.
+
+The feature coagents learn from their own rewards-and-TD rule (Q(lambda) on
+the network's reward, as the paper's feature coagents do) whatever the
+action space, so the continuous network is the discrete one with its last
+layer swapped: one recipe, the same APCA groups (``[[agent], [features]]``).
 """
 
 from __future__ import annotations
@@ -22,7 +31,13 @@ from gymnasium import spaces
 
 from coagents.network import CoagentNetwork, Wire
 from coagents.nodes import BasisNode, Concat, Multiplexer
-from coagents.units import BernoulliActor, QLambda, TDCritic
+from coagents.units import BernoulliActor, GaussianActor, QLambda, TDCritic
+
+#: the Gaussian actor's settings unless ``actor`` says otherwise (those of
+#: conf/network/generic.yaml; see there for how they were chosen)
+ACTOR_DEFAULTS = dict(
+    alpha=0.003, alpha_sigma=0.001, gamma=0.99, lam=0.9, normalize_step=True, sigma="auto"
+)
 
 
 class GenericNetwork:
@@ -41,9 +56,16 @@ class GenericNetwork:
         agent: keyword arguments of the agent's :class:`QLambda`.
         n_primitives: motor primitives for ``MultiBinary`` action spaces.
         primitives, critic: keyword arguments of the primitives'
-            :class:`BernoulliActor` and of their :class:`TDCritic`.
+            :class:`BernoulliActor` and of the :class:`TDCritic` (of the
+            primitives, or of the Gaussian actor).
+        actor: keyword arguments of the :class:`GaussianActor` for ``Box``
+            action spaces. ``sigma``, ``sigma_min`` and ``sigma_max`` may be
+            ``auto`` (the default): a quarter, a fortieth and a half of the
+            action range (of ``[-2, 2]`` if unbounded), so that exploration
+            starts wide, never collapses, and never mostly hits the bounds.
         apca: as for :class:`CoagentNetwork` (groups may name ``agent``,
-            ``features``, ``primitives``).
+            ``features``, ``primitives``; names of nodes that these spaces do
+            not give the network are left out).
     """
 
     def __init__(
@@ -59,6 +81,7 @@ class GenericNetwork:
         n_primitives: int = 10,
         primitives: dict | None = None,
         critic: dict | None = None,
+        actor: dict | None = None,
         apca: dict | None = None,
         max_coupled_terms: int = 1024,
     ) -> None:
@@ -74,6 +97,7 @@ class GenericNetwork:
         self.n_primitives = int(n_primitives)
         self.primitives = dict(primitives or {})
         self.critic = dict(critic or {})
+        self.actor = {**ACTOR_DEFAULTS, **dict(actor or {})}
         self.apca = apca
 
     def nodes(
@@ -104,9 +128,41 @@ class GenericNetwork:
             )
             nodes["action"] = Wire(Multiplexer(), ["agent", "primitives"])
             return nodes, "action"
+        if isinstance(action_space, spaces.Box):
+            nodes["critic"] = Wire(TDCritic(**self.critic), [state])
+            nodes["agent"] = Wire(self._gaussian(action_space), [state], critic="critic")
+            return nodes, "agent"
         raise TypeError(
-            f"GenericNetwork supports Discrete and MultiBinary action spaces, got {action_space}"
+            "GenericNetwork supports Discrete, MultiBinary and Box action spaces, "
+            f"got {action_space}"
         )
+
+    def _apca(self, nodes: dict[str, Wire]):
+        """``apca`` with its groups cut to the nodes built for these spaces.
+
+        One config serves every action space (and ``n_features: 0``), so a
+        group may name a node this network does not have; such names are
+        dropped (and groups left empty). If fewer than two groups remain for
+        ``k > 0``, the network says so (nothing would alternate).
+        """
+        apca = self.apca
+        if apca is None or not hasattr(apca, "get") or not apca.get("groups"):
+            return apca
+        groups = [[n for n in group if n in nodes] for group in apca["groups"]]
+        return {**apca, "groups": [g for g in groups if g]}
+
+    def _gaussian(self, space: spaces.Box) -> GaussianActor:
+        """The Gaussian actor for ``space``: its bounds where finite, sigma from the range."""
+        low = np.asarray(space.low, dtype=np.float64).flatten()
+        high = np.asarray(space.high, dtype=np.float64).flatten()
+        bounded = bool(np.isfinite(low).all() and np.isfinite(high).all())
+        kwargs = dict(self.actor)
+        width = float(np.mean(high - low)) if bounded else 4.0  # (unbounded: as for [-2, 2])
+        for key, fraction in (("sigma", 1 / 4), ("sigma_min", 1 / 40), ("sigma_max", 1 / 2)):
+            if kwargs.get(key, "auto") == "auto":
+                kwargs[key] = width * fraction
+        bounds = dict(low=low.tolist(), high=high.tolist()) if bounded else {}
+        return GaussianActor(tuple(int(d) for d in space.shape), **bounds, **kwargs)
 
     def setup(self, observation_space: spaces.Space, action_space: spaces.Space, **kwargs):
         """Build the network for these spaces; ``kwargs`` as for :meth:`CoagentNetwork.setup`."""
@@ -115,5 +171,5 @@ class GenericNetwork:
                 f"GenericNetwork needs a Box observation space, got {observation_space}"
             )
         nodes, output = self.nodes(observation_space, action_space)
-        network = CoagentNetwork(nodes, output=output, apca=self.apca)
+        network = CoagentNetwork(nodes, output=output, apca=self._apca(nodes))
         return network.setup(observation_space, action_space, **kwargs)

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from coagents.hyper import LogUniform, Uniform
-from coagents.units import BernoulliActor, QLambda, SoftmaxActor, TDCritic
+from coagents.units import BernoulliActor, GaussianActor, QLambda, SoftmaxActor, TDCritic
 from tests.helpers import build_node, load_replica
 
 pytestmark = pytest.mark.usefixtures("both_kernels")  # native and eager paths
@@ -43,6 +43,19 @@ KINDS = {
     ),
     "bernoulli-state-independent": lambda n: BernoulliActor(
         n, alpha=LogUniform(0.01, 0.5), lam=Uniform(0, 1), state_independent=True, init_std=0.5
+    ),
+    "gaussian": lambda n: GaussianActor(
+        n,
+        alpha=LogUniform(0.01, 0.5),
+        alpha_sigma=LogUniform(0.01, 0.1),
+        lam=Uniform(0, 1),
+        sigma=Uniform(0.2, 2.0),
+        low=-1.5,
+        high=1.0,
+        init_std=0.5,
+    ),
+    "gaussian-raw-score-fixed-sigma": lambda n: GaussianActor(
+        n, alpha=0.01, lam=0.5, sigma=Uniform(0.5, 1), learn_sigma=False, scale_mean_score=False
     ),
     "softmax": lambda n: SoftmaxActor(
         n,
@@ -79,6 +92,9 @@ def unit_slices(pop, i):
     }
     if isinstance(pop, SoftmaxActor):
         out["temperature"] = pop.temperature[:, i : i + 1]
+    if isinstance(pop, GaussianActor):
+        for name in ("alpha_sigma", "sigma0", "log_sigma", "trace_sigma"):
+            out[name] = getattr(pop, name)[:, i : i + 1]
     return out
 
 
@@ -107,7 +123,10 @@ def test_population_equals_loop_of_single_units(kind):
         out = pop.act(step["x"], noise=step["noise"])
         for i, single in enumerate(singles):
             single_out = single.act(step["x"], noise=step["noise"][:, i : i + 1])
-            assert torch.equal(out[:, i : i + 1], single_out), f"unit {i} acted differently"
+            if out.dtype == torch.long:
+                assert torch.equal(out[:, i : i + 1], single_out), f"unit {i} acted differently"
+            else:  # real actions: up to the rounding of the (batched) dot products
+                torch.testing.assert_close(out[:, i : i + 1], single_out, atol=1e-6, rtol=1e-6)
         kwargs = dict(td_error=step["td_error"], mask=step["mask"])
         pop_delta = pop.learn(step["reward"], step["done"], active=step["active"], **kwargs)
         for i, single in enumerate(singles):

@@ -3,6 +3,7 @@
 from coagents.units.actor import BernoulliActor, SoftmaxActor
 from coagents.units.base import Population
 from coagents.units.critic import TDCritic
+from coagents.units.gaussian import GaussianActor
 from coagents.units.q_lambda import QLambda
 
-__all__ = ["BernoulliActor", "Population", "QLambda", "SoftmaxActor", "TDCritic"]
+__all__ = ["BernoulliActor", "GaussianActor", "Population", "QLambda", "SoftmaxActor", "TDCritic"]

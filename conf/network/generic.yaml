@@ -1,7 +1,8 @@
-# A coagent network for any env with a Box observation and a Discrete or
-# MultiBinary action space (coagents/generic.py): a Fourier basis of the
-# observation, Q(lambda) feature coagents on it, and a Q(lambda) agent over
-# both (choosing actions, or motor primitives for MultiBinary actions).
+# A coagent network for any env with a Box observation and a Discrete,
+# MultiBinary or Box action space (coagents/generic.py): a Fourier basis of the
+# observation, Q(lambda) feature coagents on it, and over both an agent: a
+# Q(lambda) agent choosing actions (Discrete) or motor primitives
+# (MultiBinary), or a Gaussian actor on a TD critic (Box).
 _target_: coagents.generic.GenericNetwork
 basis: fourier
 order: 3
@@ -28,6 +29,19 @@ agent:
 n_primitives: 10
 primitives: {alpha: 1.0, gamma: 0.99, lam: 0.9}
 critic: {alpha: 0.1, gamma: 0.99, lam: 0.9, normalize_step: true}
+# Box actions: the Gaussian actor (coagents/units/gaussian.py). sigma,
+# sigma_min, sigma_max: auto = 1/4, 1/40, 1/2 of the action range. Chosen in a
+# short Pendulum-v1 smoke run (not tuned): alpha 0.003 / alpha_sigma 0.001 went
+# from -1300 to about -460 in 200 episodes; 10x larger steps diverged.
+actor:
+  alpha: 0.003
+  alpha_sigma: 0.001
+  gamma: 0.99
+  lam: 0.9
+  normalize_step: true
+  sigma: auto
+  sigma_min: auto
+  sigma_max: auto
 apca:
   k: ${trainer.k}
   groups: [[agent], [features]]

@@ -1,0 +1,162 @@
+"""The Gaussian actor's rule against updates computed by hand.
+
+One unit over ``x = [x1, 1]``: ``mu(x) = 0.5 x1 - 0.2``, ``sigma = 0.5``,
+alpha 0.1, alpha_sigma 0.05, gamma 0.9, lambda 0.8, bounds [-1, 1.5]. The
+first action is drawn at ``x1 = 2`` with ``u = Phi(2)``: ``mu = 0.8``,
+``a = 0.8 + 0.5 * 2 = 1.8``, executed as ``clip(1.8) = 1.5``; then the TD
+error 2 arrives.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from gymnasium import spaces
+
+from coagents.network import CoagentNetwork, Wire
+from coagents.units import GaussianActor, TDCritic
+from tests.helpers import build_node
+
+F = torch.tensor
+NO, YES = F([False]), F([True])
+PHI_2 = 0.5 * (1.0 + math.erf(2.0 / math.sqrt(2.0)))  # u with Phi^-1(u) = 2
+
+
+def close(actual, expected, atol=1e-5):
+    torch.testing.assert_close(
+        actual, torch.as_tensor(expected, dtype=actual.dtype), atol=atol, rtol=0
+    )
+
+
+def actor(**kw):
+    kw = dict(alpha=0.1, alpha_sigma=0.05, gamma=0.9, lam=0.8, sigma=0.5, low=-1.0, high=1.5) | kw
+    unit = build_node(GaussianActor(1, **kw), 1)
+    unit.weight.copy_(F([[[0.5, -0.2]]]))
+    return unit
+
+
+def step(unit, terminated=NO, truncated=None, td_error=2.0):
+    out = unit.act(F([[2.0]]), noise=F([[PHI_2]]))
+    unit.act(F([[0.0]]), noise=F([[0.5]]))
+    unit.learn(F([0.0]), terminated, truncated, td_error=F([td_error]))
+    return out
+
+
+def test_the_executed_action_is_clipped_but_the_score_is_at_the_sample():
+    unit = actor()
+    out = step(unit)
+    close(out, [[1.5]])  # clip(1.8, -1, 1.5)
+    close(unit.a_prev, [[1.8]])  # the sample itself
+    # scaled score: (a - mu) x = 1.0 * [2, 1]; theta += 0.1 * 2 * [2, 1]
+    close(unit.weight[0, 0], [0.9, 0.0])
+    # score_s = (a - mu)^2 / sigma^2 - 1 = 1 / 0.25 - 1 = 3; s += 0.05 * 2 * 3 = 0.3
+    close(unit.log_sigma, [[math.log(0.5) + 0.3]])
+    close(unit.trace[0, 0], [0.72 * 2, 0.72 * 1])  # gamma lambda z
+    close(unit.trace_sigma, [[0.72 * 3]])
+
+
+def test_the_unscaled_mean_score_divides_by_sigma_squared():
+    unit = actor(scale_mean_score=False)
+    step(unit)
+    # score: (a - mu) / sigma^2 x = 4 * [2, 1]; theta += 0.2 * [8, 4]
+    close(unit.weight[0, 0], [0.5 + 1.6, -0.2 + 0.8])
+    close(unit.trace[0, 0], [0.72 * 8, 0.72 * 4])
+    # the choice in numbers: the scaled step is the plain one times sigma^2
+    scaled = actor()
+    step(scaled)
+    plain_step = unit.weight[0, 0] - F([0.5, -0.2])
+    close(scaled.weight[0, 0] - F([0.5, -0.2]), plain_step * 0.25)
+
+
+def test_a_normalised_step_divides_the_mean_step_by_the_input_norm():
+    unit = actor(normalize_step=True)
+    step(unit)
+    # alpha / |x|^2 = 0.1 / (2^2 + 1) = 0.02; theta += 0.02 * 2 * [2, 1]
+    close(unit.weight[0, 0], [0.58, -0.16])
+    close(unit.log_sigma, [[math.log(0.5) + 0.3]])  # the log std's step is not divided
+
+
+def test_a_fixed_sigma_stays_and_the_learned_one_keeps_its_range():
+    fixed = actor(learn_sigma=False)
+    step(fixed)
+    close(fixed.log_sigma, [[math.log(0.5)]])
+    close(fixed.weight[0, 0], [0.9, 0.0])  # the mean learns as before
+    floor = actor(sigma_min=0.4)
+    step(floor, td_error=-10.0)  # s += 0.05 * -10 * 3 = -1.5: below log 0.4
+    close(floor.log_sigma, [[math.log(0.4)]])
+
+
+@pytest.mark.parametrize(("terminated", "truncated"), [(YES, None), (NO, YES), (YES, YES)])
+def test_traces_are_cleared_at_either_end(terminated, truncated):
+    unit = actor()
+    step(unit, terminated, truncated)
+    close(unit.weight[0, 0], [0.9, 0.0])  # the same step: the critic owns the bootstrap
+    close(unit.trace, torch.zeros(1, 1, 2))
+    close(unit.trace_sigma, torch.zeros(1, 1))
+
+
+def test_greedy_mode_is_the_clipped_mean_and_draws_nothing():
+    unit = actor()
+    unit.act(F([[2.0]]), noise=F([[PHI_2]]))
+    before = {k: v.clone() for k, v in unit.state_dict().items()}
+    unit.eval()
+    close(unit.act(F([[2.0]])), [[0.8]])
+    close(unit.act(F([[5.0]])), [[1.5]])  # mu = 2.3, clipped
+    close(unit.act(F([[-5.0]])), [[-1.0]])
+    assert all(torch.equal(v, unit.state_dict()[k]) for k, v in before.items())
+    with pytest.raises(RuntimeError, match="greedy"):
+        unit.learn(F([0.0]), NO, td_error=F([1.0]))
+
+
+def test_samples_follow_the_gaussian():
+    unit = build_node(GaussianActor(1, sigma=2.0), 1, batch_size=20000)
+    unit.weight.data[..., -1] = 3.0  # mu = 3
+    g = torch.Generator().manual_seed(0)
+    a = unit.act(torch.zeros(20000, 1), noise=torch.rand(20000, 1, generator=g))
+    # mean and std of 20000 draws: standard errors 0.014 and 0.010
+    assert abs(a.mean().item() - 3.0) < 0.06 and abs(a.std().item() - 2.0) < 0.05
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="sigma_min must be > 0"):
+        GaussianActor(1, sigma_min=0.0)
+    with pytest.raises(ValueError, match="low must be below high"):
+        build_node(GaussianActor(1, low=1.0, high=1.0), 1)
+    with pytest.raises(ValueError, match="high must be a number or 2 values"):
+        build_node(GaussianActor(2, high=[1.0, 2.0, 3.0]), 1)
+    with pytest.raises(ValueError, match="sigma0: values must lie in"):
+        build_node(GaussianActor(1, sigma=1e-4), 1)
+    with pytest.raises(ValueError, match="needs a TD error"):
+        unit = build_node(GaussianActor(1), 1)
+        unit.act(F([[0.0]]))
+        unit.learn(F([0.0]), NO)
+
+
+def test_actor_critic_learns_a_continuous_bandit():
+    """Reward -(a - 2)^2 in one-step episodes: the mean moves to 2 and sigma shrinks."""
+    B = 16
+    net = CoagentNetwork(
+        {
+            "critic": Wire(TDCritic(alpha=0.1, gamma=0.0, lam=0.0), ["obs"]),
+            "actor": Wire(
+                GaussianActor(1, alpha=0.02, alpha_sigma=0.005, lam=0.0, low=-5.0, high=5.0),
+                ["obs"],
+                critic="critic",
+            ),
+        },
+        output="actor",
+    ).setup(spaces.Box(0.0, 1.0, (1,)), spaces.Box(-5.0, 5.0, (1,)), batch_size=B, seed=0)
+    obs, ended = torch.ones(B, 1), torch.ones(B, dtype=torch.bool)
+    action = net.act(obs)
+    for _ in range(1500):
+        reward = -((action[:, 0] - 2.0) ** 2)
+        action = net.act(obs)
+        net.learn(reward, ended, None)
+    mu = net.nodes["actor"].mean(torch.ones(B, 2))
+    sigma = net.nodes["actor"].log_sigma.exp()
+    # from mu = 0, sigma = 1; measured over all 16 trials with seeds 0, 1, 2: |mu - 2| at
+    # most 0.016, 0.019, 0.037 and sigma at most 0.19, 0.19, 0.20 (thresholds: 5x, 2.5x)
+    assert (mu - 2.0).abs().max() < 0.2
+    assert sigma.max() < 0.5
