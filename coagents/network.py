@@ -594,7 +594,12 @@ class CoagentNetwork(_Node):
 
     def _rebuilt(self, batch_size: int, seed: int) -> CoagentNetwork:
         """A fresh network of the same nodes, set up for ``batch_size`` replicas."""
-        template = self.__dict__["_template"]
+        template = self.__dict__.get("_template")
+        if template is None:  # (a network saved whole by a version without templates)
+            raise RuntimeError(
+                "select_trials() needs the network's unbuilt nodes, which this network (loaded "
+                "from an older save) lacks; build it anew from its config and load its state_dict"
+            )
         nodes = {
             name: Wire(copy.deepcopy(template[name]), list(wire.inputs), wire.critic)
             for name, wire in self.graph.items()

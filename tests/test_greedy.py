@@ -157,3 +157,24 @@ def test_a_trial_state_round_trips_through_a_weights_only_file():
     fresh.train()
     fresh.act(obs[:1])
     fresh.learn(torch.ones(1), torch.zeros(1, dtype=torch.bool), None)
+
+
+@pytest.mark.parametrize("kind", ["ks", "nac"])
+def test_baselines_act_greedily_on_their_policy_and_refuse_to_learn(kind):
+    from coagents.baselines import KohlStone, NaturalActorCritic
+
+    learner = KohlStone(basis="identity") if kind == "ks" else NaturalActorCritic()
+    learner.setup(spaces.Box(0.0, 1.0, (1,)), spaces.MultiBinary(3), batch_size=2)
+    # theta over phi = [1, s]: logits at s = 0.5 are 0.5, -0.25 and 0 (p = 1/2: 0)
+    theta = F([[[0.0, 1.0], [0.25, -1.0], [-1.0, 2.0]]]).expand(2, 3, 2)
+    learner.policy.weight.copy_(theta)
+    learner.act(torch.full((2, 1), 0.5))
+    before = {k: v.clone() for k, v in learner.state_dict().items() if isinstance(v, torch.Tensor)}
+    generator = learner.generator.get_state()
+    learner.eval()
+    assert learner.act(torch.full((2, 1), 0.5)).tolist() == [[1, 0, 0]] * 2
+    assert torch.equal(learner.generator.get_state(), generator)  # no draws
+    after = learner.state_dict()
+    assert all(torch.equal(v, after[k]) for k, v in before.items())
+    with pytest.raises(RuntimeError, match="greedy \\(eval\\) mode"):
+        learner.learn(torch.zeros(2), torch.zeros(2, dtype=torch.bool), None)

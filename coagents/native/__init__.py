@@ -2,8 +2,9 @@
 
 The populations with a native path (:class:`~coagents.units.QLambda` with
 epsilon-greedy exploration, :class:`~coagents.units.TDCritic`,
-:class:`~coagents.units.BernoulliActor`) take ``kernel=`` (so does
-:class:`~coagents.units.SoftmaxActor`, which has none):
+:class:`~coagents.units.BernoulliActor`) take ``kernel=`` (so do
+:class:`~coagents.units.SoftmaxActor` and :class:`~coagents.units.GaussianActor`,
+which have none):
 
 - ``"auto"`` (default): the C kernels of :mod:`coagents.native.library` when
   the population lives on the CPU in float32 and the kernels could be built,
