@@ -14,7 +14,7 @@ from coagents.units import GaussianActor, TDCritic
 from coagents.vector_env import make_vector_env
 from tests.helpers import ROOT
 
-PENDULUM_OBS = spaces.Box(np.array([-1, -1, -8.0]), np.array([1, 1, 8.0]), dtype=np.float32)
+PENDULUM_OBS = spaces.Box(np.float32([-1, -1, -8]), np.float32([1, 1, 8]), dtype=np.float32)
 PENDULUM_ACT = spaces.Box(-2.0, 2.0, (1,), np.float32)
 
 
@@ -30,7 +30,7 @@ def test_box_actions_get_a_gaussian_actor_on_a_critic():
     action = net.act(torch.zeros(3, 3))
     assert action.shape == (3, 1) and action.dtype == torch.float32
     assert bool(((action >= -2.0) & (action <= 2.0)).all())
-    wide = spaces.Box(np.array([-1.0, 0.0]), np.array([1.0, 10.0]), dtype=np.float32)
+    wide = spaces.Box(np.float32([-1, 0]), np.float32([1, 10]), dtype=np.float32)
     net = GenericNetwork(n_features=0, actor={"sigma": 0.3}).setup(PENDULUM_OBS, wide)
     assert net.nodes["agent"].unit_shape == (2,)
     assert torch.allclose(net.nodes["agent"].log_sigma.exp(), torch.tensor(0.3))
