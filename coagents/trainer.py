@@ -253,9 +253,10 @@ class Trainer:
             speed = self.env.env.action_velocity(action).norm(dim=-1)
             self.ep_speed += speed * live
         done = terminated | truncated
-        final_obs = info["final_obs"] if "final_obs" in info and bool(truncated.any()) else None
-        next_action = self.learner.act(obs, final_obs=final_obs)
-        signals = self.learner.learn(reward, terminated, truncated, mask=live)
+        # (info has final_obs only on steps where an episode ended; None: none truncated)
+        cut = truncated if "final_obs" in info and bool(truncated.any()) else None
+        next_action = self.learner.act(obs, final_obs=None if cut is None else info["final_obs"])
+        signals = self.learner.learn(reward, terminated, cut, mask=live)
         self._accumulate(signals, live)
         ended = done & live
         failing = None
