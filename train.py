@@ -2,78 +2,297 @@
 
     python train.py                                   # the paper's network on LidarRoom-v0
     python train.py env=lidar_room_modified trainer.trials=30 trainer.episodes=2000
+    python train.py env=gym env.id=MountainCar-v0     # any registered Gymnasium id
     python train.py +experiment=paper_fig2            # a whole preset
     python train.py -m seed=0,1,2 trainer.k=0,1       # a sweep (see conf/hydra/launcher)
-    python train.py trainer.resume=outputs/2026-12-12/10-00-00   # continue a run
+    python train.py trainer.resume=RUN_DIR            # continue (or extend) a run
 
 Every output (config, TensorBoard events, metrics.jsonl, checkpoint.pt,
-summary.json) goes to the run directory Hydra prints. In a sweep, a job that
-fails (bad config, divergence) writes ``error.txt`` in its directory and the
-sweep goes on with the other jobs.
+summary.json, train.log) goes to the run directory Hydra prints. Before
+anything is written the config is checked (every error names its key), and
+the learner is built only from allowed targets (coagents.safe_instantiate).
+
+Exit status: 0 done (or stopped by ``trainer.stop_after_episodes``); 1 a
+sweep with failed jobs (listed at its end) or an unexpected error; 2 a config,
+checkpoint or run-directory error (nothing written); 3 diverged; 4 a file
+could not be written (full or read-only disk); 130 / 143 stopped by SIGINT /
+SIGTERM (with a checkpoint; the resume command is printed). In a sweep, a job
+that fails writes ``error.txt`` in its directory and the sweep goes on.
 """
 
 from __future__ import annotations
 
+import errno
+import re
+import shlex
 import sys
+import traceback
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig
 
-from coagents.config import ConfigError, register_configs, validate
-from coagents.experiment import run_experiment
+from coagents.config import register_configs, split_env_id, validate
+from coagents.console_log import tee
+from coagents.errors import CheckpointError, ConfigError, RunDirError
+from coagents.experiment import prepare
+from coagents.hydra_callbacks import created_below
+from coagents.resume import override_keys, resumed_config
+from coagents.run_dir import holds_run, new_identity, remove_empty, write_config, write_run_files
+from coagents.safe_instantiate import AllowList
+from coagents.stopping import Interrupted, StopOnSignal, exit_code
 from coagents.trainer import DivergenceError
 
 register_configs()
+CHECK_ERRORS = (ConfigError, CheckpointError, RunDirError)
+EXIT_CHECK, EXIT_DIVERGED, EXIT_WRITE = 2, 3, 4
 
 
-def resumed_config(cfg: DictConfig) -> DictConfig:
-    """The config of the run being resumed, with this call's run-control settings."""
-    saved = OmegaConf.load(Path(cfg.trainer.resume) / ".hydra" / "config.yaml")
-    with open_dict(saved):
-        saved.trainer.resume = cfg.trainer.resume
-        saved.trainer.stop_after_episodes = cfg.trainer.stop_after_episodes
-        saved.logger.progress = cfg.logger.progress
-    return saved
+def one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())
 
 
-@hydra.main(config_path="conf", config_name="config", version_base="1.3")
-def main(cfg: DictConfig) -> float | None:
-    try:
-        validate(cfg)
-        resume = cfg.trainer.resume is not None
-        if resume:
-            cfg = resumed_config(cfg)
-            run_dir = Path(cfg.trainer.resume)
-        else:
-            run_dir = Path(HydraConfig.get().runtime.output_dir)
+def fail_early(message: str) -> None:
+    print(f"[train] config error: {message}", file=sys.stderr)
+    sys.exit(EXIT_CHECK)
+
+
+# -- before Hydra: a resume writes only into the resumed run ---------------------------------
+def _quote(value: str) -> str:
+    """A Hydra override value that stays one string whatever characters it holds."""
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def resume_argv(argv: list[str]) -> list[str]:
+    """Point Hydra's run directory at the resumed run (nothing else is created or written).
+
+    Refuses, before Hydra creates anything: a resume in a sweep, a run
+    directory that does not exist, and a ``hydra.run.dir`` other than the run.
+    """
+    given = [a for a in argv if re.match(r"^\+{0,2}trainer\.resume=", a)]
+    if not given:
+        return argv
+    value = given[-1].split("=", 1)[1].strip("'\"")
+    if value in ("", "null", "None"):
+        return argv
+    if any(a in ("-m", "--multirun") for a in argv):
+        fail_early(
+            "trainer.resume: resume one run per call (a sweep would make a new sweep "
+            "directory), e.g. for d in multirun/DATE/TIME-NAME/*/; do python train.py "
+            'trainer.resume="$d"; done'
+        )
+    run = Path(value)
+    if not run.is_dir():
+        fail_early(f"trainer.resume: no run directory at {value}")
+    rest = []
+    for arg in argv:
+        if re.match(r"^\+{0,2}hydra\.run\.dir=", arg):
+            other = arg.split("=", 1)[1].strip("'\"")
+            if Path(other).resolve() != run.resolve():
+                fail_early(
+                    f"hydra.run.dir={other}: a resume writes only into the resumed run "
+                    f"({value}); drop hydra.run.dir"
+                )
+            continue
+        rest.append(arg)
+    return [*rest, f"hydra.run.dir={_quote(value)}"]
+
+
+# -- the allow-list of this call -------------------------------------------------------------
+def command_line_allow(cfg: DictConfig, overrides: list[str], resume: bool) -> AllowList:
+    """Targets and env modules allowed beyond the project's own, from this command line only.
+
+    ``allow_targets`` must come from the command line (a config file could
+    otherwise allow itself anything); a ``_target_`` or a ``module:Id`` env
+    id typed on the command line is allowed as typed.
+    """
+    keys = override_keys(overrides)
+    if "allow_targets" not in keys and list(cfg.allow_targets):
+        raise ConfigError(
+            "allow_targets is set in a config file; it is honoured only on the command line "
+            "or in COAGENTS_ALLOW_TARGETS, so that a shared config cannot allow itself anything"
+        )
+    extra = list(cfg.allow_targets)
+    if not resume:
+        for key in keys:
+            if key == "_target_" or key.endswith("._target_"):
+                extra.append(str(cfg_select(cfg, key)))
+        if "env.id" in keys:
+            module, _ = split_env_id(cfg.env.id)
+            if module is not None:
+                extra.append(module)
+    return AllowList.from_sources(extra)
+
+
+def cfg_select(cfg: DictConfig, key: str):
+    from omegaconf import OmegaConf
+
+    return OmegaConf.select(cfg, key)
+
+
+# -- the run -----------------------------------------------------------------------------------
+def resume_command(run_dir: Path) -> str:
+    return f"python train.py trainer.resume={shlex.quote(str(run_dir))}"
+
+
+def prepare_run(cfg: DictConfig, run_dir: Path, overrides: list[str], hc) -> tuple:
+    """Check everything and build; returns (experiment, config to run, files to write)."""
+    resume = cfg.trainer.resume is not None
+    allow = command_line_allow(cfg, overrides, resume)
+    if resume:
+        run_dir = Path(cfg.trainer.resume)
+        cfg, changed, extended = resumed_config(run_dir, cfg, overrides)
+        validate(cfg, allow)
+        experiment = prepare(cfg, run_dir, resume=True, allow=allow)
+        if not extended and "running" not in experiment.resumed_status:
+            experiment.env.close()
+            print(
+                f"[train] {run_dir} has finished its {cfg.trainer.episodes} episodes; nothing "
+                "to resume (extend it with trainer.episodes=N, N larger)"
+            )
+            return None, None
+
+        def write() -> None:
+            if changed:
+                write_config(run_dir, cfg)
+
+        return experiment, write
+    holder = holds_run(run_dir)
+    if holder is not None:
+        raise RunDirError(
+            f"hydra.run.dir: {run_dir} already holds a run ({holder}); resume it with "
+            f"trainer.resume={run_dir}, or choose another directory"
+        )
+    validate(cfg, allow)
+    identity = new_identity(cfg)
+    experiment = prepare(cfg, run_dir, resume=False, allow=allow, identity=identity)
+
+    def write() -> None:
+        write_run_files(run_dir, cfg, identity, hydra_cfg=hc, overrides=overrides)
+
+    return experiment, write
+
+
+def write_error_hint(error: OSError, run_dir: Path) -> str:
+    where = error.filename or run_dir
+    reason = error.strerror or str(error)
+    if error.errno in (errno.ENOSPC, errno.EDQUOT):
+        hint = "free some space"
+    elif error.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+        hint = "the run directory is read-only; copy the run somewhere writable"
+    else:
+        hint = "fix the file system"
+    has_checkpoint = (run_dir / "checkpoint.pt").is_file()
+    then = (
+        f"; the last checkpoint is intact: then {resume_command(run_dir)}"
+        if has_checkpoint
+        else "; no checkpoint was written yet: start the run again"
+    )
+    return f"cannot write {where}: {reason} ({hint}{then})"
+
+
+def report_summary(summary: dict, run_dir: Path, stopper: StopOnSignal) -> int:
+    failed = summary["failed_trials"]
+    timing = (
+        f"{summary['global_step']} steps in {summary['wall_seconds']:.1f} s "
+        f"({summary['trial_steps_per_second']:.0f} trial-steps/s)"
+    )
+    if summary.get("interrupted"):
+        reason = summary.get("stopped_by") or stopper.reason or "trainer.stop_after_episodes"
+        done = summary.get("episodes_done")
+        print(
+            f"[train] stopped ({reason}) after {min(done) if done else '?'} episodes per trial, "
+            f"{timing}; checkpoint in {run_dir}"
+        )
+        print(f"[train] resume: {resume_command(run_dir)}")
+        return exit_code(stopper.signum) if stopper.signum is not None else 0
+    print(f"[train] done: {timing}; failed trials: {failed or 'none'}; outputs in {run_dir}")
+    print(f"[train] plot it: python -m coagents.plot {run_dir}")
+    return 0
+
+
+def train(run_dir: Path, experiment, header: str) -> tuple[int, str | None]:
+    """Run a checked experiment, its console copied into ``train.log``.
+
+    Returns the exit status and, for a failure, its one-line message.
+    """
+    cfg = experiment.cfg
+    resume = experiment.resume
+    with tee(run_dir / "train.log", header=header), StopOnSignal() as stopper:
         print(
             f"[train] {cfg.name}: {cfg.trainer.trials} trial(s) x {cfg.trainer.episodes} "
             f"episodes of {cfg.env.id} on {cfg.device}, APCA k={cfg.trainer.k}, seed {cfg.seed}"
         )
         print(f"[train] {'resuming' if resume else 'writing'} {run_dir}")
-        summary = run_experiment(cfg, run_dir, resume=resume)
-    except (ConfigError, DivergenceError) as error:
-        kind = "config error" if isinstance(error, ConfigError) else "diverged"
-        print(f"[train] {kind}: {error}", file=sys.stderr)
-        if HydraConfig.get().mode == RunMode.MULTIRUN:
-            # Record the failure in the job's directory and let the sweep go on
-            # (the basic launcher would otherwise stop at the first failed job).
-            job_dir = Path(HydraConfig.get().runtime.output_dir)
-            (job_dir / "error.txt").write_text(f"{kind}: {error}\n")
-            return None
-        sys.exit(2 if isinstance(error, ConfigError) else 3)
-    failed = summary["failed_trials"]
-    print(
-        f"[train] done: {summary['global_step']} steps in {summary['wall_seconds']:.1f} s "
-        f"({summary['trial_steps_per_second']:.0f} trial-steps/s); "
-        f"failed trials: {failed or 'none'}; outputs in {run_dir}"
-    )
-    print(f"[train] plot it: python -m coagents.plot {run_dir}")
-    return None
+        try:
+            summary = experiment.run(on_trainer=stopper.attach)
+        except Interrupted as signal_error:
+            where = (
+                f"the last checkpoint is in {run_dir}: {resume_command(run_dir)}"
+                if (run_dir / "checkpoint.pt").is_file()
+                else "no checkpoint was written yet"
+            )
+            message = f"stopped at once by {signal_error}; {where}"
+            status = exit_code(signal_error.signum)
+        except DivergenceError as error:
+            message, status = f"diverged: {one_line(error)}", EXIT_DIVERGED
+        except OSError as error:
+            message, status = write_error_hint(error, run_dir), EXIT_WRITE
+        except CHECK_ERRORS as error:  # raised by the trainer's own checks on load
+            message, status = f"cannot resume: {one_line(error)}", EXIT_CHECK
+        except Exception as error:
+            traceback.print_exc()
+            message, status = f"failed: {type(error).__name__}: {one_line(error)}", 1
+        else:
+            return report_summary(summary, run_dir, stopper), None
+        print(f"[train] {message}", file=sys.stderr)
+        return status, message
+
+
+@hydra.main(config_path="conf", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    hc = HydraConfig.get()
+    multirun = hc.mode == RunMode.MULTIRUN
+    job_dir = Path(hc.runtime.output_dir)
+    overrides = list(hc.overrides.task)
+    resume = cfg.trainer.resume is not None
+    run_dir = Path(cfg.trainer.resume) if resume else job_dir
+    try:
+        experiment, write = prepare_run(cfg, run_dir, overrides, hc)
+    except CHECK_ERRORS as error:
+        kind = "config error" if isinstance(error, ConfigError) else "cannot run"
+        print(f"[train] {kind}: {one_line(error)}", file=sys.stderr)
+        if multirun:
+            (job_dir / "error.txt").write_text(f"{kind}: {one_line(error)}\n")
+            return
+        if not resume:
+            remove_empty(job_dir, created_below(job_dir))
+        sys.exit(EXIT_CHECK)
+    except Exception:
+        if not multirun:
+            raise
+        (job_dir / "error.txt").write_text(f"error while building:\n{traceback.format_exc()}")
+        print(f"[train] job failed:\n{traceback.format_exc()}", file=sys.stderr)
+        return
+    if experiment is None:  # a finished run resumed without more episodes
+        return
+    try:
+        write()
+    except OSError as error:
+        experiment.env.close()
+        print(f"[train] {write_error_hint(error, run_dir)}", file=sys.stderr)
+        sys.exit(EXIT_WRITE)
+    header = "python train.py " + " ".join(shlex.quote(o) for o in overrides)
+    status, message = train(run_dir, experiment, ("resumed: " if resume else "") + header)
+    if multirun and message is not None and status in (EXIT_DIVERGED, EXIT_WRITE, 1):
+        (job_dir / "error.txt").write_text(message + "\n")  # the sweep goes on
+        return
+    if status != 0:
+        sys.exit(status)
 
 
 if __name__ == "__main__":
+    sys.argv[1:] = resume_argv(sys.argv[1:])
     main()

@@ -1,54 +1,174 @@
-"""Atomic checkpoint files: write to a temporary file, then rename over the old one.
+"""Checkpoint files: atomic, checksummed, tied to their run, loaded without running code.
 
-A crash in the middle of a save leaves the previous checkpoint intact, because
-``os.replace`` is atomic on POSIX and Windows. Checkpoints hold only tensors
-and plain Python containers, so they load with ``torch.load(weights_only=True)``
-(no pickled code runs on load).
+A checkpoint file holds one dict::
+
+    {"format": "coagents-checkpoint", "version": 2,
+     "identity": {"run_id": ..., "config_hash": ...} or None,
+     "checksum": "<blake2b of the state's contents>",
+     "state": <the trainer's state: tensors and plain containers>}
+
+- **Atomic**: the file is serialised in memory, written to a temporary file
+  next to the target, flushed to disk and renamed over the old checkpoint
+  (``os.replace`` is atomic on POSIX and Windows), so a crash or a full disk
+  in the middle of a save leaves the previous checkpoint intact. Temporary
+  files left by killed writes are removed at the next successful write.
+- **No code on load**: ``torch.load(weights_only=True)``; checkpoints hold only
+  tensors and plain Python containers.
+- **Checksum**: over every tensor's dtype, shape and bytes and every other
+  value, in order; a flipped bit anywhere in the state fails the load with a
+  clear error instead of resuming from silently wrong weights.
+- **Identity**: ``save_atomic(state, path, identity=...)`` stores the run's id
+  and config hash; ``load_checkpoint(run_dir, device, identity=...)`` refuses a
+  checkpoint whose identity differs (a checkpoint copied in from another run,
+  or one written under another config). ``identity=None`` skips that check.
+
+Errors are :class:`~coagents.errors.CheckpointError` (one line, naming the
+file); a failed write raises ``OSError`` naming the checkpoint (not the
+temporary file), e.g. ``[Errno 28] No space left on device``.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from coagents.errors import CheckpointError
+
 CHECKPOINT_NAME = "checkpoint.pt"
+FORMAT, VERSION = "coagents-checkpoint", 2
+
+#: the identity used when a caller passes none (see :func:`run_identity`)
+_SCOPE_IDENTITY: ContextVar[dict | None] = ContextVar("coagents_run_identity", default=None)
 
 
-def save_atomic(obj: Any, path: str | Path) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically; returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+@contextmanager
+def run_identity(identity: dict | None) -> Iterator[None]:
+    """Within the block, saves and loads that pass no identity use ``identity``.
+
+    For a trainer that does not pass one through (``Trainer(identity=...)``
+    is the interface; this covers trainers written before it).
+    """
+    token = _SCOPE_IDENTITY.set(identity)
     try:
-        with os.fdopen(fd, "wb") as handle:
-            torch.save(obj, handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+        yield
+    finally:
+        _SCOPE_IDENTITY.reset(token)
+
+
+# -- checksum ---------------------------------------------------------------------------------
+def checksum(state: Any) -> str:
+    """A digest of ``state``'s contents (tensors by dtype, shape and bytes; other values by repr).
+
+    The same for a state before saving and after loading it on any device.
+    """
+    digest = hashlib.blake2b(digest_size=32)
+    _feed(digest, state)
+    return digest.hexdigest()
+
+
+def _feed(digest, value: Any) -> None:
+    if isinstance(value, torch.Tensor):
+        tensor = value.detach()
+        digest.update(f"T{tensor.dtype}{tuple(tensor.shape)}".encode())
+        if tensor.numel():
+            flat = tensor.cpu().contiguous().reshape(-1).view(torch.uint8)
+            digest.update(flat.numpy().tobytes())
+    elif isinstance(value, dict):
+        digest.update(f"D{len(value)}".encode())
+        for key, item in value.items():
+            _feed(digest, key)
+            _feed(digest, item)
+    elif isinstance(value, list | tuple):
+        digest.update(f"{type(value).__name__[0]}{len(value)}".encode())
+        for item in value:
+            _feed(digest, item)
+    else:
+        digest.update(f"V{type(value).__name__}:{value!r};".encode())
+
+
+# -- writing ----------------------------------------------------------------------------------
+def save_atomic(state: Any, path: str | Path, identity: dict | None = None) -> Path:
+    """Save ``state`` to ``path`` atomically, with its checksum and ``identity``; returns the path.
+
+    Raises:
+        OSError: naming ``path`` when the file cannot be written (the old
+            checkpoint, if any, is untouched).
+    """
+    identity = identity if identity is not None else _SCOPE_IDENTITY.get()
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "identity": dict(identity) if identity is not None else None,
+        "checksum": checksum(state),
+        "state": state,
+    }
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return _write_atomic(buffer.getbuffer(), Path(path))
 
 
 def write_text_atomic(text: str, path: str | Path) -> Path:
     """Write ``text`` to ``path`` atomically (for summaries and other result files)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    return _write_atomic(text.encode(), Path(path))
+
+
+def _write_atomic(data, path: Path) -> Path:
     try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as error:
+        raise OSError(error.errno, error.strerror, str(path)) from None
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; results are not
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as error:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(error, OSError):
+            raise OSError(error.errno, error.strerror, str(path)) from None
         raise
+    _fsync_directory(path.parent)
+    clean_temporary(path)
     return path
+
+
+def clean_temporary(path: str | Path) -> list[Path]:
+    """Remove temporary files that killed writes of ``path`` left behind; returns them."""
+    path = Path(path)
+    removed = []
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            stale.unlink()
+            removed.append(stale)
+        except OSError:
+            pass  # a read-only directory: leave it, the checkpoint itself is fine
+    return removed
+
+
+def _fsync_directory(directory: Path) -> None:
+    """Make the rename durable (POSIX); a no-op where directories cannot be opened."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def _umask() -> int:
@@ -57,17 +177,84 @@ def _umask() -> int:
     return mask
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict[str, Any]:
-    """Load a checkpoint written by :func:`save_atomic` (``weights_only=True``).
+# -- reading ----------------------------------------------------------------------------------
+def checkpoint_path(path: str | Path) -> Path:
+    """``path`` itself, or ``path/checkpoint.pt`` when ``path`` is a run directory."""
+    path = Path(path)
+    return path / CHECKPOINT_NAME if path.is_dir() else path
 
-    ``path`` may be the file or the run directory holding ``checkpoint.pt``.
+
+def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict[str, Any]:
+    """The checkpoint's whole payload (format, identity, checksum, state), checksum verified.
+
+    A file written before checkpoints carried a checksum (a bare state) comes
+    back as ``{"identity": None, "checksum": None, "state": <it>}``.
 
     Raises:
         FileNotFoundError: naming the path when there is no checkpoint.
+        CheckpointError: when the file is empty, not a checkpoint, or damaged.
     """
-    path = Path(path)
-    if path.is_dir():
-        path = path / CHECKPOINT_NAME
+    path = checkpoint_path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    return torch.load(path, map_location=device, weights_only=True)
+    if path.stat().st_size == 0:
+        raise CheckpointError(
+            f"{path} is empty (its write was cut off); it cannot be resumed: start the run again"
+        )
+    try:
+        payload = torch.load(path, map_location=device, weights_only=True)
+    except Exception as error:  # zip, pickle and weights_only errors all mean "not loadable"
+        cause = " ".join(str(error).split())[:300]
+        raise CheckpointError(
+            f"{path} is damaged or not a checkpoint ({type(error).__name__}: {cause}); "
+            "it cannot be resumed"
+        ) from None
+    if not (isinstance(payload, dict) and payload.get("format") == FORMAT):
+        return {"identity": None, "checksum": None, "state": payload}
+    if payload.get("version") != VERSION or "state" not in payload:
+        raise CheckpointError(
+            f"{path} has checkpoint format version {payload.get('version')!r}; this version of "
+            f"coagents reads version {VERSION}"
+        )
+    if checksum(payload["state"]) != payload.get("checksum"):
+        raise CheckpointError(
+            f"{path} is damaged: its contents do not match the checksum written with them "
+            "(a flipped bit or a partial copy); it cannot be resumed"
+        )
+    return payload
+
+
+def check_identity(found: dict | None, expected: dict, path: str | Path) -> None:
+    """Raise :class:`CheckpointError` unless ``found`` agrees with ``expected`` on every key."""
+    if found is None:
+        raise CheckpointError(
+            f"{path} carries no run identity (it was written by an older coagents, or not by "
+            "train.py), so it cannot be checked against this run; it cannot be resumed"
+        )
+    for key, value in expected.items():
+        if found.get(key) != value:
+            what = "another run" if key == "run_id" else "another config"
+            raise CheckpointError(
+                f"{path} belongs to {what} ({key} {found.get(key)!r}, this run's is {value!r}); "
+                "resuming it would mix two runs in one table"
+            )
+
+
+def load_checkpoint(
+    path: str | Path, device: str | torch.device = "cpu", identity: dict | None = None
+) -> dict[str, Any]:
+    """Load the state saved by :func:`save_atomic` (``weights_only=True``, checksum verified).
+
+    ``path`` may be the file or the run directory holding ``checkpoint.pt``.
+    With ``identity``, the checkpoint must carry the same values for its keys.
+
+    Raises:
+        FileNotFoundError: naming the path when there is no checkpoint.
+        CheckpointError: when it is empty, damaged, not a checkpoint, or
+            (with ``identity``) from another run or config.
+    """
+    payload = read_checkpoint(path, device)
+    identity = identity if identity is not None else _SCOPE_IDENTITY.get()
+    if identity is not None:
+        check_identity(payload["identity"], identity, checkpoint_path(path))
+    return payload["state"]

@@ -2,34 +2,68 @@
 
 Hydra composes ``conf/config.yaml`` on top of the :class:`Config` schema
 registered here, so a misspelt key or a value of the wrong type fails at
-composition with the key's full name. :func:`validate` then checks ranges,
-the environment id, the device and every ``_target_`` (importable?), each
-error naming the full key, before anything is built or trained.
+composition with the key's full name. :func:`validate` then checks, before
+anything is built, each error naming the full key:
 
-Only ``train.py`` and this module know Hydra exists; the rest of the toolkit
-is plain Python.
+- no key the schema does not know (``+trainer.episdoes=5`` adds one, which
+  Hydra accepts: it is refused here, with the closest known key);
+- every number finite (``gamma=nan`` and ``alpha=inf`` pass range checks);
+- ranges of the run's settings, the seed, the device, the observation bounds;
+- the env id (a registered Gymnasium id, or Gymnasium's ``module:Id``, whose
+  module is imported only if allowed: :mod:`coagents.safe_instantiate`);
+- every ``_target_`` allowed and importable (:mod:`coagents.safe_instantiate`);
+- every node of a network config on a path to the network's output.
+
+:func:`check_env` and :func:`check_learner` check what needs the built env and
+learner (observation bounds against the space, ``logger.primitives_node``),
+still before training.
+
+Only ``train.py``, this module and :mod:`coagents.resume` know Hydra exists;
+the rest of the toolkit is plain Python.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
+import importlib
+import math
+import re
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 
+from coagents.errors import ConfigError
+from coagents.safe_instantiate import AllowList, check_targets, plain
 from coagents.vector_env import check_env_id
+
+__all__ = [
+    "Config",
+    "ConfigError",
+    "check_env",
+    "check_learner",
+    "register_configs",
+    "resolve_primitives_node",
+    "split_env_id",
+    "validate",
+]
 
 
 @dataclass
 class EnvConfig:
     """``env/``: which Gymnasium id to run, and how."""
 
+    #: a registered id, or Gymnasium's ``module:Id`` (imports ``module``, which registers Id)
     id: str = MISSING
     kwargs: dict[str, Any] = field(default_factory=dict)
-    #: bounds for bases over unbounded observations (e.g. CartPole's velocities)
+    #: bounds for bases over unbounded observations (e.g. CartPole's velocities);
+    #: null: the observation space's own bounds, which must then be finite
     obs_low: list[float] | None = None
     obs_high: list[float] | None = None
     #: create the env with render_mode="rgb_array" (for the periodic TensorBoard frame)
@@ -49,7 +83,8 @@ class TrainerConfig:
     episode_step_cap: int | None = None
     failure_steps: int | None = 1_000_000
     trial_step_cap: int | None = None
-    checkpoint_every: int = 0
+    #: episodes of the slowest trial between checkpoints (0: only at the end)
+    checkpoint_every: int = 50
     stop_after_episodes: int | None = None
     resume: str | None = None
 
@@ -63,7 +98,9 @@ class LoggerConfig:
     histogram_every: int = 50
     image_every: int = 100
     flush_secs: float = 2.0
-    primitives_node: str | None = "primitives"
+    #: the node holding motor primitives (pictures, speeds): ``auto`` takes a node
+    #: named ``primitives`` if the network has one; ``null``: none; a name must exist
+    primitives_node: str | None = "auto"
 
 
 @dataclass
@@ -78,12 +115,50 @@ class Config:
     device: str = "cpu"
     threads: int = 1
     name: str = "run"
+    #: extra ``_target_``s and env modules a config may use (``my_pkg.MyUnit``,
+    #: ``my_pkg.*``); honoured only from the command line (see coagents.safe_instantiate)
+    allow_targets: list[str] = field(default_factory=list)
 
 
-def _run_name(network: str, baseline, env: str) -> str:
-    """``<learner>-<env>``: the baseline's name when one is trained, else the network's."""
-    learner = baseline if baseline not in (None, "null", "None") else network
-    return f"{learner}-{env}"
+#: the largest seed: numpy's and Gymnasium's seeding take 32-bit seeds everywhere
+MAX_SEED = 2**32 - 1
+
+
+# -- the run's name ---------------------------------------------------------------------------
+def split_env_id(env_id: str) -> tuple[str | None, str]:
+    """``"my_pkg.envs:MyEnv-v0"`` -> ``("my_pkg.envs", "MyEnv-v0")``; no module: ``(None, id)``."""
+    module, sep, name = str(env_id).rpartition(":")
+    return (module, name) if sep else (None, str(env_id))
+
+
+def env_name(env_id: str) -> str:
+    """A directory-safe name for an env id: the id without its module, ``/`` as ``-``."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", split_env_id(env_id)[1]).strip("-") or "env"
+
+
+def _run_name(*, _root_: DictConfig) -> str:
+    """``<learner>-<env id>``: the baseline's name when one is trained, else the network's.
+
+    The learner's name is its config group choice; the env's is the id
+    actually run (``env=acrobot env.id=MountainCar-v0`` is a MountainCar run).
+    The choices come from the composed config's ``hydra`` node where it is
+    still there (naming the sweep directory), else from the running job's
+    :class:`HydraConfig`; outside Hydra the learner is called ``run``.
+    """
+    choices: Any = None
+    if "hydra" in _root_:
+        choices = OmegaConf.select(_root_, "hydra.runtime.choices")
+    if choices is None:
+        from hydra.core.hydra_config import HydraConfig
+
+        if HydraConfig.initialized():
+            choices = HydraConfig.get().runtime.choices
+    learner = "run"
+    if choices is not None:
+        baseline, network = choices.get("baseline"), choices.get("network")
+        learner = baseline if baseline not in (None, "null", "None") else (network or "run")
+    env_id = OmegaConf.select(_root_, "env.id", default=None, throw_on_missing=False)
+    return f"{learner}-{env_name(env_id)}" if env_id else str(learner)
 
 
 def register_configs() -> None:
@@ -93,24 +168,128 @@ def register_configs() -> None:
         OmegaConf.register_new_resolver("run_name", _run_name)
 
 
-# -- checks -------------------------------------------------------------------------------
-
-
-class ConfigError(ValueError):
-    """A config value that cannot work; the message names the full key."""
-
-
+# -- checks before anything is built ----------------------------------------------------------
 def _at_least(cfg: DictConfig, key: str, low: int, optional: bool = False) -> None:
     value = OmegaConf.select(cfg, key)
     if value is None and optional:
         return
-    if value is None or value < low:
+    if value is None or isinstance(value, bool) or value < low:
         extra = " or null" if optional else ""
         raise ConfigError(f"{key} must be an integer >= {low}{extra}, got {value!r}")
 
 
-def validate(cfg: DictConfig) -> None:
-    """Check ranges, the env id, the device and every ``_target_``; raise :class:`ConfigError`."""
+def check_schema_keys(cfg: DictConfig) -> None:
+    """Refuse keys the schema does not know (``+trainer.episdoes=5``), naming the closest one."""
+
+    def walk(node: DictConfig, schema: type, prefix: str) -> None:
+        hints = typing.get_type_hints(schema)
+        for key in node:
+            full = f"{prefix}{key}"
+            if key not in hints:
+                close = difflib.get_close_matches(str(key), list(hints), n=1)
+                hint = f"; did you mean {prefix}{close[0]}?" if close else ""
+                raise ConfigError(
+                    f"{full}: no such setting (known: {', '.join(sorted(hints))}){hint} "
+                    "(a '+' override adds a key the schema does not know; nothing would read it)"
+                )
+            child = node._get_node(key)
+            if dataclasses.is_dataclass(hints[key]) and isinstance(child, DictConfig):
+                walk(child, hints[key], f"{full}.")
+
+    walk(cfg, Config, "")
+
+
+def check_finite(node: Any, key: str) -> None:
+    """Every number under ``node`` must be finite (``nan`` and ``inf`` pass range checks)."""
+    if isinstance(node, dict):
+        for child_key, child in node.items():
+            check_finite(child, f"{key}.{child_key}" if key else str(child_key))
+    elif isinstance(node, list | tuple):
+        for index, child in enumerate(node):
+            check_finite(child, f"{key}[{index}]")
+    elif isinstance(node, float) and not math.isfinite(node):
+        raise ConfigError(f"{key} must be a finite number, got {node}")
+
+
+def check_network_graph(node: Any, key: str) -> None:
+    """Every node of a ``CoagentNetwork`` config must lie on a path to its output.
+
+    A node that nothing the output depends on reads (as an input or as a
+    critic) still learns every step and draws from the shared random stream,
+    so it changes results while doing nothing for the policy: refused. Nested
+    networks are checked too.
+    """
+    if isinstance(node, dict):
+        target = node.get("_target_")
+        nodes, output = node.get("nodes"), node.get("output")
+        is_network = target in ("coagents.network.CoagentNetwork", "coagents.CoagentNetwork")
+        if is_network and isinstance(nodes, dict) and output in nodes:
+            reached, stack = set(), [output]
+            while stack:
+                name = stack.pop()
+                if name in reached or name not in nodes:
+                    continue
+                reached.add(name)
+                entry = nodes[name] if isinstance(nodes[name], dict) else {}
+                stack.extend(str(i) for i in entry.get("inputs") or [])
+                if entry.get("critic") is not None:
+                    stack.append(str(entry["critic"]))
+            for name in nodes:
+                if name not in reached:
+                    raise ConfigError(
+                        f"{key}.nodes.{name}: no path to the output '{output}' (no node the "
+                        "output depends on reads it, as an input or as a critic), so it would "
+                        "learn without acting; remove it or wire it in"
+                    )
+        for child_key, child in node.items():
+            check_network_graph(child, f"{key}.{child_key}")
+    elif isinstance(node, list):
+        for index, child in enumerate(node):
+            check_network_graph(child, f"{key}[{index}]")
+
+
+def import_env_module(env_id: str, allow: AllowList) -> str:
+    """Import the module of a ``module:Id`` env id if allowed; returns the bare id.
+
+    Raises:
+        ConfigError: naming ``env.id`` when the module is not allowed or fails to import.
+    """
+    module, bare = split_env_id(env_id)
+    if module is None:
+        return bare
+    if not allow.allows_module(module):
+        raise ConfigError(
+            f"env.id={env_id!r} would import module {module!r}, which this config may not: "
+            "a module is imported only when env.id is given on the command line or the module "
+            f"is allowed (allow_targets=[{module}.*] on the command line, or "
+            f"COAGENTS_ALLOW_TARGETS={module}.*)"
+        )
+    try:
+        importlib.import_module(module)
+    except Exception as error:  # ImportError, or the module's own failure
+        message = " ".join(str(error).split())
+        raise ConfigError(
+            f"env.id={env_id!r}: cannot import module {module!r} ({type(error).__name__}: "
+            f"{message})"
+        ) from None
+    return bare
+
+
+def validate(cfg: DictConfig, allow: AllowList | None = None) -> None:
+    """Check a composed config before anything is built; raise :class:`ConfigError`.
+
+    ``allow`` lists the targets and env modules allowed beyond the project's
+    own (default: none; ``train.py`` passes those of the command line).
+    """
+    allow = allow or AllowList()
+    check_schema_keys(cfg)
+    if OmegaConf.is_missing(cfg.env, "id"):
+        raise ConfigError(
+            "env.id is missing: give a registered Gymnasium id, e.g. env=gym env.id=MountainCar-v0 "
+            "(or module:Id to import the module that registers it)"
+        )
+    container = plain(cfg, "config")
+    check_finite(container, "")
     _at_least(cfg, "trainer.k", 0)
     _at_least(cfg, "trainer.episodes", 1)
     _at_least(cfg, "trainer.trials", 1)
@@ -122,17 +301,16 @@ def validate(cfg: DictConfig) -> None:
     _at_least(cfg, "logger.histogram_every", 0)
     _at_least(cfg, "logger.image_every", 0)
     _at_least(cfg, "threads", 1)
+    if not 0 <= cfg.seed <= MAX_SEED:
+        raise ConfigError(f"seed must be an integer in [0, 2**32 - 1], got {cfg.seed}")
     if cfg.logger.flush_secs < 0:
         raise ConfigError(f"logger.flush_secs must be >= 0, got {cfg.logger.flush_secs}")
+    bare = import_env_module(cfg.env.id, allow)
     try:
-        check_env_id(cfg.env.id)
+        check_env_id(bare)
     except ValueError as error:
         raise ConfigError(str(error)) from None
-    for bound in ("obs_low", "obs_high"):
-        if (cfg.env[bound] is None) != (
-            cfg.env["obs_high" if bound == "obs_low" else "obs_low"] is None
-        ):
-            raise ConfigError("env.obs_low and env.obs_high must be given together")
+    _check_bounds(cfg)
     try:
         device = torch.device(cfg.device)
     except RuntimeError as error:
@@ -145,24 +323,98 @@ def validate(cfg: DictConfig) -> None:
         checkpoint = Path(cfg.trainer.resume) / "checkpoint.pt"
         if not checkpoint.is_file():
             raise ConfigError(f"trainer.resume: no checkpoint at {checkpoint}")
-    check_targets(cfg.network, "network")
-    if cfg.get("baseline") is not None:
-        check_targets(cfg.baseline, "baseline")
+    check_targets(container["network"], "network", allow)
+    check_network_graph(container["network"], "network")
+    if container.get("baseline") is not None:
+        check_targets(container["baseline"], "baseline", allow)
 
 
-def check_targets(node, key: str) -> None:
-    """Import every ``_target_`` under ``node``; raise naming the key, target and import error."""
-    from hydra._internal.utils import _locate
+def _check_bounds(cfg: DictConfig) -> None:
+    low, high = cfg.env.obs_low, cfg.env.obs_high
+    if (low is None) != (high is None):
+        raise ConfigError("env.obs_low and env.obs_high must be given together")
+    if low is None:
+        return
+    if len(low) != len(high):
+        raise ConfigError(
+            f"env.obs_low has {len(low)} values but env.obs_high has {len(high)}; give one "
+            "bound per observation dimension in each"
+        )
+    for index, (lo, hi) in enumerate(zip(low, high, strict=True)):
+        if not lo < hi:
+            raise ConfigError(
+                f"env.obs_low[{index}] = {lo} must be below env.obs_high[{index}] = {hi}"
+            )
 
-    if isinstance(node, DictConfig):
-        target = node.get("_target_")
-        if target is not None:
-            try:
-                _locate(target)
-            except Exception as error:  # ImportError, AttributeError, ...
-                raise ConfigError(f"{key}._target_: cannot import {target!r}: {error}") from None
-        for child_key, child in node.items_ex(resolve=False):
-            check_targets(child, f"{key}.{child_key}")
-    elif isinstance(node, ListConfig):
-        for index, child in enumerate(node):
-            check_targets(child, f"{key}[{index}]")
+
+# -- checks of the built env and learner -------------------------------------------------------
+def check_env(cfg: DictConfig, env) -> None:
+    """Check the observation bounds against the built env's observation space."""
+    from gymnasium import spaces
+
+    space = env.single_observation_space
+    if cfg.env.obs_low is None or not isinstance(space, spaces.Box):
+        return
+    size = int(np.prod(space.shape))
+    for key in ("obs_low", "obs_high"):
+        if len(cfg.env[key]) != size:
+            raise ConfigError(
+                f"env.{key} has {len(cfg.env[key])} values but {cfg.env.id}'s observations "
+                f"have {size} (shape {tuple(space.shape)}); give one bound per dimension"
+            )
+
+
+def unbounded_hint(cfg: DictConfig, env) -> str | None:
+    """For a learner that failed to build: what to do if the observation space is unbounded."""
+    from gymnasium import spaces
+
+    space = env.single_observation_space
+    if not isinstance(space, spaces.Box):
+        return None
+    low, high = np.asarray(space.low).ravel(), np.asarray(space.high).ravel()
+    open_dims = [i for i in range(low.size) if not (np.isfinite(low[i]) and np.isfinite(high[i]))]
+    if not open_dims:
+        return None
+    if cfg.env.obs_low is None:
+        return (
+            f"{cfg.env.id}'s observation space is unbounded in dimensions {open_dims}, so the "
+            f"bases cannot scale it: set env.obs_low and env.obs_high ({low.size} numbers each; "
+            "values outside are clipped)"
+        )
+    return (
+        f"{cfg.env.id}'s observation space is unbounded in dimensions {open_dims}; env.obs_low "
+        "and env.obs_high are set, but this learner's config does not read them "
+        "(GenericNetwork and the baselines take obs_low: ${env.obs_low})"
+    )
+
+
+def resolve_primitives_node(cfg: DictConfig, learner) -> str | None:
+    """``logger.primitives_node`` checked against the learner's nodes (``auto`` resolved).
+
+    Raises:
+        ConfigError: a named node that does not exist or holds no motor primitives.
+    """
+    name = cfg.logger.primitives_node
+    nodes = getattr(learner, "nodes", None) or {}
+    if name is None:
+        return None
+    if name == "auto":
+        node = nodes.get("primitives", None)
+        return "primitives" if node is not None and hasattr(node, "probabilities") else None
+    if name not in nodes:
+        known = ", ".join(sorted(nodes)) or "none"
+        raise ConfigError(
+            f"logger.primitives_node: the learner has no node {name!r} (nodes: {known}); "
+            "use auto, null or one of those"
+        )
+    if not hasattr(nodes[name], "probabilities"):
+        raise ConfigError(
+            f"logger.primitives_node: node {name!r} ({type(nodes[name]).__name__}) holds no "
+            "motor primitives (no firing probabilities to draw); use auto or null"
+        )
+    return name
+
+
+def check_learner(cfg: DictConfig, learner) -> None:
+    """Checks that need the built learner."""
+    resolve_primitives_node(cfg, learner)

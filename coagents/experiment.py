@@ -1,37 +1,54 @@
-"""From a composed config to a finished run: the glue ``train.py`` calls.
+"""From a validated config to a finished run: the glue ``train.py`` calls.
 
-Builds the trials' environments, instantiates the learner from its
-``_target_`` config, sets it up for the spaces and the number of trials, and
-hands both to the :class:`~coagents.trainer.Trainer`.
+:func:`prepare` builds the trials' environments and the learner (only from
+allowed targets: :mod:`coagents.safe_instantiate`) and runs every check that
+needs them, writing nothing; for a resume it also checks the checkpoint
+against the run (identity, checksum, shapes, the metrics table). Then
+:meth:`Experiment.run` hands both to the :class:`~coagents.trainer.Trainer`.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from hydra.errors import InstantiationException
-from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from coagents.config import ConfigError
+from coagents.checkpoint import check_identity as check_checkpoint_identity
+from coagents.checkpoint import read_checkpoint, run_identity
+from coagents.config import (
+    check_env,
+    resolve_primitives_node,
+    split_env_id,
+    unbounded_hint,
+)
+from coagents.errors import CheckpointError, ConfigError
+from coagents.metrics import check_resume_offset
+from coagents.run_dir import config_hash, read_identity
+from coagents.safe_instantiate import AllowList, safe_instantiate
 from coagents.trainer import Trainer, TrainerSettings
 from coagents.vector_env import make_vector_env
 
 
-def build_learner(cfg: DictConfig, env) -> Any:
+def build_learner(cfg: DictConfig, env, allow: AllowList | None = None) -> Any:
     """Instantiate the learner and set it up for ``env`` and ``cfg.trainer.trials``.
 
     The learner is ``cfg.baseline`` when one is selected (``baseline=ks``),
     else ``cfg.network``; either must offer ``setup(observation_space,
     action_space, batch_size=, seed=, device=)`` returning a set-up learner.
+    Only allowed targets are built (``allow``: beyond the project's own).
     """
     key = "baseline" if cfg.get("baseline") is not None else "network"
     try:
-        learner = instantiate(cfg[key], _convert_="all")
+        learner = safe_instantiate(cfg[key], key, allow, _convert_="all")
     except InstantiationException as error:
-        raise ConfigError(f"{key}: {error}") from None
+        raise ConfigError(f"{key}: {' '.join(str(error).split())}") from None
     try:
         return learner.setup(
             env.single_observation_space,
@@ -41,14 +58,17 @@ def build_learner(cfg: DictConfig, env) -> Any:
             device=cfg.device,
         )
     except (TypeError, ValueError) as error:
-        raise ConfigError(f"{key}: {error}") from None
+        hint = unbounded_hint(cfg, env)
+        message = f"{key}: {error}" + (f". {hint}" if hint else "")
+        raise ConfigError(message) from None
 
 
 def build_env(cfg: DictConfig):
+    """The trials' environments (``env.id``'s module, if any, was imported by validation)."""
     kwargs = OmegaConf.to_container(cfg.env.kwargs, resolve=True)
     try:
         return make_vector_env(
-            cfg.env.id,
+            split_env_id(cfg.env.id)[1],
             cfg.trainer.trials,
             device=cfg.device,
             max_episode_steps=cfg.trainer.episode_step_cap,
@@ -56,39 +76,98 @@ def build_env(cfg: DictConfig):
             kwargs=kwargs,
         )
     except (TypeError, ValueError) as error:
-        raise ConfigError(f"env (id={cfg.env.id!r}, kwargs={kwargs}): {error}") from None
+        hint = ""
+        if kwargs and "Lidar" not in str(cfg.env.id):
+            hint = " (another env's kwargs? env=gym env.id=... starts from none)"
+        raise ConfigError(f"env (id={cfg.env.id!r}, kwargs={kwargs}): {error}{hint}") from None
 
 
-def run_experiment(cfg: DictConfig, run_dir: str | Path, resume: bool = False) -> dict:
-    """Build everything from ``cfg`` (already validated) and train; returns the summary."""
-    torch.set_num_threads(cfg.threads)
-    # Eligibility traces decay geometrically; as denormal floats they would make
-    # every update tens of times slower on x86 CPUs.
-    torch.set_flush_denormal(True)
-    env = build_env(cfg)
-    learner = build_learner(cfg, env)
-    settings = TrainerSettings(
-        episodes=cfg.trainer.episodes,
-        episode_step_cap=cfg.trainer.episode_step_cap,
-        failure_steps=cfg.trainer.failure_steps,
-        trial_step_cap=cfg.trainer.trial_step_cap,
-        checkpoint_every=cfg.trainer.checkpoint_every,
-        stop_after_episodes=cfg.trainer.stop_after_episodes,
-        histogram_every=cfg.logger.histogram_every,
-        image_every=cfg.logger.image_every,
-        progress=cfg.logger.progress,
-        primitives_node=cfg.logger.primitives_node,
-    )
-    trainer = Trainer(
-        learner,
-        env,
-        run_dir,
-        settings,
-        seed=cfg.seed,
-        tensorboard=cfg.logger.tensorboard,
-        flush_secs=cfg.logger.flush_secs,
-    )
-    try:
+def check_resume(cfg: DictConfig, run_dir: Path, learner, env) -> tuple[dict[str, str], list]:
+    """Check that ``run_dir``'s checkpoint can resume this learner.
+
+    Returns the run's identity and the trials' statuses at the checkpoint.
+
+    Refuses, each with one line naming the file: a run without identity, a
+    saved config changed since the run started, a checkpoint that is empty,
+    damaged, from another run or of other shapes than the learner, and a
+    metrics table the checkpoint does not fit.
+    """
+    identity = read_identity(run_dir)
+    if config_hash(cfg) != identity["config_hash"]:
+        raise ConfigError(
+            f"{run_dir / '.hydra' / 'config.yaml'} differs from the config the run started with "
+            f"(its hash does not match {run_dir / 'run.json'}); a resume runs the run's own config"
+        )
+    payload = read_checkpoint(run_dir, "cpu")
+    path = run_dir / "checkpoint.pt"
+    check_checkpoint_identity(payload["identity"], identity, path)
+    state = payload["state"]
+    if not (isinstance(state, dict) and {"learner", "env", "trainer"} <= set(state)):
+        raise CheckpointError(f"{path} is not a checkpoint of train.py (no learner/env/trainer)")
+    _check_shapes(learner.state_dict(), state["learner"], path)
+    if state["env"] is None:
+        raise CheckpointError(
+            f"{path} holds no environment state (this environment cannot save one), so the "
+            "run cannot resume exactly"
+        )
+    check_resume_offset(run_dir, int(state["trainer"]["table_offset"]))
+    return identity, list(state["trainer"]["status"])
+
+
+def _check_shapes(expected: dict, found: dict, path: Path) -> None:
+    missing = [k for k in expected if k not in found]
+    unexpected = [k for k in found if k not in expected]
+    if missing or unexpected:
+        raise CheckpointError(
+            f"{path} does not fit the learner built from the run's config (missing: "
+            f"{missing[:5]}, unexpected: {unexpected[:5]}); it was written by another network"
+        )
+    for key, value in expected.items():
+        other = found[key]
+        tensors = isinstance(value, torch.Tensor) and isinstance(other, torch.Tensor)
+        if tensors and (value.shape != other.shape or value.dtype != other.dtype):
+            raise CheckpointError(
+                f"{path} does not fit the learner built from the run's config: {key} is "
+                f"{list(other.shape)} {other.dtype} in the checkpoint but {list(value.shape)} "
+                f"{value.dtype} in the learner"
+            )
+
+
+@dataclass
+class Experiment:
+    """Everything built for a run, checked, nothing written yet."""
+
+    cfg: DictConfig
+    run_dir: Path
+    env: Any
+    learner: Any
+    resume: bool
+    primitives_node: str | None
+    identity: dict[str, str] | None = None
+    #: for a resume: the trials' statuses at the checkpoint
+    resumed_status: list = dataclasses.field(default_factory=list)
+
+    def settings(self) -> TrainerSettings:
+        """The trainer's settings, each read from ``trainer.<name>`` or ``logger.<name>``."""
+        values = {}
+        for item in dataclasses.fields(TrainerSettings):
+            for group in ("trainer", "logger"):
+                if item.name in self.cfg[group]:
+                    values[item.name] = self.cfg[group][item.name]
+        if "primitives_node" in values:
+            values["primitives_node"] = self.primitives_node
+        return TrainerSettings(**values)
+
+    def run(self, on_trainer: Callable[[Trainer], None] | None = None) -> dict:
+        """Train (``on_trainer`` gets the trainer first, e.g. for stop requests); the summary."""
+        cfg = self.cfg
+        kwargs = dict(seed=cfg.seed, tensorboard=cfg.logger.tensorboard)
+        kwargs["flush_secs"] = cfg.logger.flush_secs
+        if "identity" in inspect.signature(Trainer).parameters:
+            kwargs["identity"] = self.identity
+        trainer = Trainer(self.learner, self.env, self.run_dir, self.settings(), **kwargs)
+        if on_trainer is not None:
+            on_trainer(trainer)
         hparams = {
             "env": cfg.env.id,
             "learner": cfg.name,
@@ -97,6 +176,52 @@ def run_experiment(cfg: DictConfig, run_dir: str | Path, resume: bool = False) -
             "episodes": cfg.trainer.episodes,
             "apca_k": cfg.trainer.k,
         }
-        return trainer.run(resume=resume, config_text=OmegaConf.to_yaml(cfg), hparams=hparams)
-    finally:
+        try:
+            with run_identity(self.identity):
+                return trainer.run(
+                    resume=self.resume, config_text=OmegaConf.to_yaml(cfg), hparams=hparams
+                )
+        finally:
+            self.env.close()
+
+
+def prepare(
+    cfg: DictConfig,
+    run_dir: str | Path,
+    resume: bool = False,
+    allow: AllowList | None = None,
+    identity: dict[str, str] | None = None,
+) -> Experiment:
+    """Build the env and the learner from ``cfg`` (already validated) and check them.
+
+    For a resume the run's identity is read from ``run_dir`` and checked
+    against its checkpoint; otherwise ``identity`` (a new run's) is used.
+    """
+    run_dir = Path(run_dir)
+    torch.set_num_threads(cfg.threads)
+    # Eligibility traces decay geometrically; as denormal floats they would make
+    # every update tens of times slower on x86 CPUs.
+    torch.set_flush_denormal(True)
+    env = build_env(cfg)
+    try:
+        check_env(cfg, env)
+        learner = build_learner(cfg, env, allow)
+        primitives = resolve_primitives_node(cfg, learner)
+        status = []
+        if resume:
+            identity, status = check_resume(cfg, run_dir, learner, env)
+    except BaseException:
         env.close()
+        raise
+    return Experiment(cfg, run_dir, env, learner, resume, primitives, identity, status)
+
+
+def run_experiment(
+    cfg: DictConfig,
+    run_dir: str | Path,
+    resume: bool = False,
+    allow: AllowList | None = None,
+    identity: dict[str, str] | None = None,
+) -> dict:
+    """:func:`prepare` then :meth:`Experiment.run`; returns the summary."""
+    return prepare(cfg, run_dir, resume, allow, identity).run()

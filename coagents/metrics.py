@@ -23,7 +23,43 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+from coagents.errors import CheckpointError, RunDirError
+
 METRICS_NAME = "metrics.jsonl"
+
+
+def check_resume_offset(run_dir: str | Path, offset: int) -> Path:
+    """Check that ``run_dir``'s table can be cut back to ``offset`` bytes; returns its path.
+
+    The offset a checkpoint records must lie within the table and at the end
+    of a row: a larger one means the checkpoint is not this table's (a
+    checkpoint from a longer run would otherwise pad the table with NUL bytes).
+
+    Raises:
+        RunDirError: the table is missing.
+        CheckpointError: the offset is beyond the table or inside a row.
+    """
+    path = Path(run_dir) / METRICS_NAME
+    if not path.is_file():
+        raise RunDirError(
+            f"{path} is missing: the run's metrics table is gone, so the run cannot be resumed "
+            "exactly (its checkpoint records rows that no longer exist)"
+        )
+    size = path.stat().st_size
+    if not 0 <= offset <= size:
+        raise CheckpointError(
+            f"the checkpoint records {offset} bytes of {path}, but the table has {size}: the "
+            "checkpoint is not this table's; it cannot be resumed"
+        )
+    if offset:
+        with open(path, "rb") as handle:
+            handle.seek(offset - 1)
+            if handle.read(1) != b"\n":
+                raise CheckpointError(
+                    f"the checkpoint records {offset} bytes of {path}, which ends inside a row: "
+                    "the checkpoint is not this table's; it cannot be resumed"
+                )
+    return path
 
 
 class MetricsTable:
@@ -33,7 +69,8 @@ class MetricsTable:
         run_dir: the run directory.
         resume_offset: on resume, the byte length the table had at the
             checkpoint; the file is truncated to it first (``None``: start a
-            new table, replacing any old one).
+            new table, replacing any old one). It is checked first
+            (:func:`check_resume_offset`), so a wrong offset changes nothing.
     """
 
     def __init__(self, run_dir: str | Path, resume_offset: int | None = None) -> None:
@@ -42,6 +79,7 @@ class MetricsTable:
         if resume_offset is None:
             self._file = open(self.path, "w")  # noqa: SIM115  (kept open for the run)
         else:
+            check_resume_offset(self.path.parent, resume_offset)
             self._file = open(self.path, "r+")  # noqa: SIM115
             self._file.truncate(resume_offset)
             self._file.seek(resume_offset)

@@ -123,7 +123,8 @@ def test_wrong_type_names_the_key_and_expected_type():
         ("env.id=NoSuchEnv-v0", "env.id: unknown Gymnasium environment id 'NoSuchEnv-v0'"),
         (
             "network.nodes.features.module._target_=coagents.units.QLambdo",
-            "network.nodes.features.module._target_: cannot import 'coagents.units.QLambdo'",
+            "network.nodes.features.module._target_: 'coagents.units.QLambdo' is not one of the "
+            "project's classes; did you mean 'coagents.units.QLambda'?",
         ),
         ("device=cuda:7" if not torch.cuda.is_available() else "device=tpu", "device"),
         ("trainer.resume=/no/such/run", "trainer.resume: no checkpoint at /no/such/run"),

@@ -1,5 +1,7 @@
 # Gymnasium's CartPole-v1 (500-step time limit). Its velocities are unbounded,
 # so the bases scale observations by these bounds (values outside are clipped).
+defaults:
+  - /network@_global_.network: generic   # the network that fits this env (network=... overrides)
 id: CartPole-v1
 obs_low: [-2.4, -3.0, -0.2095, -3.5]
 obs_high: [2.4, 3.0, 0.2095, 3.5]

@@ -1,4 +1,6 @@
 # The paper's 10x10 LIDAR room (Section 8), batched in torch (envs/).
+defaults:
+  - /network@_global_.network: paper_cn   # the network that fits this env (network=... overrides)
 id: LidarRoom-v0
 kwargs:
   shaping_scale: 0.01   # c in Phi(p) = -c |p - (3, 6)|^2

@@ -1,4 +1,6 @@
 # The paper's modified task: an actuator acts only if both ring neighbours are off, at 1/2.
+defaults:
+  - /network@_global_.network: paper_cn   # the network that fits this env (network=... overrides)
 id: LidarRoomModified-v0
 kwargs:
   shaping_scale: 0.01

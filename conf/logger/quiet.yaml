@@ -4,4 +4,4 @@ progress: false
 histogram_every: 200
 image_every: 500
 flush_secs: 10.0
-primitives_node: primitives
+primitives_node: auto

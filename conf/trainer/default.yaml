@@ -4,6 +4,6 @@ trials: 1                 # independent trials, batched in one process
 episode_step_cap: null    # truncate episodes at this length (null: never)
 failure_steps: 1000000    # the paper's rule: an episode this long fails its trial
 trial_step_cap: null      # stop a trial after this many steps in all
-checkpoint_every: 0       # episodes of the slowest trial between checkpoints (0: end only)
+checkpoint_every: 50      # episodes of the slowest trial between checkpoints (0: end only)
 stop_after_episodes: null # stop (with a checkpoint) after this many episodes, to resume later
 resume: null              # a run directory to continue
