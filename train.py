@@ -39,6 +39,7 @@ from coagents.console_log import tee
 from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.experiment import prepare
 from coagents.hydra_callbacks import created_below
+from coagents.hydra_check import check_hydra_argv
 from coagents.resume import override_keys, resumed_config
 from coagents.run_dir import holds_run, new_identity, remove_empty, write_config, write_run_files
 from coagents.safe_instantiate import AllowList
@@ -270,12 +271,14 @@ def main(cfg: DictConfig) -> None:
         if not resume:
             remove_empty(job_dir, created_below(job_dir))
         sys.exit(EXIT_CHECK)
-    except Exception:
-        if not multirun:
-            raise
-        (job_dir / "error.txt").write_text(f"error while building:\n{traceback.format_exc()}")
-        print(f"[train] job failed:\n{traceback.format_exc()}", file=sys.stderr)
-        return
+    except BaseException:
+        if multirun and not isinstance(sys.exc_info()[1], KeyboardInterrupt | SystemExit):
+            (job_dir / "error.txt").write_text(f"error while building:\n{traceback.format_exc()}")
+            print(f"[train] job failed:\n{traceback.format_exc()}", file=sys.stderr)
+            return
+        if not resume and not multirun:
+            remove_empty(job_dir, created_below(job_dir))  # nothing was written: leave nothing
+        raise
     if experiment is None:  # a finished run resumed without more episodes
         return
     try:
@@ -293,6 +296,25 @@ def main(cfg: DictConfig) -> None:
         sys.exit(status)
 
 
+def argv_allow(argv: list[str]) -> AllowList:
+    """The allow-list of ``allow_targets=[...]`` on the command line and the environment."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    values: list[str] = []
+    for arg in argv:
+        if re.match(r"^\+{0,2}allow_targets=", arg):
+            try:
+                value = OverridesParser.create().parse_override(arg).value()
+            except Exception:
+                continue  # Hydra reports the malformed override itself
+            values = [str(v) for v in value] if isinstance(value, list) else [str(value)]
+    return AllowList.from_sources(values)
+
+
 if __name__ == "__main__":
     sys.argv[1:] = resume_argv(sys.argv[1:])
+    try:
+        check_hydra_argv(sys.argv[1:], __file__, "conf", "config", argv_allow(sys.argv[1:]))
+    except ConfigError as error:
+        fail_early(one_line(error))
     main()

@@ -1,11 +1,13 @@
 """Checkpoint files: atomic, checksummed, tied to their run, loaded without running code.
 
-A checkpoint file holds one dict::
+A checkpoint file holds the trainer's state (a dict of tensors and plain
+containers) with one more key, ``"_checkpoint"``::
 
-    {"format": "coagents-checkpoint", "version": 2,
-     "identity": {"run_id": ..., "config_hash": ...} or None,
-     "checksum": "<blake2b of the state's contents>",
-     "state": <the trainer's state: tensors and plain containers>}
+    {..., "_checkpoint": {"format": "coagents-checkpoint", "version": 2,
+                          "identity": {"run_id": ..., "config_hash": ...} or None,
+                          "checksum": "<blake2b of the rest of the dict>"}}
+
+so ``torch.load(path, weights_only=True)["trainer"]`` still reads it directly.
 
 - **Atomic**: the file is serialised in memory, written to a temporary file
   next to the target, flushed to disk and renamed over the old checkpoint
@@ -45,6 +47,7 @@ from coagents.errors import CheckpointError
 
 CHECKPOINT_NAME = "checkpoint.pt"
 FORMAT, VERSION = "coagents-checkpoint", 2
+META = "_checkpoint"
 
 #: the identity used when a caller passes none (see :func:`run_identity`)
 _SCOPE_IDENTITY: ContextVar[dict | None] = ContextVar("coagents_run_identity", default=None)
@@ -96,32 +99,41 @@ def _feed(digest, value: Any) -> None:
 
 
 # -- writing ----------------------------------------------------------------------------------
-def save_atomic(state: Any, path: str | Path, identity: dict | None = None) -> Path:
-    """Save ``state`` to ``path`` atomically, with its checksum and ``identity``; returns the path.
+def save_atomic(state: dict, path: str | Path, identity: dict | None = None) -> Path:
+    """Save ``state`` (a dict) to ``path`` atomically, with its checksum and ``identity``.
+
+    Returns the path.
 
     Raises:
         OSError: naming ``path`` when the file cannot be written (the old
             checkpoint, if any, is untouched).
     """
+    if not isinstance(state, dict) or META in state:
+        raise TypeError(f"save_atomic saves a dict without a {META!r} key, got {type(state)}")
     identity = identity if identity is not None else _SCOPE_IDENTITY.get()
-    payload = {
+    meta = {
         "format": FORMAT,
         "version": VERSION,
         "identity": dict(identity) if identity is not None else None,
         "checksum": checksum(state),
-        "state": state,
     }
     buffer = io.BytesIO()
-    torch.save(payload, buffer)
-    return _write_atomic(buffer.getbuffer(), Path(path))
+    torch.save({**state, META: meta}, buffer)
+    return write_bytes_atomic(buffer.getbuffer(), Path(path))
 
 
 def write_text_atomic(text: str, path: str | Path) -> Path:
     """Write ``text`` to ``path`` atomically (for summaries and other result files)."""
-    return _write_atomic(text.encode(), Path(path))
+    return write_bytes_atomic(text.encode(), Path(path))
 
 
-def _write_atomic(data, path: Path) -> Path:
+def write_bytes_atomic(data: bytes | memoryview, path: str | Path) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename); returns the path.
+
+    Raises:
+        OSError: naming ``path`` (not the temporary file) when it cannot be written.
+    """
+    path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -185,10 +197,10 @@ def checkpoint_path(path: str | Path) -> Path:
 
 
 def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict[str, Any]:
-    """The checkpoint's whole payload (format, identity, checksum, state), checksum verified.
+    """``{"identity", "checksum", "state"}`` of a checkpoint, its checksum verified.
 
     A file written before checkpoints carried a checksum (a bare state) comes
-    back as ``{"identity": None, "checksum": None, "state": <it>}``.
+    back with identity and checksum ``None``.
 
     Raises:
         FileNotFoundError: naming the path when there is no checkpoint.
@@ -209,19 +221,20 @@ def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
             f"{path} is damaged or not a checkpoint ({type(error).__name__}: {cause}); "
             "it cannot be resumed"
         ) from None
-    if not (isinstance(payload, dict) and payload.get("format") == FORMAT):
+    meta = payload.pop(META, None) if isinstance(payload, dict) else None
+    if not (isinstance(meta, dict) and meta.get("format") == FORMAT):
         return {"identity": None, "checksum": None, "state": payload}
-    if payload.get("version") != VERSION or "state" not in payload:
+    if meta.get("version") != VERSION:
         raise CheckpointError(
-            f"{path} has checkpoint format version {payload.get('version')!r}; this version of "
+            f"{path} has checkpoint format version {meta.get('version')!r}; this version of "
             f"coagents reads version {VERSION}"
         )
-    if checksum(payload["state"]) != payload.get("checksum"):
+    if checksum(payload) != meta.get("checksum"):
         raise CheckpointError(
             f"{path} is damaged: its contents do not match the checksum written with them "
             "(a flipped bit or a partial copy); it cannot be resumed"
         )
-    return payload
+    return {"identity": meta.get("identity"), "checksum": meta["checksum"], "state": payload}
 
 
 def check_identity(found: dict | None, expected: dict, path: str | Path) -> None:

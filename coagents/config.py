@@ -399,7 +399,7 @@ def resolve_primitives_node(cfg: DictConfig, learner) -> str | None:
     if name is None:
         return None
     if name == "auto":
-        node = nodes.get("primitives", None)
+        node = nodes["primitives"] if "primitives" in nodes else None  # noqa: SIM401 (ModuleDict)
         return "primitives" if node is not None and hasattr(node, "probabilities") else None
     if name not in nodes:
         known = ", ".join(sorted(nodes)) or "none"

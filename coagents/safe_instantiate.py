@@ -161,7 +161,8 @@ class AllowList:
         try:
             obj = _locate(target)
         except Exception as error:  # ImportError, AttributeError, ...
-            raise ConfigError(f"{key}: cannot import {target!r}: {error}") from None
+            message = " ".join(str(error).split())
+            raise ConfigError(f"{key}: cannot import {target!r}: {message}") from None
         if target in project:
             if obj is not project[target]:
                 raise ConfigError(f"{key}: {target!r} does not resolve to the project's class")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import torch
@@ -49,17 +50,30 @@ def load_replica(target: torch.nn.Module, source: torch.nn.Module, b: int) -> No
     target.load_state_dict(replica_state(source, b))
 
 
-def train(*overrides: str, check: bool = True, timeout: int = 600) -> subprocess.CompletedProcess:
-    """Run ``python train.py *overrides`` in a subprocess; raise with its output if it fails."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1", HYDRA_FULL_ERROR="0")
-    result = subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), *overrides],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=timeout,
-    )
+def train(
+    *overrides: str,
+    check: bool = True,
+    timeout: int = 600,
+    cwd: str | Path | None = None,
+    env: dict | None = None,
+) -> subprocess.CompletedProcess:
+    """Run ``python train.py *overrides`` in a subprocess; raise with its output if it fails.
+
+    It runs in ``cwd`` (default: a new temporary directory, removed afterwards),
+    so a run without ``hydra.run.dir`` never writes into the repository's
+    ``outputs/``. ``env`` adds environment variables.
+    """
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "HYDRA_FULL_ERROR": "0", **(env or {})}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
+    with tempfile.TemporaryDirectory(prefix="train-cwd-") as scratch:
+        result = subprocess.run(
+            [sys.executable, str(ROOT / "train.py"), *overrides],
+            cwd=cwd or scratch,
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=timeout,
+        )
     if check and result.returncode != 0:
         raise AssertionError(f"train.py failed:\n{result.stdout}\n{result.stderr}")
     return result

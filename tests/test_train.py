@@ -15,7 +15,7 @@ from coagents.metrics import read_metrics
 from tests.helpers import train
 
 ROOT = Path(__file__).resolve().parents[1]
-CARTPOLE = ["env=cartpole", "network=generic", "logger.progress=false"]
+CARTPOLE = ["env=cartpole", "logger.progress=false"]  # env=cartpole selects network=generic
 
 
 def without_wall_time(rows):
@@ -54,6 +54,8 @@ def test_tiny_cartpole_run_writes_events_table_checkpoint_and_plot(tmp_path):
         checkpoint["trainer"]["step"]
         == json.loads((run / "summary.json").read_text())["global_step"]
     )
+    log = (run / "train.log").read_text()  # train.log holds what the run printed
+    assert "[train] done:" in log and f"[train] writing {run}" in log
     out = tmp_path / "plots"
     result = subprocess.run(
         [sys.executable, "-m", "coagents.plot", str(run), "--out", str(out)],
@@ -103,11 +105,7 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     train(*common, "trainer.stop_after_episodes=3", f"hydra.run.dir={part}")
     interrupted = json.loads((part / "summary.json").read_text())
     assert interrupted["interrupted"] and min(interrupted["episodes_done"]) == 3
-    train(
-        f"trainer.resume={part}",
-        "logger.progress=false",
-        f"hydra.run.dir={tmp_path / 'resume-call'}",
-    )
+    train(f"trainer.resume={part}", "logger.progress=false")
     whole, resumed = read_metrics(tmp_path / "whole"), read_metrics(part)
     assert len(whole) == 16
     assert without_wall_time(resumed) == without_wall_time(whole)
@@ -133,9 +131,10 @@ def test_bad_override_fails_fast_with_the_key(tmp_path):
 
 
 @pytest.mark.parametrize("launcher", ["joblib", "basic"])
-def test_multirun_over_two_seeds_keeps_going_past_a_failed_job(tmp_path, launcher):
+def test_multirun_over_two_seeds_keeps_going_past_a_failed_job_then_exits_1(tmp_path, launcher):
+    """Issue 15.5: the sweep finishes every job, then exits 1 and names the failed ones."""
     sweep = tmp_path / "sweep"
-    train(
+    result = train(
         "-m",
         *CARTPOLE,
         "trainer.episodes=2",
@@ -143,6 +142,12 @@ def test_multirun_over_two_seeds_keeps_going_past_a_failed_job(tmp_path, launche
         "trainer.trials=1,0",
         f"hydra/launcher={launcher}",
         f"hydra.sweep.dir={sweep}",
+        check=False,
+    )
+    assert result.returncode == 1, result.stderr
+    assert "[sweep] 2 of 4 jobs failed:" in result.stderr
+    assert "1-env=cartpole,seed=0,trainer.episodes=2,trainer.trials=0: config error" in (
+        result.stderr
     )
     jobs = sorted(p for p in sweep.iterdir() if p.is_dir())
     assert len(jobs) == 4
@@ -171,6 +176,13 @@ def test_submitit_local_launcher_runs_a_job(tmp_path):
     summaries = list(sweep.rglob("summary.json"))
     assert len(summaries) == 1
     assert json.loads(summaries[0].read_text())["episodes_done"] == [2]
+
+
+def test_a_sweep_whose_jobs_all_finish_exits_0(tmp_path):
+    result = train(
+        "-m", *CARTPOLE, "trainer.episodes=1", "seed=0,1", f"hydra.sweep.dir={tmp_path}"
+    )
+    assert result.returncode == 0 and "[sweep]" not in result.stderr
 
 
 @pytest.mark.slow
