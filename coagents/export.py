@@ -32,8 +32,8 @@ import torch
 from gymnasium import spaces
 from omegaconf import OmegaConf
 
-from coagents.checkpoint import checksum, read_checkpoint, write_bytes_atomic
 from coagents.checkpoint import check_identity as check_checkpoint_identity
+from coagents.checkpoint import checksum, read_checkpoint, write_bytes_atomic
 from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.safe_instantiate import AllowList, safe_instantiate
 

@@ -49,7 +49,9 @@ def test_checksum_sees_every_value():
     changed["trainer"]["step"] = 13
     assert checksum(changed) != base
     changed = state()
-    changed["learner"]["w"][1, 2] = torch.nextafter(changed["learner"]["w"][1, 2], torch.tensor(9.0))
+    changed["learner"]["w"][1, 2] = torch.nextafter(
+        changed["learner"]["w"][1, 2], torch.tensor(9.0)
+    )
     assert checksum(changed) != base
     changed = state()
     changed["learner"]["n"] = changed["learner"]["n"].to(torch.int32)  # same value, other dtype

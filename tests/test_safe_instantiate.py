@@ -113,7 +113,11 @@ def test_resuming_a_crafted_run_directory_runs_no_code(tmp_path):
     torch.save(Payload(str(marker)), tmp_path / "evil.pt")
     config = run / ".hydra" / "config.yaml"
     saved = OmegaConf.load(config)
-    saved.network = {"_target_": "torch.load", "f": str(tmp_path / "evil.pt"), "weights_only": False}
+    saved.network = {
+        "_target_": "torch.load",
+        "f": str(tmp_path / "evil.pt"),
+        "weights_only": False,
+    }
     OmegaConf.save(saved, config)
     before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
     result = train(f"trainer.resume={run}", check=False)
@@ -140,8 +144,7 @@ def test_a_shared_experiment_file_cannot_run_code_in_a_new_run(tmp_path):
     experiment.mkdir(parents=True)
     marker = tmp_path / "PWNED"
     (experiment / "shared.yaml").write_text(
-        "# @package _global_\n"
-        f"network: {{_target_: builtins.open, file: {marker}, mode: w}}\n"
+        f"# @package _global_\nnetwork: {{_target_: builtins.open, file: {marker}, mode: w}}\n"
     )
     (experiment / "hook.yaml").write_text(
         "# @package _global_\n"

@@ -132,8 +132,10 @@ def test_bad_override_fails_fast_with_the_key(tmp_path):
 
 @pytest.mark.parametrize("launcher", ["joblib", "basic"])
 def test_multirun_over_two_seeds_keeps_going_past_a_failed_job_then_exits_1(tmp_path, launcher):
-    """Issue 15.5: the sweep finishes every job, then exits 1 and names the failed ones."""
-    sweep = tmp_path / "sweep"
+    """Issue 15.5: the sweep finishes every job, then exits 1 and names the failed ones.
+
+    No ``hydra.sweep.dir``: the sweep names its own directory (issue 14.1).
+    """
     result = train(
         "-m",
         *CARTPOLE,
@@ -141,9 +143,10 @@ def test_multirun_over_two_seeds_keeps_going_past_a_failed_job_then_exits_1(tmp_
         "seed=0,1",
         "trainer.trials=1,0",
         f"hydra/launcher={launcher}",
-        f"hydra.sweep.dir={sweep}",
+        cwd=tmp_path,
         check=False,
     )
+    (sweep,) = (tmp_path / "multirun").glob("*/*-generic-CartPole-v1")
     assert result.returncode == 1, result.stderr
     assert "[sweep] 2 of 4 jobs failed:" in result.stderr
     assert "1-env=cartpole,seed=0,trainer.episodes=2,trainer.trials=0: config error" in (
@@ -179,9 +182,7 @@ def test_submitit_local_launcher_runs_a_job(tmp_path):
 
 
 def test_a_sweep_whose_jobs_all_finish_exits_0(tmp_path):
-    result = train(
-        "-m", *CARTPOLE, "trainer.episodes=1", "seed=0,1", f"hydra.sweep.dir={tmp_path}"
-    )
+    result = train("-m", *CARTPOLE, "trainer.episodes=1", "seed=0,1", f"hydra.sweep.dir={tmp_path}")
     assert result.returncode == 0 and "[sweep]" not in result.stderr
 
 

@@ -1,0 +1,261 @@
+"""Resume: the run's own config, nothing overwritten before it is read, only its own checkpoint.
+
+Issue 15.2 (resuming into the same directory), 15.3 (checkpoint identity),
+15.6 (one-line errors for damaged runs), 14.5 (extending a run, refused
+overrides), 14.6 (a resume writes only into the resumed run).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+import train as train_script
+from coagents.checkpoint import load_checkpoint, read_checkpoint, save_atomic
+from coagents.config import register_configs
+from coagents.errors import CheckpointError, ConfigError, RunDirError
+from coagents.metrics import read_metrics
+from coagents.run_dir import read_identity
+from coagents.trainer import Trainer
+from tests.helpers import ROOT, train
+
+register_configs()
+COMMON = ["env=cartpole", "logger.progress=false", "trainer.trials=2", "trainer.episodes=6"]
+
+
+def rows(run: Path) -> list[dict]:
+    return [{k: v for k, v in r.items() if k != "wall_time"} for r in read_metrics(run)]
+
+
+def snapshot(run: Path) -> dict:
+    return {p.relative_to(run): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, Path]:
+    """``part``: stopped after 3 of 6 episodes; ``whole``: the same run uninterrupted."""
+    root = tmp_path_factory.mktemp("runs")
+    out = {name: root / name for name in ("part", "whole")}
+    train(*COMMON, "seed=3", "trainer.stop_after_episodes=3", f"hydra.run.dir={out['part']}")
+    train(*COMMON, "seed=3", f"hydra.run.dir={out['whole']}")
+    return out
+
+
+@pytest.fixture
+def part(runs, tmp_path) -> Path:
+    copy = tmp_path / "part"
+    shutil.copytree(runs["part"], copy)
+    return copy
+
+
+def resume_in_process(run: Path, *overrides: str):
+    """train.py's checks and build for ``trainer.resume=run`` (nothing trained)."""
+    given = [f"trainer.resume={run}", *overrides]
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=given)
+    experiment, write = train_script.prepare_run(cfg, run, given, None)
+    if experiment is not None:
+        experiment.env.close()
+    return experiment, write
+
+
+# -- end to end -------------------------------------------------------------------------------
+def test_resume_into_its_own_directory_reads_before_writing_and_equals_a_whole_run(
+    runs, part, tmp_path
+):
+    config_before = (part / ".hydra" / "config.yaml").read_bytes()
+    identity = read_identity(part)
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    train(f"trainer.resume={part}", f"hydra.run.dir={part}", cwd=cwd)
+    assert rows(part) == rows(runs["whole"])  # exactly the uninterrupted run
+    assert (part / ".hydra" / "config.yaml").read_bytes() == config_before
+    assert read_identity(part) == identity
+    assert read_checkpoint(part)["identity"] == identity
+    assert list(cwd.iterdir()) == []  # a resume writes only into the resumed run
+    log = (part / "train.log").read_text()
+    assert log.count("---- ") == 2 and "resumed: python train.py trainer.resume=" in log
+    assert not json.loads((part / "summary.json").read_text())["interrupted"]
+    # resuming it again has nothing to do and writes nothing
+    before = snapshot(part)
+    result = train(f"trainer.resume={part}", cwd=cwd)
+    assert "has finished its 6 episodes; nothing to resume" in result.stdout
+    assert snapshot(part) == before
+
+
+def test_a_foreign_checkpoint_is_refused_with_one_line_and_nothing_changes(runs, part):
+    # the same state, as another run with the same shapes would have written it
+    state = load_checkpoint(part)
+    save_atomic(state, part / "checkpoint.pt", identity={**read_identity(part), "run_id": "x" * 32})
+    before = snapshot(part)
+    result = train(f"trainer.resume={part}", check=False)
+    assert result.returncode == 2
+    assert "checkpoint.pt belongs to another run" in result.stderr
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert snapshot(part) == before
+
+
+def test_a_damaged_checkpoint_gives_one_line(part):
+    (part / "checkpoint.pt").write_bytes(b"\x00garbage" * 100)
+    before = snapshot(part)
+    result = train(f"trainer.resume={part}", check=False)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "checkpoint.pt is" in result.stderr
+    assert snapshot(part) == before
+
+
+def test_refused_resumes_create_nothing(part, tmp_path):
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    for args, message in (
+        (["hydra.run.dir=elsewhere"], "a resume writes only into the resumed run"),
+        (["-m", "seed=0,1"], "resume one run per call"),
+    ):
+        result = train(f"trainer.resume={part}", *args, cwd=cwd, check=False)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
+    result = train("trainer.resume=no/such/run", cwd=cwd, check=False)
+    assert result.returncode == 2 and "no run directory at no/such/run" in result.stderr
+    assert list(cwd.iterdir()) == []
+
+
+@pytest.mark.skipif(
+    not hasattr(Trainer, "request_stop"), reason="needs the trainer that reopens done trials (H3)"
+)
+def test_resume_extends_a_finished_run(runs, tmp_path):
+    run = tmp_path / "whole"
+    shutil.copytree(runs["whole"], run)
+    train(f"trainer.resume={run}", "trainer.episodes=8")
+    assert {(r["trial"], r["episode"]) for r in read_metrics(run)} == {
+        (t, e) for t in range(2) for e in range(8)
+    }
+    assert OmegaConf.load(run / ".hydra" / "config.yaml").trainer.episodes == 8
+
+
+# -- the checks, in process -------------------------------------------------------------------
+def resave(run: Path, change) -> None:
+    """Rewrite the run's checkpoint after ``change(state)``, with the run's own identity."""
+    state = load_checkpoint(run)
+    change(state)
+    save_atomic(state, run / "checkpoint.pt", identity=read_identity(run))
+
+
+def grow(tensor_key: str):
+    def change(state):
+        value = state["learner"][tensor_key]
+        state["learner"][tensor_key] = torch.cat([value, value], dim=-1)
+
+    return change
+
+
+def offset(value: int):
+    def change(state):
+        state["trainer"]["table_offset"] = value
+
+    return change
+
+
+def edit_config(key: str, value):
+    def edit(run: Path):
+        path = run / ".hydra" / "config.yaml"
+        cfg = OmegaConf.load(path)
+        OmegaConf.update(cfg, key, value)
+        OmegaConf.save(cfg, path)
+
+    return edit
+
+
+DAMAGE = {
+    "metrics offset beyond the table": (
+        lambda run: resave(run, offset((run / "metrics.jsonl").stat().st_size + 604)),
+        CheckpointError,
+        "but the table has",
+    ),
+    "metrics.jsonl missing": (
+        lambda run: (run / "metrics.jsonl").unlink(),
+        RunDirError,
+        "metrics.jsonl is missing",
+    ),
+    "config missing": (
+        lambda run: (run / ".hydra" / "config.yaml").unlink(),
+        RunDirError,
+        "config.yaml is missing",
+    ),
+    "config not YAML": (
+        lambda run: (run / ".hydra" / "config.yaml").write_text("a: [b\n"),
+        RunDirError,
+        "not a readable YAML config",
+    ),
+    "run.json missing": (
+        lambda run: (run / "run.json").unlink(),
+        RunDirError,
+        "run.json is missing",
+    ),
+    "config edited": (
+        edit_config("network.agent.alpha", 0.5),
+        ConfigError,
+        "differs from the config the run started with",
+    ),
+    "config with an interpolation": (
+        edit_config("seed", "${oc.env:HOME}"),
+        ConfigError,
+        "seed holds an interpolation",
+    ),
+    "unknown key in config": (
+        edit_config("trainer.episdoes", 5),
+        ConfigError,
+        "trainer.episdoes",
+    ),
+    "shape mismatch": (
+        lambda run: resave(run, grow("nodes.agent.weight")),
+        CheckpointError,
+        "nodes.agent.weight is .* in the checkpoint but",
+    ),
+    "garbage checkpoint": (
+        lambda run: (run / "checkpoint.pt").write_bytes(b"PK\x03\x04" + b"\x00" * 64),
+        CheckpointError,
+        "damaged or not a checkpoint",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(DAMAGE), ids=list(DAMAGE))
+def test_a_damaged_run_is_refused_naming_the_file_and_keeps_every_file(part, case):
+    damage, kind, message = DAMAGE[case]
+    damage(part)
+    before = snapshot(part)
+    with pytest.raises(kind, match=message) as info:
+        resume_in_process(part)
+    assert "\n" not in str(info.value)
+    assert snapshot(part) == before
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("trainer.trials=3", "trainer.trials: a resume runs the saved config"),
+        ("seed=1", "seed: a resume runs the saved config"),
+        ("network=paper_cn", "network: a resume runs the saved config"),
+        ("+trainer.foo=1", "trainer.foo: a resume runs the saved config"),
+        ("trainer.episodes=5", "trainer.episodes=5 is below the 6 episodes of the run"),
+    ],
+)
+def test_overrides_a_resume_would_ignore_are_refused(part, override, message):
+    with pytest.raises(ConfigError, match=message):
+        resume_in_process(part, override)
+
+
+def test_extending_and_run_control_overrides_are_accepted_and_saved(part):
+    experiment, write = resume_in_process(
+        part, "trainer.episodes=9", "trainer.checkpoint_every=2", "trainer.stop_after_episodes=4"
+    )
+    assert experiment.cfg.trainer.episodes == 9 and experiment.cfg.trainer.stop_after_episodes == 4
+    write()
+    saved = OmegaConf.load(part / ".hydra" / "config.yaml")
+    assert (saved.trainer.episodes, saved.trainer.checkpoint_every) == (9, 2)
+    resume_in_process(part)  # the identity still holds after the rewrite
