@@ -1,0 +1,77 @@
+"""A full or read-only disk: one line naming the file, and nothing already written lost (15.6)."""
+
+from __future__ import annotations
+
+import errno
+import os
+import subprocess
+import sys
+
+import pytest
+
+from coagents.checkpoint import load_checkpoint
+from coagents.metrics import read_metrics
+from tests.helpers import ROOT, train
+
+#: runs train.py with checkpoint writes failing (errno NAME) from the second one on
+RUNNER = """
+import errno, os, runpy, sys
+import coagents.checkpoint as checkpoint
+real, calls = checkpoint.write_bytes_atomic, []
+def failing(data, path):
+    if str(path).endswith("checkpoint.pt"):
+        calls.append(path)
+        if len(calls) >= 2:
+            raise OSError(errno.{name}, os.strerror(errno.{name}), str(path))
+    return real(data, path)
+checkpoint.write_bytes_atomic = failing
+sys.argv = ["train.py", *sys.argv[1:]]
+runpy.run_path({train!r}, run_name="__main__")
+"""
+
+
+@pytest.mark.parametrize(
+    ("name", "words"),
+    [("ENOSPC", "No space left on device (free some space"), ("EROFS", "read-only")],
+)
+def test_a_failed_checkpoint_write_is_one_line_and_the_last_checkpoint_resumes(
+    tmp_path, name, words
+):
+    run = tmp_path / "run"
+    args = [
+        "env=cartpole", "trainer.trials=2", "trainer.episodes=6", "seed=3",
+        "trainer.checkpoint_every=2", "logger.progress=false", f"hydra.run.dir={run}",
+    ]  # fmt: skip
+    code = RUNNER.format(name=name, train=str(ROOT / "train.py"))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    result = subprocess.run(
+        [sys.executable, "-c", code, *args], cwd=tmp_path, env=env,
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert result.returncode == 4, result.stderr
+    (line,) = result.stderr.strip().splitlines()
+    assert line.startswith(f"[train] cannot write {run / 'checkpoint.pt'}: ") and words in line
+    assert f"the last checkpoint is intact: then python train.py trainer.resume={run}" in line
+    assert load_checkpoint(run)["trainer"]["episode"].tolist() == [2, 2]  # the first one
+    assert not list(run.glob(".checkpoint.pt.*.tmp"))
+    # space freed: the run resumes from that checkpoint and ends as an uninterrupted run
+    train(f"trainer.resume={run}")
+    whole = tmp_path / "whole"
+    train(*args[:-1], f"hydra.run.dir={whole}")
+
+    def rows(path):
+        return [{k: v for k, v in r.items() if k != "wall_time"} for r in read_metrics(path)]
+
+    assert rows(run) == rows(whole)
+
+
+def test_the_messages_name_the_errno(tmp_path):
+    from train import write_error_hint
+
+    full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), "/x/metrics.jsonl")
+    assert "cannot write /x/metrics.jsonl: No space left on device (free some space" in (
+        write_error_hint(full, tmp_path)
+    )
+    assert "no checkpoint was written yet" in write_error_hint(full, tmp_path)
+    denied = OSError(errno.EACCES, os.strerror(errno.EACCES), "/x/tb")
+    assert "read-only" in write_error_hint(denied, tmp_path)

@@ -1,0 +1,92 @@
+"""One trial out of a run, saved and loaded back as a greedy policy (issue 13.5, H2's side)."""
+
+from __future__ import annotations
+
+import io
+
+import pytest
+import torch
+
+from coagents.checkpoint import checksum, load_checkpoint
+from coagents.errors import CheckpointError, ConfigError
+from coagents.export import FORMAT, export_trial, load_policy, main
+from coagents.network import CoagentNetwork
+from coagents.resume import load_saved_config
+from tests.helpers import train
+
+TRIALS = 4
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("export") / "run"
+    train("env=cartpole", f"trainer.trials={TRIALS}", "trainer.episodes=3",
+          "logger.progress=false", f"hydra.run.dir={run}")  # fmt: skip
+    return run
+
+
+def test_the_cli_writes_a_policy_file_that_loads_without_code(run, tmp_path):
+    out = main([str(run), "--trial", "2", "--out", str(tmp_path / "policy.pt")])
+    data = torch.load(out, weights_only=True)
+    assert data["format"] == FORMAT and data["source"]["trial"] == 2
+    assert data["learner_config"]["_target_"] == "coagents.generic.GenericNetwork"
+    policy = load_policy(out)
+    assert isinstance(policy, CoagentNetwork) and policy.batch_size == 1
+    assert not policy.training  # greedy mode
+    # its weights are trial 2's
+    saved = load_checkpoint(run)["learner"]
+    weights = [k for k in policy.state_dict() if k.endswith("weight")]
+    assert weights
+    for key in weights:
+        assert torch.equal(policy.state_dict()[key], saved[key][2:3]), key
+    action = policy.act(torch.zeros(1, 4))
+    assert action.shape[0] == 1
+
+
+def test_a_bad_trial_or_a_damaged_file_gives_one_line(run, tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:
+        main([str(run), "--trial", str(TRIALS), "--out", str(tmp_path / "p.pt")])
+    assert info.value.code == 2
+    assert f"--trial {TRIALS}: the run has trials 0..{TRIALS - 1}" in capsys.readouterr().err
+    path = export_trial(run, 0, tmp_path / "p.pt")
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError):
+        load_policy(path)
+
+
+def test_a_policy_file_naming_another_target_is_refused(run, tmp_path):
+    path = export_trial(run, 1, tmp_path / "p.pt")
+    data = torch.load(path, weights_only=True)
+    data["learner_config"] = {"_target_": "torch.load", "f": "evil.pt", "weights_only": False}
+    body = {k: v for k, v in data.items() if k not in ("format", "version", "checksum")}
+    data["checksum"] = checksum(body)
+    buffer = io.BytesIO()
+    torch.save(data, buffer)
+    path.write_bytes(buffer.getvalue())
+    with pytest.raises(ConfigError, match="learner_config|network._target_: 'torch.load'"):
+        load_policy(path)
+
+
+@pytest.mark.skipif(
+    not hasattr(CoagentNetwork, "trial"), reason="needs CoagentNetwork.trial and greedy eval (H1)"
+)
+def test_the_exported_trial_acts_greedily_as_it_did_inside_the_run(run, tmp_path):
+    from coagents.experiment import build_env, build_learner
+
+    trial = 2
+    policy = load_policy(export_trial(run, trial, tmp_path / "p.pt"))
+    cfg = load_saved_config(run)
+    cfg.trainer.resume = None
+    env = build_env(cfg)
+    inside = build_learner(cfg, env)
+    inside.load_state_dict(load_checkpoint(run)["learner"])
+    inside.eval()
+    obs = env.reset(seed=11)
+    for _ in range(30):
+        together = inside.act(obs)
+        alone = policy.act(obs[trial : trial + 1])
+        assert torch.equal(together[trial : trial + 1], alone)
+        obs = env.step(together)[0]
+    env.close()
