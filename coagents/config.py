@@ -87,6 +87,13 @@ class TrainerConfig:
     checkpoint_every: int = 50
     stop_after_episodes: int | None = None
     resume: str | None = None
+    #: evaluation: every eval_every episodes of the slowest trial (0: never), eval_episodes
+    #: greedy episodes per trial, each cut at eval_step_cap steps (coagents.trainer)
+    eval_every: int = 0
+    eval_episodes: int = 10
+    eval_step_cap: int = 10_000
+    #: steps between checks of every parameter for non-finite values (0: at the end only)
+    param_check_every: int = 1000
 
 
 @dataclass
@@ -298,6 +305,10 @@ def validate(cfg: DictConfig, allow: AllowList | None = None) -> None:
     _at_least(cfg, "trainer.trial_step_cap", 1, optional=True)
     _at_least(cfg, "trainer.checkpoint_every", 0)
     _at_least(cfg, "trainer.stop_after_episodes", 1, optional=True)
+    _at_least(cfg, "trainer.eval_every", 0)
+    _at_least(cfg, "trainer.eval_episodes", 1)
+    _at_least(cfg, "trainer.eval_step_cap", 1)
+    _at_least(cfg, "trainer.param_check_every", 0)
     _at_least(cfg, "logger.histogram_every", 0)
     _at_least(cfg, "logger.image_every", 0)
     _at_least(cfg, "threads", 1)

@@ -7,3 +7,7 @@ trial_step_cap: null      # stop a trial after this many steps in all
 checkpoint_every: 50      # episodes of the slowest trial between checkpoints (0: end only)
 stop_after_episodes: null # stop (with a checkpoint) after this many episodes, to resume later
 resume: null              # a run directory to continue
+eval_every: 0             # greedy evaluation every N episodes of the slowest trial (0: never)
+eval_episodes: 10         # evaluation episodes per trial, each at most eval_step_cap steps
+eval_step_cap: 10000
+param_check_every: 1000   # steps between checks of every parameter for non-finite values
