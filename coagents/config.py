@@ -192,6 +192,8 @@ def check_schema_keys(cfg: DictConfig) -> None:
         hints = typing.get_type_hints(schema)
         for key in node:
             full = f"{prefix}{key}"
+            if full == "hydra":
+                continue  # Hydra's own settings (composed with return_hydra_config): hydra_check
             if key not in hints:
                 close = difflib.get_close_matches(str(key), list(hints), n=1)
                 hint = f"; did you mean {prefix}{close[0]}?" if close else ""
@@ -295,7 +297,8 @@ def validate(cfg: DictConfig, allow: AllowList | None = None) -> None:
             "env.id is missing: give a registered Gymnasium id, e.g. env=gym env.id=MountainCar-v0 "
             "(or module:Id to import the module that registers it)"
         )
-    container = plain(cfg, "config")
+    task = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]) if "hydra" in cfg else cfg
+    container = plain(task, "config")
     check_finite(container, "")
     _at_least(cfg, "trainer.k", 0)
     _at_least(cfg, "trainer.episodes", 1)

@@ -53,6 +53,7 @@ _PACKAGES = ("coagents", "coagents.units", "coagents.nodes", "coagents.baselines
 #: single classes outside those packages' ``__all__``
 _CLASSES = (
     "coagents.network.CoagentNetwork",
+    "coagents.network.Wire",  # one entry of a network spec (formerly coagents.network.Node)
     "coagents.network.Node",
     "coagents.generic.GenericNetwork",
     "coagents.bases.Basis",
@@ -83,7 +84,11 @@ def project_targets() -> dict[str, type]:
             add(f"{package}.{name}", getattr(mod, name))
     for dotted in _CLASSES:
         module, _, name = dotted.rpartition(".")
-        add(dotted, getattr(importlib.import_module(module), name))
+        try:  # a name this version of the project does not (or no longer) define: skipped
+            obj = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError):
+            continue
+        add(dotted, obj)
     return out
 
 

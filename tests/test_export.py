@@ -49,8 +49,11 @@ def test_a_bad_trial_or_a_damaged_file_gives_one_line(run, tmp_path, capsys):
     assert info.value.code == 2
     assert f"--trial {TRIALS}: the run has trials 0..{TRIALS - 1}" in capsys.readouterr().err
     path = export_trial(run, 0, tmp_path / "p.pt")
+    weight = torch.load(path, weights_only=True)["state"]["nodes.agent.weight"]
     data = bytearray(path.read_bytes())
-    data[len(data) // 2] ^= 0xFF
+    at = data.find(weight.flatten()[:4].numpy().tobytes())
+    assert at > 0
+    data[at + 2] ^= 0xFF  # a flipped bit inside the agent's weights
     path.write_bytes(bytes(data))
     with pytest.raises(CheckpointError):
         load_policy(path)
