@@ -2,7 +2,9 @@
 
 - :class:`RunDirWatch` notes, before Hydra creates a run's directory, which
   part of its path already exists, so that after a config error ``train.py``
-  removes exactly the folders made for the run (:func:`created_below`).
+  removes exactly the folders made for the run (:func:`created_below`); and
+  it creates the directory itself, so an unwritable one is one line, not
+  Hydra's traceback (the same for a sweep's directory).
 - :class:`SweepReport`: after a sweep, lists its failed jobs and exits
   non-zero when there are any. A job that fails (a config error, divergence,
   any exception) writes ``error.txt`` in its directory and the sweep goes on
@@ -34,6 +36,19 @@ def created_below(run_dir: str | Path) -> Path:
     return _EXISTED.get(path, path)
 
 
+def make_dir(path: Path, key: str) -> None:
+    """Create ``path`` as Hydra is about to, but fail with one line instead of a traceback."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        print(
+            f"[train] cannot create {key}={path}: {error.strerror or error} (choose a "
+            "writable directory)",
+            file=sys.stderr,
+        )
+        sys.exit(4)
+
+
 class RunDirWatch(Callback):
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
         try:
@@ -41,6 +56,7 @@ class RunDirWatch(Callback):
         except Exception:  # an unresolvable run dir: Hydra reports it itself
             return
         _EXISTED[path] = nearest_existing(path)
+        make_dir(path, "hydra.run.dir")
 
 
 def job_status(job: Path) -> tuple[str, str]:
@@ -65,6 +81,7 @@ class SweepReport(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         self.sweep_dir = Path(str(config.hydra.sweep.dir))
+        make_dir(self.sweep_dir, "hydra.sweep.dir")
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = self.sweep_dir or Path(str(config.hydra.sweep.dir))

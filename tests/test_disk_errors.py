@@ -75,3 +75,15 @@ def test_the_messages_name_the_errno(tmp_path):
     assert "no checkpoint was written yet" in write_error_hint(full, tmp_path)
     denied = OSError(errno.EACCES, os.strerror(errno.EACCES), "/x/tb")
     assert "read-only" in write_error_hint(denied, tmp_path)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc (Linux)")
+@pytest.mark.parametrize("mode", ["run", "sweep"])
+def test_an_uncreatable_output_directory_is_one_line(tmp_path, mode):
+    args = ["env=cartpole", "hydra.run.dir=/proc/no/run"]
+    if mode == "sweep":
+        args = ["-m", "env=cartpole", "seed=0,1", "hydra.sweep.dir=/proc/no/run"]
+    result = train(*args, cwd=tmp_path, check=False)
+    assert result.returncode == 4
+    (line,) = result.stderr.strip().splitlines()
+    assert line.startswith(f"[train] cannot create hydra.{mode}.dir=/proc/no/run: ")
