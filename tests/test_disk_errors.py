@@ -30,34 +30,44 @@ runpy.run_path({train!r}, run_name="__main__")
 """
 
 
+ARGS = [
+    "env=cartpole", "trainer.trials=2", "trainer.episodes=6", "seed=3",
+    "trainer.checkpoint_every=2", "logger.progress=false",
+]  # fmt: skip
+
+
+def run_failing(tmp_path, name: str):
+    """train.py whose checkpoint writes fail with errno ``name`` from the second one on."""
+    run = tmp_path / "run"
+    code = RUNNER.format(name=name, train=str(ROOT / "train.py"))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    result = subprocess.run(
+        [sys.executable, "-c", code, *ARGS, f"hydra.run.dir={run}"], cwd=tmp_path, env=env,
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    return run, result
+
+
 @pytest.mark.parametrize(
     ("name", "words"),
     [("ENOSPC", "No space left on device (free some space"), ("EROFS", "read-only")],
 )
-def test_a_failed_checkpoint_write_is_one_line_and_the_last_checkpoint_resumes(
-    tmp_path, name, words
-):
-    run = tmp_path / "run"
-    args = [
-        "env=cartpole", "trainer.trials=2", "trainer.episodes=6", "seed=3",
-        "trainer.checkpoint_every=2", "logger.progress=false", f"hydra.run.dir={run}",
-    ]  # fmt: skip
-    code = RUNNER.format(name=name, train=str(ROOT / "train.py"))
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    result = subprocess.run(
-        [sys.executable, "-c", code, *args], cwd=tmp_path, env=env,
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+def test_a_failed_checkpoint_write_is_one_line_naming_the_file(tmp_path, name, words):
+    run, result = run_failing(tmp_path, name)
     assert result.returncode == 4, result.stderr
     (line,) = result.stderr.strip().splitlines()
     assert line.startswith(f"[train] cannot write {run / 'checkpoint.pt'}: ") and words in line
     assert f"the last checkpoint is intact: then python train.py trainer.resume={run}" in line
+
+
+def test_after_a_full_disk_the_last_checkpoint_resumes_as_if_nothing_happened(tmp_path):
+    run, result = run_failing(tmp_path, "ENOSPC")
+    assert result.returncode == 4
     assert load_checkpoint(run)["trainer"]["episode"].tolist() == [2, 2]  # the first one
     assert not list(run.glob(".checkpoint.pt.*.tmp"))
-    # space freed: the run resumes from that checkpoint and ends as an uninterrupted run
-    train(f"trainer.resume={run}")
+    train(f"trainer.resume={run}")  # space freed
     whole = tmp_path / "whole"
-    train(*args[:-1], f"hydra.run.dir={whole}")
+    train(*ARGS, f"hydra.run.dir={whole}")
 
     def rows(path):
         return [{k: v for k, v in r.items() if k != "wall_time"} for r in read_metrics(path)]

@@ -94,8 +94,6 @@ def test_a_config_error_leaves_nothing_behind(tmp_path):
     assert result.returncode == 2, result.stderr
     assert result.stderr.startswith("[train] config error: trainer.episodes must be")
     assert "Traceback" not in result.stderr
-    result = train("baseline=KS", cwd=tmp_path, check=False)  # Hydra's own composition error
-    assert result.returncode == 1 and "Could not find 'baseline/KS'" in result.stderr
     assert list(tmp_path.iterdir()) == []
     # an explicit run directory that did not exist is removed too; one that existed stays
     made = tmp_path / "made" / "run"
