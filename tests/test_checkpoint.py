@@ -76,7 +76,7 @@ def test_a_flipped_bit_in_tensor_bytes_is_refused(tmp_path):
     [
         (b"", "is empty"),
         (b"not a checkpoint at all\n" * 10, "is damaged or not a checkpoint"),
-        (pickle.dumps({"learner": {}}), "is damaged or not a checkpoint"),
+        (pickle.dumps({"learner": {}}, protocol=2), "is damaged or not a checkpoint"),
     ],
     ids=["empty", "garbage", "plain-pickle"],
 )
