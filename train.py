@@ -32,7 +32,7 @@ from pathlib import Path
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from coagents.config import register_configs, split_env_id, validate
 from coagents.console_log import tee
@@ -119,18 +119,12 @@ def command_line_allow(cfg: DictConfig, overrides: list[str], resume: bool) -> A
     if not resume:
         for key in keys:
             if key == "_target_" or key.endswith("._target_"):
-                extra.append(str(cfg_select(cfg, key)))
+                extra.append(str(OmegaConf.select(cfg, key)))
         if "env.id" in keys:
             module, _ = split_env_id(cfg.env.id)
             if module is not None:
                 extra.append(module)
     return AllowList.from_sources(extra)
-
-
-def cfg_select(cfg: DictConfig, key: str):
-    from omegaconf import OmegaConf
-
-    return OmegaConf.select(cfg, key)
 
 
 # -- the run -----------------------------------------------------------------------------------
@@ -139,7 +133,12 @@ def resume_command(run_dir: Path) -> str:
 
 
 def prepare_run(cfg: DictConfig, run_dir: Path, overrides: list[str], hc) -> tuple:
-    """Check everything and build; returns (experiment, config to run, files to write)."""
+    """Check everything and build, writing nothing.
+
+    Returns ``(experiment, write)``: ``write()`` writes the run's own files
+    (called once training is about to start); ``(None, None)`` for a finished
+    run resumed without more episodes.
+    """
     resume = cfg.trainer.resume is not None
     allow = command_line_allow(cfg, overrides, resume)
     if resume:
