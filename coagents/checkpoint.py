@@ -35,9 +35,6 @@ import hashlib
 import io
 import os
 import tempfile
-from collections.abc import Iterator
-from contextlib import contextmanager
-from contextvars import ContextVar
 from pathlib import Path
 from typing import Any
 
@@ -48,23 +45,6 @@ from coagents.errors import CheckpointError
 CHECKPOINT_NAME = "checkpoint.pt"
 FORMAT, VERSION = "coagents-checkpoint", 2
 META = "_checkpoint"
-
-#: the identity used when a caller passes none (see :func:`run_identity`)
-_SCOPE_IDENTITY: ContextVar[dict | None] = ContextVar("coagents_run_identity", default=None)
-
-
-@contextmanager
-def run_identity(identity: dict | None) -> Iterator[None]:
-    """Within the block, saves and loads that pass no identity use ``identity``.
-
-    For a trainer that does not pass one through (``Trainer(identity=...)``
-    is the interface; this covers trainers written before it).
-    """
-    token = _SCOPE_IDENTITY.set(identity)
-    try:
-        yield
-    finally:
-        _SCOPE_IDENTITY.reset(token)
 
 
 # -- checksum ---------------------------------------------------------------------------------
@@ -110,7 +90,6 @@ def save_atomic(state: dict, path: str | Path, identity: dict | None = None) -> 
     """
     if not isinstance(state, dict) or META in state:
         raise TypeError(f"save_atomic saves a dict without a {META!r} key, got {type(state)}")
-    identity = identity if identity is not None else _SCOPE_IDENTITY.get()
     meta = {
         "format": FORMAT,
         "version": VERSION,
@@ -267,7 +246,6 @@ def load_checkpoint(
             (with ``identity``) from another run or config.
     """
     payload = read_checkpoint(path, device)
-    identity = identity if identity is not None else _SCOPE_IDENTITY.get()
     if identity is not None:
         check_identity(payload["identity"], identity, checkpoint_path(path))
     return payload["state"]

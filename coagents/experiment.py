@@ -10,7 +10,6 @@ against the run (identity, checksum, shapes, the metrics table). Then
 from __future__ import annotations
 
 import dataclasses
-import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +20,7 @@ from hydra.errors import InstantiationException
 from omegaconf import DictConfig, OmegaConf
 
 from coagents.checkpoint import check_identity as check_checkpoint_identity
-from coagents.checkpoint import read_checkpoint, run_identity
+from coagents.checkpoint import read_checkpoint
 from coagents.config import (
     check_env,
     resolve_primitives_node,
@@ -163,8 +162,7 @@ class Experiment:
         cfg = self.cfg
         kwargs = dict(seed=cfg.seed, tensorboard=cfg.logger.tensorboard)
         kwargs["flush_secs"] = cfg.logger.flush_secs
-        if "identity" in inspect.signature(Trainer).parameters:
-            kwargs["identity"] = self.identity
+        kwargs["identity"] = self.identity
         trainer = Trainer(self.learner, self.env, self.run_dir, self.settings(), **kwargs)
         if on_trainer is not None:
             on_trainer(trainer)
@@ -177,10 +175,9 @@ class Experiment:
             "apca_k": cfg.trainer.k,
         }
         try:
-            with run_identity(self.identity):
-                return trainer.run(
-                    resume=self.resume, config_text=OmegaConf.to_yaml(cfg), hparams=hparams
-                )
+            return trainer.run(
+                resume=self.resume, config_text=OmegaConf.to_yaml(cfg), hparams=hparams
+            )
         finally:
             self.env.close()
 
