@@ -70,14 +70,8 @@ def test_outputs_are_sampled_actions_without_autograd():
         assert b.grad_fn is None and not b.requires_grad, name
 
 
-def test_learning_changes_every_learning_node():
-    net = network()
-    before = {k: v.clone() for k, v in net.state_dict().items() if k.endswith("weight")}
-    drive(net, 30)
-    for key, value in before.items():
-        if "action" in key:
-            continue
-        assert not torch.equal(value, net.state_dict()[key]), f"{key} did not change"
+# (that ``learn`` applies every node's own rule, with the critic's TD error and the
+# multiplexer's gates: tests/test_network_rules.py, against the nodes stepped by hand)
 
 
 def test_batched_network_equals_separate_networks():
@@ -190,27 +184,55 @@ def test_apca_k1_alternates_which_group_learns():
 
 
 def test_a_network_is_a_node_of_a_bigger_network():
-    inner = CoagentNetwork(
-        {"features": Wire(QLambda(8, 2, alpha=0.1, init_std=0.3), ["obs"])}, output="features"
-    )
-    outer = CoagentNetwork(
-        {
-            "scaled": Wire(BasisNode("identity"), ["obs"]),
-            "inner": Wire(inner, ["scaled"]),
-            "both": Wire(Concat(), ["inner", "scaled"]),
-            "critic": Wire(TDCritic(alpha=0.01), ["both"]),
-            "agent": Wire(SoftmaxActor(1, 3, alpha=0.1), ["both"], critic="critic"),
-        },
-        output="agent",
-        observation_space=OBS,
-        action_space=spaces.Discrete(3),
-        batch_size=2,
-    )
-    before = inner.nodes["features"].weight.clone()
-    drive(outer, 10)
-    assert outer.specs["both"].shape == (28,)
-    assert not torch.equal(before, inner.nodes["features"].weight)  # the inner network learned
-    assert "inner.nodes.features.weight" in outer.nodes.state_dict()
+    """A nested network acts and learns exactly as its nodes wired flat into the outer one."""
+
+    def outer(nested: bool):
+        features = QLambda(8, 2, alpha=0.1, init_std=0.3)
+        if nested:
+            inner = CoagentNetwork({"features": Wire(features, ["obs"])}, output="features")
+            first = {
+                "scaled": Wire(BasisNode("identity"), ["obs"]),
+                "inner": Wire(inner, ["scaled"]),
+            }
+        else:
+            first = {
+                "scaled": Wire(BasisNode("identity"), ["obs"]),
+                "inner": Wire(features, ["scaled"]),
+            }
+        return CoagentNetwork(
+            {
+                **first,
+                "both": Wire(Concat(), ["inner", "scaled"]),
+                "critic": Wire(TDCritic(alpha=0.01), ["both"]),
+                "agent": Wire(SoftmaxActor(1, 3, alpha=0.1), ["both"], critic="critic"),
+            },
+            output="agent",
+            observation_space=OBS,
+            action_space=spaces.Discrete(3),
+            batch_size=2,
+        )
+
+    nested, flat = outer(True), outer(False)
+    assert nested.specs["both"].shape == (28,)
+    assert "inner.nodes.features.weight" in nested.nodes.state_dict()
+    before = nested.nodes["inner"].nodes["features"].weight.clone()
+    g = torch.Generator().manual_seed(0)
+    for step in range(12):
+        obs = torch.rand(2, 20, generator=g) * 14
+        # the agent's draws given; the features draw theirs from the shared stream
+        # (a nested network draws its own), at the same positions in both networks
+        agent_noise = {"agent": torch.rand(2, 1, 1, generator=g)}
+        assert torch.equal(nested.act(obs, noise=agent_noise), flat.act(obs, noise=agent_noise))
+        if step:
+            reward, done = torch.randn(2, generator=g), torch.rand(2, generator=g) < 0.1
+            signals = nested.learn(reward, done, None)
+            assert torch.equal(signals["critic"], flat.learn(reward, done, None)["critic"])
+    flat_state = flat.state_dict()
+    for key, value in nested.state_dict().items():
+        if isinstance(value, torch.Tensor):
+            key_flat = key.replace("inner.nodes.features", "inner")
+            torch.testing.assert_close(value, flat_state[key_flat], atol=0, rtol=0, msg=key)
+    assert not torch.equal(before, nested.nodes["inner"].nodes["features"].weight)
 
 
 def test_random_features_never_change():
@@ -363,8 +385,12 @@ CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device"
 
 
 @pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=CUDA)])
-def test_paper_network_stays_on_its_device_learns_and_resumes(device):
-    """``device=``: every tensor of the paper network lives there; it learns and resumes exactly."""
+def test_paper_network_stays_on_its_device_updates_and_resumes(device):
+    """``device=``: every tensor of the paper network lives there; it updates and resumes exactly.
+
+    (What the updates are is tested by hand in test_units_rules.py and
+    test_network_rules.py; here: that every learning node is updated on the device.)
+    """
     from coagents.bench import paper_setup, run_steps
 
     env, net = paper_setup(4, device)
@@ -374,8 +400,10 @@ def test_paper_network_stays_on_its_device_learns_and_resumes(device):
     action = run_steps(env, net, action, 50)
     assert action.device.type == device and action.shape == (4, 50)
     assert set(action.unique().tolist()) <= {0, 1}
-    weights = net.graph["features"].module.weight
-    assert not torch.equal(weights, before["nodes.features.weight"])
+    for node in ("features", "critic", "agent", "primitives"):
+        weight = net.graph[node].module.weight
+        assert weight.device.type == device
+        assert not torch.equal(weight, before[f"nodes.{node}.weight"]), f"{node} was not updated"
     assert all(p.grad is None for p in net.parameters())
     state = net.state_dict()
     _, resumed = paper_setup(4, device)

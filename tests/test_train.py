@@ -12,6 +12,8 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from coagents.metrics import read_metrics
+from envs.batched_room import BatchedLidarRoom
+from envs.task import expected_primitive_speeds
 from tests.helpers import train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,6 +30,27 @@ def tags(run_dir: Path) -> dict[str, list[str]]:
     return acc.Tags()
 
 
+def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar tag of a run's TensorBoard events: ``[(step, value), ...]``."""
+    acc = EventAccumulator(str(run_dir / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    return {
+        tag: [(e.step, pytest.approx(e.value, rel=1e-6)) for e in acc.Scalars(tag)]
+        for tag in acc.Tags()["scalars"]
+    }
+
+
+def assert_drawn_png(path: Path) -> None:
+    """``path`` decodes as a PNG of a whole figure with something drawn on it."""
+    from matplotlib import image
+
+    pixels = image.imread(path, format="png")  # raises on anything but a PNG
+    height, width = pixels.shape[:2]
+    assert height >= 200 and width >= 200, pixels.shape
+    colours = torch.as_tensor(pixels[..., :3].reshape(-1, 3) * 255).round().unique(dim=0)
+    assert len(colours) > 10, f"{path.name}: {len(colours)} colours; a blank figure?"
+
+
 def test_tiny_cartpole_run_writes_events_table_checkpoint_and_plot(tmp_path):
     run = tmp_path / "run"
     train(*CARTPOLE, "trainer.episodes=5", "trainer.trials=2", f"hydra.run.dir={run}")
@@ -35,8 +58,25 @@ def test_tiny_cartpole_run_writes_events_table_checkpoint_and_plot(tmp_path):
     assert sorted((r["trial"], r["episode"]) for r in rows) == [
         (t, e) for t in range(2) for e in range(5)
     ]
-    assert all(r["steps"] >= 8 for r in rows)  # CartPole cannot fall in fewer steps
+    # CartPole-v1 pays +1 per step, the last included, and cuts episodes at 500 steps (a
+    # truncation, not a terminal state): the table's columns must agree with that
+    for r in rows:
+        assert r["return"] == r["steps"] and 1 <= r["steps"] <= 500, r
+        assert r["terminated"] == (r["steps"] < 500), r
+    # the trials step in lockstep: an episode ends at its trial's running step count
+    for t in range(2):
+        own = sorted((r for r in rows if r["trial"] == t), key=lambda r: r["episode"])
+        ends = [sum(r["steps"] for r in own[: i + 1]) for i in range(len(own))]
+        assert [r["global_step"] for r in own] == ends, t
+    summary = json.loads((run / "summary.json").read_text())
+    totals = [sum(r["steps"] for r in rows if r["trial"] == t) for t in range(2)]
+    assert summary["global_step"] == max(totals) and summary["episodes_done"] == [5, 5]
     found = tags(run)
+    events = scalars(run)
+    for t in range(2):  # TensorBoard's per-trial curves are the table's rows
+        own = sorted((r for r in rows if r["trial"] == t), key=lambda r: r["episode"])
+        expected = [(r["global_step"], float(r["steps"])) for r in own]
+        assert events[f"trials/episode_steps/{t:02d}"] == expected, t
     for tag in (
         "charts/episode_steps",
         "charts/episode_return",
@@ -50,10 +90,7 @@ def test_tiny_cartpole_run_writes_events_table_checkpoint_and_plot(tmp_path):
     assert "config/text_summary" in found["tensors"]
     assert "hparams/final_episode_steps" in found["scalars"]
     checkpoint = torch.load(run / "checkpoint.pt", weights_only=True)
-    assert (
-        checkpoint["trainer"]["step"]
-        == json.loads((run / "summary.json").read_text())["global_step"]
-    )
+    assert checkpoint["trainer"]["step"] == summary["global_step"]
     out = tmp_path / "plots"
     result = subprocess.run(
         [sys.executable, "-m", "coagents.plot", str(run), "--out", str(out)],
@@ -63,8 +100,14 @@ def test_tiny_cartpole_run_writes_events_table_checkpoint_and_plot(tmp_path):
         timeout=300,
     )
     assert result.returncode == 0, result.stderr
-    assert (out / "episode_length.png").stat().st_size > 10_000  # CartPole has no goal
-    assert (out / "return.png").is_file()
+    # CartPole has no goal: its lengths are "episode length", never "steps to goal"; a
+    # generic network has no motor primitives to draw. (What the figures show is tested
+    # by hand in test_plot.py.)
+    written = [Path(line) for line in result.stdout.split()]
+    assert written == [out / "episode_length.png", out / "return.png"]
+    assert sorted(p.name for p in out.iterdir()) == ["episode_length.png", "return.png"]
+    for path in written:
+        assert_drawn_png(path)
 
 
 def test_lidar_run_logs_speeds_primitives_and_images(tmp_path):
@@ -93,9 +136,36 @@ def test_lidar_run_logs_speeds_primitives_and_images(tmp_path):
     assert {"images/motor_primitives", "images/environment"} <= set(found["images"])
     assert "coagents/features/weight" in found["histograms"]
     rows = read_metrics(run)
-    assert all(0 <= r["speed"] <= 3.99 and r["straight_steps"] >= 0 for r in rows)
+    room = BatchedLidarRoom(1)
+    # At the start every actuator fires with p = 1/2, so the commanded speed is that of
+    # uniformly random patterns: 0.785 (per-step s.d. 0.41; by Monte Carlo below). Over
+    # 4 x 150 steps the mean's s.e. is 0.017, and two short episodes barely move the
+    # primitives (measured: 0.767). 0.08 is ~5 s.e.; a sum instead of a mean, another unit
+    # or the maximum speed (3.98) is far outside.
+    g = torch.Generator().manual_seed(0)
+    random_speed = room.action_velocity(torch.rand(50_000, 50, generator=g) < 0.5).norm(dim=-1)
+    speed = sum(r["speed"] for r in rows) / len(rows)
+    assert abs(speed - random_speed.mean().item()) < 0.08, speed
+    # the speed moved is another measurement (velocity noise and walls included), close
+    # to the commanded one in an open room (measured: within 0.01 per episode)
+    for r in rows:
+        assert r["moved_speed"] != r["speed"] and abs(r["moved_speed"] - r["speed"]) < 0.1, r
+        # ceil((|p0 - (5, 5)| - 1) / 0.398): an integer, at most 16 (a corner of the room)
+        assert r["straight_steps"] == int(r["straight_steps"]) and 0 <= r["straight_steps"] <= 16
+    events = scalars(run)  # the dashboard's speed is the mean over trials of the table's
+    for step in sorted({r["global_step"] for r in rows}):
+        at = [r["speed"] for r in rows if r["global_step"] == step]
+        assert (step, sum(at) / len(at)) in events["charts/commanded_speed"], step
+    # summary.json's primitive speeds are those of the final primitives in the checkpoint
     summary = json.loads((run / "summary.json").read_text())
-    assert len(summary["primitive_speeds"]) == 2 and len(summary["primitive_speeds"][0]) == 10
+    weight = torch.load(run / "checkpoint.pt", weights_only=True)["learner"]
+    p = torch.sigmoid(weight["nodes.primitives.weight"][..., 0]).view(2, 10, 50)
+    expected = expected_primitive_speeds(room.action_velocity, p)
+    torch.testing.assert_close(torch.tensor(summary["primitive_speeds"]), expected)
+    thresholded = room.action_velocity((p > 0.5).float()).norm(dim=-1)
+    torch.testing.assert_close(
+        torch.tensor(summary["primitive_thresholded_speeds"]).float(), thresholded
+    )
 
 
 def test_resume_equals_an_uninterrupted_run(tmp_path):

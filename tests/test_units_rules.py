@@ -1,7 +1,10 @@
 """Each learning rule against updates computed by hand on tiny inputs.
 
-Inputs are ``x = [x1, 1]`` (one input plus the bias). The numbers in the
-comments are the hand computations the assertions check.
+Inputs are ``x = [x1, 1]`` (one input plus the bias) unless a test says
+otherwise. The numbers in the comments are the hand computations the
+assertions check. Each rule is tested at settings where a plausible slip
+changes the numbers: a temperature other than 1, inputs whose norm is not 1,
+traces that are already non-zero when the next one is added.
 """
 
 from __future__ import annotations
@@ -65,13 +68,18 @@ def test_watkins_q_lambda_keeps_traces_after_a_greedy_action():
     close(delta, [[0.89]])
     close(q.trace[0, :, 0], [0.72, 0.72])  # gamma * lambda * [1, 1]
     close(q.trace[0, :, 1], [0.0, 0.0])
-    # a second transition: s2 = [0.5, 1], greedy a2 = 0 (Q = [0.3445, 0.08]... )
+    # a second transition: s2 = [0.5, 1], under the updated weights w0 = [0.589, 0.189],
+    # w1 = [-0.2, 0.3]: Q(s2) = [0.589 * 0.5 + 0.189, -0.2 * 0.5 + 0.3] = [0.4835, 0.2],
+    # so the greedy a2 = 0; Q(s1, a1 = 0) = 0.589 * 2 + 0.189 = 1.367
     q.act(F([[0.5]]), noise=GREEDY)
-    # Q(s1, 0) = 0.589*2 + 0.189 = 1.367, Q(s2) = [0.589*0.5 + 0.189, -0.1 + 0.3] = [0.4835, 0.2]
+    close(q.q_cur, [[[0.4835, 0.2]]])
+    assert q.a_cur.item() == 0 and q.greedy_cur.item()
     delta2 = q.learn(F([0.0]), NO)
-    close(delta2, [[0.9 * 0.4835 - 1.367]])  # -0.93185
-    # trace: 0.72 * [1, 1] + [2, 1] = [2.72, 1.72]; w0 += 0.1 * delta2 * trace
+    close(delta2, [[0.9 * 0.4835 - 1.367]])  # = -0.93185
+    # trace of action 0: 0.72 * [1, 1] + x1 = [2.72, 1.72]; w0 += 0.1 * delta2 * trace
     close(q.weight[0, :, 0], [0.589 + 0.1 * -0.93185 * 2.72, 0.189 + 0.1 * -0.93185 * 1.72])
+    close(q.weight[0, :, 1], [-0.2, 0.3])  # action 1 has no trace: unchanged
+    close(q.trace[0, :, 0], [0.72 * 2.72, 0.72 * 1.72])
 
 
 def test_sarsa_lambda_bootstraps_from_the_next_action_and_never_cuts():
@@ -184,3 +192,88 @@ def test_actor_without_td_error_is_an_error():
     actor.act(F([[0.0]]))
     with pytest.raises(ValueError, match="needs a TD error"):
         actor.learn(F([0.0]), NO)
+
+
+def test_softmax_actor_score_is_divided_by_the_temperature():
+    # tau = 0.5: pi(k | x) = softmax(theta_k . x / tau) and
+    # grad_theta_k log pi(a | x) = (1[a = k] - pi(k | x)) x / tau (twice the tau = 1 score)
+    actor = build_node(SoftmaxActor(1, 2, alpha=0.5, gamma=0.9, lam=0.5, temperature=0.5), 1)
+    actor.weight.copy_(F([[[[0.2, 0.1], [0.0, -0.1]]]]))  # theta_0 = [0.2, 0.1], theta_1
+    # x0 = [2, 1]: logits [0.5, -0.1], / tau = [1.0, -0.2]; pi_0 = 1 / (1 + e^-1.2) = 0.7685248
+    pi0 = 1 / (1 + math.exp(-1.2))
+    a = actor.act(F([[2.0]]), noise=F([[[0.9]]]))  # cumsum [0.7685, 1] < 0.9 once: a = 1
+    assert a.item() == 1
+    close(actor.pi_cur, [[[pi0, 1 - pi0]]])
+    actor.act(F([[0.0]]), noise=F([[[0.1]]]))
+    actor.learn(F([0.0]), NO, td_error=F([1.0]))
+    # score_0 = (0 - 0.7685248) [2, 1] / 0.5 = [-3.0740992, -1.5370496], score_1 = -score_0;
+    # theta += 0.5 * 1 * score; trace = gamma lambda score = 0.45 score
+    score0 = [-pi0 * 2 / 0.5, -pi0 * 1 / 0.5]
+    close(actor.weight[0, 0, 0], [0.2 + 0.5 * score0[0], 0.1 + 0.5 * score0[1]])
+    close(actor.weight[0, 0, 1], [0.0 - 0.5 * score0[0], -0.1 - 0.5 * score0[1]])
+    close(actor.trace[0, 0], [[0.45 * score0[0], 0.45 * score0[1]], [-0.45 * s for s in score0]])
+
+
+def test_q_lambda_softmax_exploration_uses_the_temperature():
+    soft = build_node(QLambda(1, 3, exploration="softmax", temperature=0.25), 1)
+    soft.weight.data[0, -1] = F([0.0, 0.1, 0.2])  # Q(x, .) = [0, 0.1, 0.2] for any x
+    # pi = softmax([0, 0.4, 0.8]) = [0.2120, 0.3163, 0.4718] (tau = 1: [0.3006, 0.3322, 0.3672])
+    z = [math.exp(v) for v in (0.0, 0.4, 0.8)]
+    first = z[0] / sum(z)
+    assert soft.act(F([[1.0]]), noise=F([[[first - 1e-3]]])).item() == 0
+    assert soft.act(F([[1.0]]), noise=F([[[first + 1e-3]]])).item() == 1  # 0.2130 > 0.2120
+
+
+def test_td_critic_replacing_traces_replace_where_the_input_is_on():
+    critic = build_node(TDCritic(alpha=0.1, gamma=0.9, lam=0.5, traces="replacing"), 2)
+    critic.act(F([[1.0, 2.0]]))  # x0 = [1, 2, 1], v = 0
+    critic.act(F([[0.0, 1.0]]))  # x1 = [0, 1, 1], v = 0
+    delta = critic.learn(F([1.0]), NO)
+    close(delta, [1.0])  # 1 + 0.9 * 0 - 0
+    # z = x0 (no earlier trace); w = 0.1 * 1 * x0; z *= gamma * lambda = 0.45
+    close(critic.weight, [[0.1, 0.2, 0.1]])
+    close(critic.trace, [[0.45, 0.9, 0.45]])
+    critic.act(F([[3.0, 0.0]]))  # x2 = [3, 0, 1]
+    delta = critic.learn(F([0.0]), NO)
+    # v(x1) = 0.2 + 0.1 = 0.3, v(x2) = 0.3 + 0.1 = 0.4: delta = 0.9 * 0.4 - 0.3 = 0.06
+    close(delta, [0.06])
+    # replacing: z = x1 where x1 != 0, else kept: [0.45, 1, 1]
+    # (accumulating would give [0.45, 1.9, 1.45]); w += 0.1 * 0.06 * z
+    close(critic.weight, [[0.1 + 0.006 * 0.45, 0.2 + 0.006, 0.1 + 0.006]])
+    close(critic.trace, [[0.45 * 0.45, 0.45, 0.45]])
+
+
+def test_td_critic_accumulating_traces_add_the_input():
+    critic = build_node(TDCritic(alpha=0.1, gamma=0.9, lam=0.5), 2)
+    critic.act(F([[1.0, 2.0]]))
+    critic.act(F([[0.0, 1.0]]))
+    critic.learn(F([1.0]), NO)
+    critic.act(F([[3.0, 0.0]]))
+    critic.learn(F([0.0]), NO)
+    # as above, with z = 0.45 * x0 + x1 = [0.45, 1.9, 1.45] and delta = 0.06
+    close(critic.weight, [[0.1 + 0.006 * 0.45, 0.2 + 0.006 * 1.9, 0.1 + 0.006 * 1.45]])
+    close(critic.trace, [[0.45 * 0.45, 0.45 * 1.9, 0.45 * 1.45]])
+
+
+def test_q_lambda_normalised_step_divides_alpha_by_the_squared_input_norm():
+    q = q_unit(normalize_step=True)
+    q.act(F([[2.0]]), noise=GREEDY)  # x0 = [2, 1]: Q(s0) = [1.1, -0.1], a0 = 0; |x0|^2 = 5
+    q.act(F([[1.0]]), noise=GREEDY)  # Q(s1) = [0.6, 0.1], a1 = 0
+    delta = q.learn(F([2.0]), NO)
+    close(delta, [[1.44]])  # 2 + 0.9 * 0.6 - 1.1
+    # step = alpha / |x0|^2 * delta = 0.1 / 5 * 1.44 = 0.0288 (0.1 / |x0| would be 0.0644);
+    # trace of action 0 = x0 = [2, 1]: w0 += 0.0288 * [2, 1]
+    close(q.weight[0, :, 0], [0.5 + 0.0576, 0.1 + 0.0288])
+    close(q.weight[0, :, 1], [-0.2, 0.3])
+    close(q.trace[0, :, 0], [0.72 * 2, 0.72 * 1])
+
+
+def test_td_critic_normalised_step_divides_alpha_by_the_squared_input_norm():
+    critic = build_node(TDCritic(alpha=0.5, gamma=0.9, lam=0.0, normalize_step=True), 1)
+    critic.weight.copy_(F([[0.5, 0.0]]))
+    critic.act(F([[2.0]]))  # x0 = [2, 1]: v = 1, |x0|^2 = 5
+    critic.act(F([[1.0]]))  # v = 0.5
+    delta = critic.learn(F([1.0]), NO)
+    close(delta, [0.45])  # 1 + 0.9 * 0.5 - 1
+    # w += 0.5 / 5 * 0.45 * [2, 1] = 0.045 * [2, 1] (0.5 / |x0| would be 0.1006 * [2, 1])
+    close(critic.weight, [[0.5 + 0.09, 0.045]])
