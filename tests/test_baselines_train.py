@@ -17,6 +17,7 @@ from coagents.baselines import KohlStone, NaturalActorCritic, bench, sweep
 from coagents.config import register_configs, validate
 from coagents.experiment import build_env, build_learner
 from coagents.metrics import read_metrics
+from tests.figure_checks import assert_drawn_png
 from tests.helpers import train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -139,7 +140,10 @@ def test_both_baselines_train_resume_exactly_and_plot_with_the_network(tmp_path)
         timeout=300,
     )
     assert result.returncode == 0, result.stderr
-    assert (out / "steps_to_goal.png").stat().st_size > 10_000
+    written = [Path(line) for line in result.stdout.split()]
+    assert written[:2] == [out / "steps_to_goal.png", out / "return.png"]  # the LIDAR room's
+    for path in written:
+        assert_drawn_png(path)
 
 
 def fake_job(root: Path, num: int, params: dict, steps: dict[int, list[int]], **summary) -> Path:

@@ -207,24 +207,36 @@ def chain_values(epsilon: float, gamma: float, n: int = 6) -> torch.Tensor:
     return torch.linalg.solve(A, b).view(m, 2)
 
 
+@pytest.fixture
+def one_thread():
+    """Small tensors: torch's default threads make this test ~15x slower on a busy machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.mark.usefixtures("one_thread")
 def test_expected_sarsa_learns_the_exact_values_of_its_policy_on_a_chain():
     """One-hot inputs (tabular), a deterministic chain: the expected target has no
     noise, so the values converge to Q^pi of the epsilon-greedy policy itself.
 
     epsilon = 0.5 so that the walk finds the goal from zero (tied, "left"-first)
-    values. Seeds 0-3: every replica's largest error after 4000 steps < 5e-7
-    (3000 steps: up to 0.04 in a late replica); 1e-3 leaves a wide margin.
+    values. Seeds 0-7 (8 replicas each): the largest error over all replicas is
+    below 4e-7 after 2500 steps (after 2000: up to 3.4e-6; 1000: up to 0.8, a
+    replica still searching); 1e-4 leaves a wide margin at 2500.
     """
-    env = Chain(8, n=6)
+    env = Chain(8, n=5)
     node = ExpectedSarsa(1, 2, alpha=0.5, gamma=0.9, epsilon=0.5, bias=False)
     net = CoagentNetwork({"q": Wire(node, ["obs"])}, output="q")
     net.setup(env.observation_space, spaces.Discrete(2), batch_size=8, seed=0)
-    run(net, env, 4000)
-    learned = node.weight[:, 0, :, :5].transpose(1, 2)  # [B, state, action]: w = Q
-    exact = chain_values(0.5, 0.9).to(learned.dtype)
+    run(net, env, 2500)
+    learned = node.weight[:, 0, :, :4].transpose(1, 2)  # [B, state, action]: w = Q
+    exact = chain_values(0.5, 0.9, n=5).to(learned.dtype)
     assert (learned[:, :, 1] > learned[:, :, 0]).all()  # "right" is greedy everywhere
-    torch.testing.assert_close(learned, exact.expand_as(learned), atol=1e-3, rtol=0)
-    assert exact[0, 1] == pytest.approx(0.48166, abs=1e-5)  # not 0.9^4 = 0.6561 (greedy)
+    torch.testing.assert_close(learned, exact.expand_as(learned), atol=1e-4, rtol=0)
+    # the values of the exploring policy, not the greedy ones (Q*(0, right) = 0.9^3 = 0.729)
+    assert exact[0, 1] == pytest.approx(0.58023, abs=1e-5)
 
 
 # -- in a network -----------------------------------------------------------------------

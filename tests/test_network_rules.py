@@ -204,7 +204,8 @@ def test_one_network_step_is_every_nodes_own_rule_with_the_critics_error_and_the
         nodes["critic"].act(f)
         k = nodes["agent"].act(f, noise=noise["agent"])
         p = nodes["primitives"].act(f, noise=noise["primitives"])
-        assert torch.equal(out, nodes["action"].act(k, p))
+        by_hand_out = nodes["action"].act(k, p)
+        assert torch.equal(out, by_hand_out), f"step {step}: the network acted otherwise"
         assert torch.equal(out, p[torch.arange(2), k.view(-1)])
         if step:
             reward = torch.randn(2, generator=g)
@@ -217,6 +218,14 @@ def test_one_network_step_is_every_nodes_own_rule_with_the_critics_error_and_the
             nodes["primitives"].learn(
                 reward, done, None, td_error=delta, active=gate.expand(2, 2, 3)
             )
+            for name in ("features", "critic", "agent", "primitives"):
+                torch.testing.assert_close(
+                    net.nodes[name].weight,
+                    nodes[name].weight,
+                    atol=0,
+                    rtol=0,
+                    msg=lambda m, name=name, step=step: f"step {step}, {name}.weight: {m}",
+                )
         selected_prev = k.view(-1)
     state, expected = net.state_dict(), by_hand.state_dict()
     for key, value in expected.items():

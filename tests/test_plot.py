@@ -11,6 +11,7 @@ import pytest
 
 import coagents.plot as plot
 from coagents.plot import config_key, main, metric_figure, run_curve, sweep_curves
+from tests.figure_checks import assert_drawn_png
 
 
 def write_run(path, steps, task=None, overrides=None, censored=()):
@@ -122,6 +123,7 @@ def test_command_writes_the_figures_for_runs_and_sweeps(tmp_path):
     out = tmp_path / "figs"
     written = main([str(run), str(sweep), "--labels", "one run", "sweep", "--out", str(out)])
     assert [p.name for p in written] == ["steps_to_goal.png", "return.png"]
-    assert all(p.stat().st_size > 0 for p in written)
+    for path in written:
+        assert_drawn_png(path)
     with pytest.raises(SystemExit):
         main([str(tmp_path / "figs")])  # neither a run nor a sweep

@@ -14,6 +14,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from coagents.metrics import read_metrics
 from envs.batched_room import BatchedLidarRoom
 from envs.task import expected_primitive_speeds
+from tests.figure_checks import assert_drawn_png
 from tests.helpers import train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,17 +39,6 @@ def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
         tag: [(e.step, pytest.approx(e.value, rel=1e-6)) for e in acc.Scalars(tag)]
         for tag in acc.Tags()["scalars"]
     }
-
-
-def assert_drawn_png(path: Path) -> None:
-    """``path`` decodes as a PNG of a whole figure with something drawn on it."""
-    from matplotlib import image
-
-    pixels = image.imread(path, format="png")  # raises on anything but a PNG
-    height, width = pixels.shape[:2]
-    assert height >= 200 and width >= 200, pixels.shape
-    colours = torch.as_tensor(pixels[..., :3].reshape(-1, 3) * 255).round().unique(dim=0)
-    assert len(colours) > 10, f"{path.name}: {len(colours)} colours; a blank figure?"
 
 
 def test_tiny_cartpole_run_writes_events_table_checkpoint_and_plot(tmp_path):
