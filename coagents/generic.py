@@ -27,6 +27,7 @@ layer swapped: one recipe, the same APCA groups (``[[agent], [features]]``).
 from __future__ import annotations
 
 import numpy as np
+import torch
 from gymnasium import spaces
 
 from coagents.network import CoagentNetwork, Wire
@@ -97,6 +98,8 @@ class GenericNetwork:
         self.n_primitives = int(n_primitives)
         self.primitives = dict(primitives or {})
         self.critic = dict(critic or {})
+        # TDCritic has no initial value of its own: set here through its bias weight
+        self.critic_init_value = float(self.critic.pop("init_value", 0.0))
         self.actor = {**ACTOR_DEFAULTS, **dict(actor or {})}
         self.apca = apca
 
@@ -172,4 +175,8 @@ class GenericNetwork:
             )
         nodes, output = self.nodes(observation_space, action_space)
         network = CoagentNetwork(nodes, output=output, apca=self._apca(nodes))
-        return network.setup(observation_space, action_space, **kwargs)
+        network = network.setup(observation_space, action_space, **kwargs)
+        if self.critic_init_value and "critic" in network.nodes:
+            with torch.no_grad():  # v(s) starts at init_value (optimism, like QLambda's)
+                network.nodes["critic"].weight[:, -1] += self.critic_init_value
+        return network

@@ -28,7 +28,14 @@ agent:
   init_value: ${env.optimistic_value}
 n_primitives: 10
 primitives: {alpha: 1.0, gamma: 0.99, lam: 0.9}
-critic: {alpha: 0.1, gamma: 0.99, lam: 0.9, normalize_step: true}
+# init_value: v(s) at the start (through the bias weight), the env's optimistic
+# guess of the return, as for the agent's Q-values (MountainCarContinuous: 50)
+critic:
+  alpha: 0.1
+  gamma: 0.99
+  lam: 0.9
+  normalize_step: true
+  init_value: ${env.optimistic_value}
 # Box actions: the Gaussian actor (coagents/units/gaussian.py). sigma,
 # sigma_min, sigma_max: auto = 1/4, 1/40, 1/2 of the action range. Chosen in a
 # short Pendulum-v1 smoke run (not tuned): alpha 0.003 / alpha_sigma 0.001 went
