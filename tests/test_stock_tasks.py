@@ -31,6 +31,7 @@ from tests.helpers import ROOT, train
 
 register_configs()
 TASKS = ("cartpole", "acrobot", "mountain_car", "mountain_car_continuous", "pendulum")
+SEEDS = {"mountain_car_continuous": 2}  # the reported seed where it is not 1
 
 
 def composed(*overrides: str):
@@ -61,7 +62,9 @@ def test_each_stock_env_brings_its_settings_for_the_generic_network_only(task):
 @pytest.mark.parametrize("task", TASKS)
 def test_the_stock_presets_are_the_tables_rows(task):
     cfg = composed(f"+experiment=stock_{task}")
-    assert cfg.name == f"stock_{task}" and cfg.seed == 1  # tuned on seed 0: a fresh seed
+    # tuned on seed 0, reported on a fresh seed (MountainCarContinuous was retuned after
+    # seed 1 had reported its first settings, so it reports seed 2)
+    assert cfg.name == f"stock_{task}" and cfg.seed == SEEDS.get(task, 1)
     t = cfg.trainer
     assert (t.trials, t.trial_step_cap, t.eval_episodes) == (8, 100_000, 10)
     assert t.eval_every > 0 and t.episodes >= t.trial_step_cap  # the step budget ends a trial

@@ -7,12 +7,13 @@
 #   python train.py +experiment=stock_mountain_car_continuous baseline=random   # the random policy
 #   python -m coagents.stock_report RUN_DIRS... --out docs/results/stock
 # MountainCarContinuous-v0: -0.1 a^2 per step, +100 at the flag, at most 999 steps.
-# seed 1: the settings were tuned on seed 0, so the reported runs use a fresh seed.
+# seed 2: the settings were tuned on seed 0, so the reported runs use a fresh seed
+# (seed 1 reported the first settings, with a learned sigma: docs/stock_tasks.md).
 defaults:
   - override /env: mountain_car_continuous
 
 name: stock_mountain_car_continuous
-seed: 1
+seed: 2
 trainer:
   trials: 8
   episodes: 1000000        # never reached: the step budget ends each trial
