@@ -7,11 +7,13 @@ resumed run's table equals an uninterrupted run's.
 
 Columns (always): ``trial``, ``episode`` (0-based, per trial), ``steps``,
 ``return`` (undiscounted), ``terminated`` (reached a terminal state, as
-opposed to being cut by a step cap), ``global_step`` (batch steps so far,
-the x-axis of every plot), ``wall_time`` (seconds since the run started).
-LIDAR rooms add ``speed`` (mean noise-free speed of the executed actuator
-patterns) and ``straight_steps`` (steps an agent moving straight at the
-maximum speed would need from the episode's start). Each learning signal
+opposed to being cut by a time limit or stopped), ``censored`` (the episode
+was still in progress when its trial was stopped by the failure rule or its
+step cap: ``steps`` and ``return`` are lower bounds), ``global_step`` (batch
+steps so far, the x-axis of every plot), ``wall_time`` (seconds since the run
+started). The task hook adds its own columns (:mod:`coagents.task`; the LIDAR
+rooms: ``speed``, the commanded speed, ``moved_speed``, the speed actually
+moved, and ``straight_steps``; see :mod:`envs.task`). Each learning signal
 adds ``td_abs/<node>`` (mean absolute TD error over the episode's steps).
 """
 
