@@ -7,12 +7,14 @@ own (the critic's optimistic initial value).
 
 The slow tests hold the README's stock-task table (docs/stock_tasks.md): each
 runs the row's two commands (``+experiment=stock_<task>`` and the same with
-``baseline=random``, 8 trials, seed 1) and checks the final greedy
+``baseline=random``, 8 trials, the preset's seed) and checks the final greedy
 evaluation return (mean over 8 trials of 10 episodes each) against a
 threshold below what the reported run reached, and the random policy against
-a bound above what it reached. The margins are given per row in ``ROWS``.
-Run them with ``pytest -m slow tests/test_stock_tasks.py -n 0`` (about
-N minutes on one core).
+a bound above what it reached. The margins are given per row in ``ROWS``; a
+fast test checks them against docs/results/stock/results.json.
+Run them with ``pytest -m slow tests/test_stock_tasks.py -n 0`` (about 13
+minutes for all five rows in one process, measured on a shared, busy 2-core
+machine; 1.5 to 4 minutes a row).
 """
 
 from __future__ import annotations
@@ -102,9 +104,52 @@ def test_the_critic_starts_at_its_optimistic_value_and_its_first_td_error_follow
 
 # -- the README's table (slow) ------------------------------------------------------------
 
-#: per task: the learner's threshold and the random policy's bound, with what the
-#: reported runs (seed 1, 8 trials) reached; see docs/stock_tasks.md
-ROWS: dict[str, dict] = {}
+#: per task: what the reported runs reached (docs/results/stock/results.json: the
+#: learner's and the random policy's final greedy evaluation return, mean and s.e.
+#: over 8 trials; seed 1, MountainCarContinuous seed 2), the learner's threshold
+#: and the random policy's bound. The margin on either side is
+#: max(3 s.e. of that run, 5% of the learner-random gap), rounded outwards:
+#: the s.e. covers trial-to-trial spread, the 5% a run whose s.e. is ~0 (every
+#: trial at CartPole's 500, every random Acrobot episode at its 500-step limit).
+ROWS: dict[str, dict] = {
+    # reached 500 +- 0 / random 23.1 +- 1.1; margin 24 (5% of 477)
+    "cartpole": dict(reached=500.0, threshold=475.0, random=23.06, random_below=50.0),
+    # reached -115.7 +- 9.4 / random -500 +- 0; margin 28 (3 s.e.; 5% of 384 is 19)
+    "acrobot": dict(reached=-115.69, threshold=-145.0, random=-500.0, random_below=-480.0),
+    # reached -151.9 +- 8.0 / random -200 +- 0; margin 24 (3 s.e.; 5% of 48 is 2.4)
+    "mountain_car": dict(reached=-151.93, threshold=-176.0, random=-200.0, random_below=-195.0),
+    # reached 94.4 +- 0.07 / random -33.4 +- 0.09; margin 6.4 (5% of 128; 3 s.e. is
+    # 0.2): one trial in eight that learns to stand still (return ~0) fails the row
+    "mountain_car_continuous": dict(
+        reached=94.38, threshold=87.0, random=-33.43, random_below=-25.0
+    ),
+    # reached -250.9 +- 23.3 / random -1224.4 +- 43.3; margin 70 (3 s.e.; 5% of 974 is
+    # 49) below, 130 (3 s.e.) above the random policy
+    "pendulum": dict(reached=-250.88, threshold=-325.0, random=-1224.4, random_below=-1090.0),
+}
+RESULTS = ROOT / "docs" / "results" / "stock" / "results.json"
+ENV_IDS = {
+    "cartpole": "CartPole-v1",
+    "acrobot": "Acrobot-v1",
+    "mountain_car": "MountainCar-v0",
+    "mountain_car_continuous": "MountainCarContinuous-v0",
+    "pendulum": "Pendulum-v1",
+}
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_each_rows_margins_are_as_stated_against_the_reported_runs(task):
+    """ROWS quotes the shipped results.json, and its threshold and bound sit at least
+    max(3 s.e., 5% of the learner-random gap) away from what the reported runs reached."""
+    row, got = ROWS[task], json.loads(RESULTS.read_text())[ENV_IDS[task]]
+    learner, random = got["learner"], got["random"]
+    assert learner["seed"] == random["seed"] == SEEDS.get(task, 1) and learner["trials"] == 8
+    assert row["reached"] == pytest.approx(learner["mean"], abs=0.01)
+    assert row["random"] == pytest.approx(random["mean"], abs=0.01)
+    gap = learner["mean"] - random["mean"]
+    assert learner["mean"] - row["threshold"] >= max(3 * learner["sem"], 0.05 * gap) - 0.5
+    assert row["random_below"] - random["mean"] >= max(3 * random["sem"], 0.05 * gap) - 0.5
+    assert row["threshold"] > row["random_below"]
 
 
 def final_eval(run) -> dict:
@@ -114,6 +159,7 @@ def final_eval(run) -> dict:
 @pytest.mark.slow
 @pytest.mark.parametrize("task", sorted(ROWS))
 def test_the_stock_task_row_holds(task, tmp_path):
+    """The row's two commands, as docs/stock_tasks.md gives them (quiet, no TensorBoard)."""
     row = ROWS[task]
     quiet = ("logger.progress=false", "logger.tensorboard=false")
     learner, random = tmp_path / "learner", tmp_path / "random"
