@@ -370,10 +370,41 @@ class CoagentNetwork(_Node):
         for name in self.multiplexers:
             sources = self.graph[name].inputs[1:]
             self._gated.append((self.graph[name].module, sources, [specs[s] for s in sources]))
+        self._bind_plan()  # (kernel='native' on a node that cannot be fused fails here)
         return self.output
 
+    # -- fused execution (coagents.native) ----------------------------------------------
+    def _bind_plan(self):
+        """The fused plan of this network's step, bound now (``None``: all eager)."""
+        from coagents.native.fused import Plan
+
+        plan = Plan.for_network(self)
+        self.__dict__["_plan"] = plan
+        return plan
+
+    def _fused(self):
+        """The plan to run this step on, rebound if a node's tensors moved (``None``: eager)."""
+        state = self.__dict__
+        if "_plan" not in state:  # after a move, a copy or unpickling
+            return self._bind_plan()
+        plan = state["_plan"]
+        if plan is not None and not plan.valid():
+            return self._bind_plan()
+        return plan
+
+    def kernels(self) -> dict[str, str]:
+        """How each node runs: ``{name: "native" | "eager"}`` (see :mod:`coagents.native`)."""
+        if self.output is None:
+            raise RuntimeError("the network is not set up; call setup(...) first")
+        plan = self._fused()
+        return plan.describe() if plan is not None else dict.fromkeys(self.order, "eager")
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_plan", None)  # ctypes structs: bound again where it is loaded
+        return state
+
     # -- the learner protocol ---------------------------------------------------------
-    @torch.no_grad()
     def act(
         self,
         obs: torch.Tensor,
@@ -407,13 +438,18 @@ class CoagentNetwork(_Node):
                     f"final_obs must have the shape of obs {tuple(obs.shape)}, "
                     f"got {tuple(final_obs.shape)}"
                 )
-            self._act_final(final_obs, final_noise)
-        values: dict[str, torch.Tensor] = {INPUT: obs}
+            with torch.no_grad():
+                self._act_final(final_obs, final_noise)
         self.__dict__["_acts"] += 1  # (past nn.Module.__setattr__: this is the hot path)
-        draws = self._draws(noise)
-        for name, module, inputs in self._acting:
-            values[name] = module.act(*[values[i] for i in inputs], noise=draws.get(name))
-        return values[self.output_name]
+        plan = self._fused()
+        if plan is not None:
+            return plan.act(obs, noise)
+        with torch.no_grad():
+            values: dict[str, torch.Tensor] = {INPUT: obs}
+            draws = self._draws(noise)
+            for name, module, inputs in self._acting:
+                values[name] = module.act(*[values[i] for i in inputs], noise=draws.get(name))
+            return values[self.output_name]
 
     def _draws(self, noise: Mapping[str, torch.Tensor] | None) -> dict[str, torch.Tensor]:
         """This pass's uniform draws by node: ``noise``'s, the rest from the stream."""
@@ -442,6 +478,7 @@ class CoagentNetwork(_Node):
             return self._act_greedy(obs)
         return self._act_final(obs, None)
 
+    @torch.no_grad()
     def _act_greedy(self, obs: torch.Tensor) -> torch.Tensor:
         """Greedy mode: every node's greedy ``act``; no draws, no state changed."""
         values: dict[str, torch.Tensor] = {INPUT: obs}
@@ -459,7 +496,6 @@ class CoagentNetwork(_Node):
                     gates[source] = mask
         return gates
 
-    @torch.no_grad()
     def learn(
         self,
         reward: torch.Tensor,
@@ -491,7 +527,8 @@ class CoagentNetwork(_Node):
                 "the next one before learning (Algorithm 1 samples a' before the update)"
             )
         state = self.__dict__
-        if state["_final_pass"]:
+        final_pass = state["_final_pass"]
+        if final_pass:
             state["_final_pass"] = False
         elif truncated is not None:
             if bool(truncated.any()):
@@ -514,25 +551,32 @@ class CoagentNetwork(_Node):
                 if not learning[index]:
                     paused.update(group)
 
-        gates = self._credit_gates()
-        signals: dict[str, torch.Tensor] = {}
-        for name in self.critics:
-            signals[name] = self.graph[name].module.learn(reward, terminated, truncated, mask=mask)
-        for name, module, critic in self._learning:
-            if name in paused:
-                continue
-            out = module.learn(
-                reward,
-                terminated,
-                truncated,
-                td_error=signals[critic] if critic is not None else None,
-                active=gates.get(name),
-                mask=mask,
-            )
-            if isinstance(out, torch.Tensor):
-                signals[name] = out
-            elif isinstance(out, Mapping):
-                signals.update({f"{name}.{k}": v for k, v in out.items()})
+        plan = self._fused()
+        if plan is not None:
+            signals = plan.learn(reward, terminated, truncated, mask, paused, final_pass)
+            self.schedule.advance()
+            return signals
+        with torch.no_grad():
+            gates = self._credit_gates()
+            signals: dict[str, torch.Tensor] = {}
+            for name in self.critics:
+                module = self.graph[name].module
+                signals[name] = module.learn(reward, terminated, truncated, mask=mask)
+            for name, module, critic in self._learning:
+                if name in paused:
+                    continue
+                out = module.learn(
+                    reward,
+                    terminated,
+                    truncated,
+                    td_error=signals[critic] if critic is not None else None,
+                    active=gates.get(name),
+                    mask=mask,
+                )
+                if isinstance(out, torch.Tensor):
+                    signals[name] = out
+                elif isinstance(out, Mapping):
+                    signals.update({f"{name}.{k}": v for k, v in out.items()})
         self.schedule.advance()
         return signals
 
@@ -654,6 +698,7 @@ class CoagentNetwork(_Node):
     def _apply(self, fn, recurse=True):
         # .to()/.double()/.cuda(): device and dtype follow the tensors, and so do the draws
         out = super()._apply(fn, recurse)
+        self.__dict__.pop("_plan", None)  # the tensors moved: bound again at the next act
         tensors = [*self.parameters(), *self.buffers()]
         floating = next((t for t in tensors if t.is_floating_point()), None)
         if floating is not None:

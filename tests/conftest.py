@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from coagents import native
+from tests import helpers
 
 
 @pytest.fixture(params=["native", "eager"])
@@ -12,11 +13,14 @@ def both_kernels(request, monkeypatch):
     """Run a test twice: on the native kernels (where they build) and on the eager code.
 
     Modules opt in with ``pytestmark = pytest.mark.usefixtures("both_kernels")``;
-    the eager run makes every population resolve ``kernel="auto"`` to its
-    torch code, the path CUDA and float64 take.
+    the eager run makes every node resolve ``kernel="auto"`` to its torch
+    code, the path CUDA and float64 take; the native run fuses networks (as
+    always) and also the lone populations ``tests.helpers.build_node`` builds.
     """
     if request.param == "eager":
         monkeypatch.setattr(native, "resolve", lambda *args, **kwargs: None)
     elif native.library() is None:
         pytest.skip("no C compiler: the native kernels are not built")
+    else:
+        monkeypatch.setattr(helpers, "FUSE", True)
     return request.param

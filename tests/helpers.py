@@ -9,9 +9,14 @@ from pathlib import Path
 
 import torch
 
+from coagents import native
 from coagents.node import BuildContext, OutputSpec
 
 ROOT = Path(__file__).resolve().parents[1]
+
+#: build_node returns populations on their kernels (``native.fuse``): set by the
+#: ``both_kernels`` fixture (tests/conftest.py) for its native run
+FUSE = False
 
 
 def build_node(
@@ -21,7 +26,12 @@ def build_node(
     seed: int = 0,
     name: str = "node",
 ):
-    """Build ``node`` for ``batch_size`` replicas reading ``in_features`` real inputs."""
+    """Build ``node`` for ``batch_size`` replicas reading ``in_features`` real inputs.
+
+    Under the ``both_kernels`` fixture's native run, a population with a
+    kernel comes back on it (:func:`coagents.native.fuse`: the node's own
+    calls, run by its C op), so the same test checks both paths.
+    """
     if isinstance(in_features, int):
         inputs = [OutputSpec((in_features,))] if in_features else []
     else:
@@ -30,7 +40,7 @@ def build_node(
         batch_size, torch.device("cpu"), torch.float32, torch.Generator().manual_seed(seed), name
     )
     node.build(inputs, ctx)
-    return node
+    return native.fuse(node) if FUSE else node
 
 
 def replica_state(module: torch.nn.Module, b: int) -> dict:

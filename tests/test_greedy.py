@@ -114,7 +114,7 @@ def test_a_trial_taken_out_acts_as_it_did_inside(index):
     one = net.trial(index)
     assert one.batch_size == 1 and not one.training
     for name in ("features", "critic", "agent", "primitives"):  # the same kernels
-        assert (one.nodes[name]._native is None) == (net.nodes[name]._native is None)
+        assert one.kernels()[name] == net.kernels()[name]
     # per-unit hyperparameters and weights are the trial's
     for key, value in one.state_dict().items():
         if key.endswith(("alpha", "epsilon", "weight")):

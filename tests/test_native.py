@@ -1,7 +1,7 @@
-"""The native kernels against the eager torch code they replace, and the noise stream.
+"""The native kernels against the eager torch code they replace, the plan, and the noise stream.
 
 Each population is built twice from the same seed, once with
-``kernel="eager"`` and once with ``kernel="native"``, and both are fed the
+``kernel="eager"`` and once on its kernel (``native.fuse``), and both are fed the
 same inputs, uniform draws, rewards, episode ends, credit gates and masks.
 On about a third of the steps some replicas are truncated, after a pass at
 random final inputs (``act_final``). They must choose the same actions and
@@ -22,9 +22,10 @@ import torch
 from gymnasium import spaces
 
 from coagents import native
-from coagents.network import CoagentNetwork
-from coagents.node import BuildContext, OutputSpec
-from coagents.nodes import Multiplexer
+from coagents.native.fused import FusedNode
+from coagents.network import CoagentNetwork, Wire
+from coagents.node import OutputSpec
+from coagents.nodes import BasisNode, Multiplexer
 from coagents.noise import UniformNoise
 from coagents.units import BernoulliActor, QLambda, SoftmaxActor, TDCritic
 from tests.helpers import build_node
@@ -35,10 +36,10 @@ B, STEPS = 3, 40
 
 
 def _pair(make, inputs, seed=5):
-    """The same population built with each kernel."""
+    """The same population built twice: on its torch code, and on its kernel."""
     eager = build_node(make(kernel="eager"), inputs, batch_size=B, seed=seed)
-    fast = build_node(make(kernel="native"), inputs, batch_size=B, seed=seed)
-    assert eager._native is None and fast._native is not None
+    fast = native.fuse(build_node(make(kernel="native"), inputs, batch_size=B, seed=seed))
+    assert isinstance(fast, FusedNode) and not isinstance(eager, FusedNode)
     return eager, fast
 
 
@@ -76,7 +77,7 @@ def _drive(eager, fast, make_inputs, *, gates=None, masks=False, critic=False, s
         delta_f = fast.learn(reward, done, truncated, **kwargs)
         if delta_e is not None:
             torch.testing.assert_close(delta_f, delta_e, rtol=1e-5, atol=1e-5)
-        if step % 7 == 0:  # attribute reads see the deferred update applied
+        if step % 7 == 0:  # learn has updated the weights when it returns
             torch.testing.assert_close(fast.weight, eager.weight, rtol=1e-5, atol=1e-6)
     state_e, state_f = eager.state_dict(), fast.state_dict()
     assert state_e.keys() == state_f.keys()
@@ -148,26 +149,20 @@ def test_bernoulli_actor_native_matches_eager(state_independent):
     _drive(eager, fast, _real(6), gates=group, masks=True, critic=True)
 
 
-def test_deferred_update_is_applied_before_every_read():
-    unit = build_node(QLambda(4, 2, alpha=0.5, init_std=1.0), 3, batch_size=2)
-    x = torch.rand(2, 3)
-    unit.act(x)
-    unit.act(x)
+def test_learn_has_updated_the_weights_and_traces_when_it_returns():
+    # no update is left pending for a later call: every read after learn is exact
+    unit = native.fuse(build_node(QLambda(4, 2, alpha=0.5, init_std=1.0), 3, batch_size=2))
+    twin = build_node(QLambda(4, 2, alpha=0.5, init_std=1.0, kernel="eager"), 3, batch_size=2)
+    x, noise = torch.rand(2, 3), torch.rand(unit.noise_shape())
+    for q in (unit, twin):
+        q.act(x, noise=noise)
+        q.act(x, noise=noise)
     before = unit._parameters["weight"].clone()
-    unit.learn(torch.ones(2), torch.zeros(2, dtype=torch.bool))
-    assert torch.equal(unit._parameters["weight"], before)  # deferred ...
-    after = unit.weight.clone()  # ... until read
-    assert not torch.equal(after, before)
-    for read in (
-        lambda: unit.state_dict()["weight"],
-        lambda: dict(unit.named_parameters())["weight"],
-        lambda: unit.unit_weights().permute(0, 3, 1, 2).reshape(2, 4, 8),
-    ):
-        unit.act(x)
-        unit.learn(torch.ones(2), torch.zeros(2, dtype=torch.bool))
-        stored = unit._parameters["weight"].clone()
-        assert not torch.equal(read(), stored)  # the read applied the pending update
-        assert torch.equal(unit._parameters["weight"], read())
+    for q in (unit, twin):
+        q.learn(torch.ones(2), torch.zeros(2, dtype=torch.bool))
+    assert not torch.equal(unit._parameters["weight"], before)
+    torch.testing.assert_close(unit._parameters["weight"], twin.weight, rtol=1e-6, atol=1e-7)
+    torch.testing.assert_close(unit._buffers["trace"], twin.trace, rtol=1e-6, atol=1e-7)
 
 
 def test_network_on_native_kernels_matches_eager():
@@ -199,6 +194,8 @@ def test_network_on_native_kernels_matches_eager():
         )
 
     eager, fast = network("eager"), network("native")
+    assert set(eager.kernels().values()) == {"eager"}
+    assert set(fast.kernels().values()) == {"native"}
     g = torch.Generator().manual_seed(0)
     for step in range(60):
         obs = torch.rand(B, 6, generator=g) * 2 - 1
@@ -226,33 +223,164 @@ def test_network_on_native_kernels_matches_eager():
             torch.testing.assert_close(fast.state_dict()[key], value, rtol=1e-5, atol=1e-6)
 
 
+def _space(d=3):
+    return spaces.Box(-1.0, 1.0, (d,))
+
+
 def test_kernel_setting_errors_name_the_node():
     with pytest.raises(ValueError, match="kernel must be one of"):
         QLambda(2, 2, kernel="fast")
-    unit = QLambda(2, 2, kernel="native")
     with pytest.raises(ValueError, match="node 'feat': kernel='native' but its dtype"):
-        unit.build(
-            [OutputSpec((3,))],
-            BuildContext(1, torch.device("cpu"), torch.float64, torch.Generator(), "feat"),
+        CoagentNetwork({"feat": Wire(QLambda(2, 2, kernel="native"), ["obs"])}, "feat").setup(
+            _space(), dtype=torch.float64
         )
-    with pytest.raises(ValueError, match="kernel='native' but its configuration has no native"):
-        build_node(SoftmaxActor(2, 3, kernel="native"), 3, name="policy")
-    auto = build_node(QLambda(2, 2, exploration="softmax"), 3)
-    assert auto._native is None  # softmax exploration: the eager code, silently
+    with pytest.raises(ValueError, match="'policy': kernel='native' but SoftmaxActor has no"):
+        nodes = {
+            "critic": Wire(TDCritic(), ["obs"]),
+            "policy": Wire(SoftmaxActor(2, 3, kernel="native"), ["obs"], critic="critic"),
+        }
+        CoagentNetwork(nodes, "policy").setup(_space())
+    with pytest.raises(ValueError, match="softmax exploration has no kernel"):
+        net = CoagentNetwork({"q": Wire(QLambda(2, 2, exploration="softmax", kernel="native"),
+                                        ["obs"])}, "q")  # fmt: skip
+        net.setup(_space())
+    auto = CoagentNetwork({"q": Wire(QLambda(2, 2, exploration="softmax"), ["obs"])}, "q")
+    assert auto.setup(_space()).kernels() == {"q": "eager"}  # softmax exploration: eager, silently
+
+
+def test_a_node_set_to_eager_runs_its_torch_code_between_fused_ones():
+    def network(agent_kernel):
+        nodes = {
+            "f": Wire(QLambda(20, 2, init_std=1.0, tie_break="first"), ["obs"]),
+            "critic": Wire(TDCritic(normalize_step=True), ["f"]),
+            "agent": Wire(QLambda(1, 4, normalize_step=True, kernel=agent_kernel), ["f"]),
+            "prims": Wire(BernoulliActor((4, 5), state_independent=True), critic="critic"),
+            "out": Wire(Multiplexer(), ["agent", "prims"]),
+        }
+        return CoagentNetwork(nodes, "out", observation_space=_space(5), batch_size=B, seed=1)
+
+    mixed, fused = network("eager"), network("auto")
+    assert mixed.kernels()["agent"] == "eager" and mixed.kernels()["prims"] == "native"
+    _same_steps(mixed, fused, 5, steps=50, rtol=1e-5)
+
+
+def _same_steps(a, b, d, steps=40, rtol=0.0, apca=False):
+    """Drive two networks identically; their actions agree and their state to ``rtol``."""
+    g = torch.Generator().manual_seed(2)
+    for step in range(steps):
+        obs = torch.rand(B, d, generator=g) * 2 - 1
+        final = truncated = None
+        if step and step % 5 == 0:
+            final = torch.rand(B, d, generator=g) * 2 - 1
+            truncated = torch.rand(B, generator=g) < 0.5
+        assert torch.equal(a.act(obs, final_obs=final), b.act(obs, final_obs=final)), step
+        if step:
+            reward, done = torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.1
+            mask = torch.rand(B, generator=g) < 0.8
+            sa = a.learn(reward, done, truncated, mask=mask)
+            sb = b.learn(reward, done, truncated, mask=mask)
+            assert list(sa) == list(sb)
+            for key in sa:
+                torch.testing.assert_close(sb[key], sa[key], rtol=rtol, atol=rtol)
+    for key, value in a.state_dict().items():
+        if isinstance(value, torch.Tensor):
+            torch.testing.assert_close(b.state_dict()[key], value, rtol=rtol, atol=rtol, msg=key)
+
+
+def test_a_node_without_kernel_between_fused_ones_matches_the_eager_network():
+    # the actor-critic agent (a softmax actor: no kernel) between fused features and primitives
+    from coagents.units import SoftmaxActor as Softmax
+
+    def network(kernel):
+        nodes = {
+            "lidar": Wire(BasisNode("identity", low=-1.0, high=1.0), ["obs"]),
+            "f": Wire(QLambda(20, 2, init_std=1.0, tie_break="first", kernel=kernel), ["lidar"]),
+            "critic": Wire(TDCritic(normalize_step=True, kernel=kernel), ["f"]),
+            "agent": Wire(Softmax(1, 4, kernel="eager"), ["f"], critic="critic"),
+            "prims": Wire(BernoulliActor((4, 5), state_independent=True, kernel=kernel),
+                          critic="critic"),
+            "out": Wire(Multiplexer(), ["agent", "prims"]),
+        }  # fmt: skip
+        apca = {"k": 3, "groups": [["agent"], ["f", "prims"]]}
+        return CoagentNetwork(nodes, "out", apca=apca, observation_space=_space(5), batch_size=B,
+                              seed=4)  # fmt: skip
+
+    eager, mixed = network("eager"), network("auto")
+    assert mixed.kernels() == {
+        "lidar": "native", "f": "native", "critic": "native", "agent": "eager",
+        "prims": "native", "out": "native",
+    }  # fmt: skip
+    _same_steps(eager, mixed, 5, steps=60, rtol=1e-5)
+
+
+def _paper(trials):
+    from coagents.bench import paper_setup
+
+    return paper_setup(trials, "cpu")
+
+
+def test_the_number_of_threads_never_changes_a_result():
+    results = []
+    for threads in (1, 2, 3):
+        previous = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            env, net = _paper(9)  # enough work per step for the pool to split the trials
+            action = net.act(env.reset(seed=0))
+            for _ in range(30):
+                obs, reward, terminated, truncated, _ = env.step(action)
+                action = net.act(obs)
+                signals = net.learn(reward, terminated, truncated)
+            results.append((action, signals, net.state_dict()))
+        finally:
+            torch.set_num_threads(previous)
+    for action, signals, state in results[1:]:
+        assert torch.equal(action, results[0][0])
+        assert all(torch.equal(signals[k], results[0][1][k]) for k in signals)
+        for key, value in state.items():
+            if isinstance(value, torch.Tensor):
+                assert torch.equal(value, results[0][2][key]), key
+    assert native.kernels().pool_workers() >= 1  # the 2- and 3-thread runs used the pool
+
+
+def test_a_tensor_replaced_or_moved_is_never_handed_to_the_kernels():
+    env, net = _paper(2)
+    action = net.act(env.reset(seed=0))
+    features = net.nodes["features"]
+    plan = net._fused()
+    # a buffer replaced by one of another dtype: a clear error, not a wrong read
+    trace = features._buffers["trace"]
+    features._buffers["trace"] = trace.double()
+    assert not plan.valid()
+    with pytest.raises(RuntimeError, match="node 'features': 'trace' must be a contiguous CPU "
+                                           "torch.float32 tensor"):  # fmt: skip
+        net.act(env.step(action)[0])
+    # replaced by a fitting tensor: the plan is bound again and reads the new one
+    features._buffers["trace"] = trace.clone()
+    action = net.act(env.step(action)[0])
+    assert net._fused() is not plan and net._fused().valid()
+    # a parameter's storage swapped under it (param.data = ...): caught too
+    plan = net._fused()
+    weight = features._parameters["weight"]
+    weight.data = weight.data.clone()
+    assert not plan.valid()
+    net.act(env.step(action)[0])
+    assert net._fused() is not plan and net._fused().valid()
 
 
 def test_moving_to_float64_falls_back_to_eager():
-    unit = build_node(QLambda(3, 2, init_std=1.0), 4, batch_size=2)
-    assert unit._native is not None
-    x = torch.rand(2, 4)
-    unit.act(x)
-    unit.act(x)
-    unit.learn(torch.ones(2), torch.zeros(2, dtype=torch.bool))  # pending ...
-    expected = unit.weight.double()
-    unit.double()  # ... applied before the move
-    assert unit._native is None
-    torch.testing.assert_close(unit.weight, expected)
-    unit.act(x.double())
+    env, net = _paper(2)
+    action = net.act(env.reset(seed=0))
+    obs, reward, terminated, truncated, _ = env.step(action)
+    net.act(obs)
+    net.learn(reward, terminated, truncated)
+    expected = net.nodes["features"].weight.double()
+    net.double()
+    assert set(net.kernels().values()) == {"eager"}
+    torch.testing.assert_close(net.nodes["features"].weight, expected)
+    net.act(obs.double())
+    net.float()
+    assert set(net.kernels().values()) == {"native"}
 
 
 # -- the noise stream ----------------------------------------------------------------
@@ -284,11 +412,11 @@ def test_noise_seeds_give_different_streams():
 
 def test_native_disabled_uses_torch_noise_and_eager_code(tmp_path):
     code = (
-        "import torch; from coagents.noise import UniformNoise; from coagents.units import QLambda;"
-        "from tests.helpers import build_node;"
+        "import torch; from coagents.noise import UniformNoise; from coagents.bench import "
+        "paper_setup;"
         "n = UniformNoise(0, torch.device('cpu'), torch.float32);"
-        "u = build_node(QLambda(2, 2), 3);"
-        "print(n.source, u._native is None)"
+        "env, net = paper_setup(1, 'cpu');"
+        "print(n.source, set(net.kernels().values()) == {'eager'})"
     )
     env = dict(os.environ, COAGENTS_NATIVE="0")
     out = subprocess.run(
@@ -300,8 +428,8 @@ def test_native_disabled_uses_torch_noise_and_eager_code(tmp_path):
 def test_missing_compiler_warns_and_falls_back(tmp_path):
     code = (
         "import warnings, torch; warnings.simplefilter('always');"
-        "from coagents.units import QLambda; from tests.helpers import build_node;"
-        "u = build_node(QLambda(2, 2), 3); print(u._native is None)"
+        "from coagents.bench import paper_setup;"
+        "env, net = paper_setup(1, 'cpu'); print(set(net.kernels().values()) == {'eager'})"
     )
     env = dict(os.environ, CC="no-such-compiler", COAGENTS_NATIVE_CACHE=str(tmp_path), PATH="")
     out = subprocess.run(
@@ -313,12 +441,11 @@ def test_missing_compiler_warns_and_falls_back(tmp_path):
 
 def test_native_sigmoid_is_accurate_to_float_precision():
     # state-independent units: p = sigmoid(w), over logits across the whole float range
-    lib = native.library()
     w = torch.linspace(-100.0, 100.0, 200_001)
-    p, action = torch.empty_like(w), torch.empty(w.shape, dtype=torch.long)
-    x, noise = torch.ones(1), torch.full_like(w, 0.5)
-    lib.bernoulli_act(1, 1, w.numel(), x.data_ptr(), w.data_ptr(), noise.data_ptr(),
-                      p.data_ptr(), action.data_ptr())  # fmt: skip
+    unit = native.fuse(build_node(BernoulliActor(w.numel(), state_independent=True), 0))
+    unit._parameters["weight"].copy_(w.view(1, -1, 1))
+    action = unit.act(noise=torch.full((1, w.numel()), 0.5))[0]
+    p = unit.p_cur[0]
     exact = torch.sigmoid(w.double())
     assert (p.double() - exact).abs().max() < 2e-7  # float32's spacing below 1 is 6e-8
     normal = exact > 1e-30
@@ -334,12 +461,13 @@ def test_networks_on_native_kernels_copy_and_pickle():
 
     env, net = paper_setup(2, "cpu")
     run_steps(env, net, net.act(env.reset(seed=0)), 5)
-    net.learn(torch.zeros(2), torch.zeros(2, dtype=torch.bool), None)  # leaves an update pending
+    net.learn(torch.zeros(2), torch.zeros(2, dtype=torch.bool), None)
     buffer = io.BytesIO()
     torch.save(net, buffer)
     buffer.seek(0)
     copies = [copy.deepcopy(net), torch.load(buffer, weights_only=False)]
-    assert all(c.nodes["features"]._native is net.nodes["features"]._native for c in copies)
+    assert all(c.kernels() == net.kernels() for c in copies)
+    assert set(net.kernels().values()) == {"native"}
     g = torch.Generator().manual_seed(0)
     for _ in range(10):  # all three continue identically
         obs = torch.rand(2, 20, generator=g) * 14

@@ -1,22 +1,30 @@
-"""Fused CPU kernels for the unit populations, and the choice of when to use them.
+"""Fused CPU execution of networks: the one place where nodes run as C kernels.
 
-The populations with a native path (:class:`~coagents.units.QLambda` with
-epsilon-greedy exploration, :class:`~coagents.units.TDCritic`,
-:class:`~coagents.units.BernoulliActor`) take ``kernel=`` (so do
-:class:`~coagents.units.SoftmaxActor` and :class:`~coagents.units.GaussianActor`,
-which have none):
+The eager torch code of every node (:mod:`coagents.units`,
+:mod:`coagents.nodes`) is the specification and runs alone on any device and
+dtype. On the CPU in float32, a :class:`~coagents.network.CoagentNetwork`
+runs its step as a *plan* (:mod:`coagents.native.fused`): every node whose
+kind has a kernel (:mod:`coagents.native.bindings`) becomes an op of a C
+plan that handles all of them for a range of trials in one pass, threads
+splitting the trials; a node without a kernel runs its torch code between
+the plan's segments. Which nodes are fused is decided when the plan is
+bound, where every tensor handed to C is checked (shape, dtype, device,
+contiguity), and checked again to be the same tensor before every call.
 
-- ``"auto"`` (default): the C kernels of :mod:`coagents.native.library` when
-  the population lives on the CPU in float32 and the kernels could be built,
-  else the eager torch code;
-- ``"native"``: the kernels, or a clear error at build time saying why not;
+Populations take ``kernel=``:
+
+- ``"auto"`` (default): fused when the network runs on the CPU in float32,
+  the population's configuration has a kernel and the kernels could be
+  built; else its eager code;
+- ``"native"``: fused, or a clear error when the network is set up saying
+  why not;
 - ``"eager"``: always the torch code (the reference the kernels are tested
   against; it also runs on CUDA and in float64).
 
 Both paths compute the same rules; they differ in float rounding only (the
 order of the sums in dot products, the sigmoid's exponential), and
-``tests/test_native.py`` holds them to ``1e-5`` relative. How the kernels are
-built, the deferred Q(lambda) update and the noise stream:
+``tests/test_native.py`` holds them to ``1e-5`` relative. How to add a
+kernel for a new node kind, the threads and the noise stream:
 ``docs/native.md``.
 """
 
@@ -26,29 +34,27 @@ import ctypes
 
 import torch
 
-from coagents.native.library import SIGNATURES, disabled, library, unavailable_reason
+from coagents.native.library import OPS, SIGNATURES, disabled, library, unavailable_reason
 
 KERNELS = ("auto", "native", "eager")
 
 __all__ = [
     "KERNELS",
-    "as_kernel_input",
+    "Kernels",
     "check_kernel",
-    "contiguous_as",
     "disabled",
-    "gates_as_bytes",
+    "fuse",
     "kernels",
     "library",
-    "pointer",
     "resolve",
     "unavailable_reason",
 ]
 
 
 class Kernels:
-    """The kernel functions as attributes (``kernels().qlambda_step(...)``).
+    """The kernel library's functions as attributes, and its ops' addresses.
 
-    Populations and networks keep this handle rather than the ``ctypes``
+    Networks and noise streams keep this handle rather than the ``ctypes``
     library, which can be neither copied nor pickled: a deep copy shares the
     handle, and unpickling (``torch.load`` of a whole module, in this or
     another process) looks the kernels up again there, falling back to the
@@ -58,6 +64,8 @@ class Kernels:
     def __init__(self, lib: ctypes.CDLL) -> None:
         for name in SIGNATURES:
             setattr(self, name, getattr(lib, name))
+        #: op name -> the address of its C function
+        self.ops = {name: ctypes.cast(getattr(lib, name), ctypes.c_void_p).value for name in OPS}
 
     def __reduce__(self):
         return (kernels, ())
@@ -82,37 +90,6 @@ def kernels() -> Kernels | None:
     return _handle
 
 
-def pointer(tensor: torch.Tensor | None) -> int | None:
-    """A kernel argument: the data pointer of a contiguous tensor, ``None`` for absent."""
-    return None if tensor is None else tensor.data_ptr()
-
-
-def contiguous_as(tensor: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    """``tensor`` as a contiguous ``dtype`` tensor (itself when it already is)."""
-    # checks first: a no-op ``.to()`` still costs a microsecond on this hot path
-    if tensor.dtype != dtype or not tensor.is_contiguous():
-        tensor = tensor.to(dtype).contiguous()
-    return tensor
-
-
-def gates_as_bytes(active: torch.Tensor | None, unit_shape: tuple[int, ...]) -> torch.Tensor | None:
-    """Credit gates (bool, broadcastable to ``[B, *unit_shape]``) as contiguous bool ``[B, n]``."""
-    if active is None:
-        return None
-    B = active.shape[0]
-    return contiguous_as(active, torch.bool).expand(B, *unit_shape).reshape(B, -1).contiguous()
-
-
-def as_kernel_input(
-    reward: torch.Tensor, done: torch.Tensor, mask: torch.Tensor | None
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    """``learn``'s per-replica arguments as the kernels read them: contiguous
-    float32 rewards, bool ``done`` and ``mask``. Keep the results referenced
-    until the kernel returns (a temporary copy could be freed before)."""
-    reward, done = contiguous_as(reward, torch.float32), contiguous_as(done, torch.bool)
-    return reward, done, None if mask is None else contiguous_as(mask, torch.bool)
-
-
 def check_kernel(kernel: str, owner: str) -> str:
     if kernel not in KERNELS:
         raise ValueError(f"{owner}: kernel must be one of {list(KERNELS)}, got {kernel!r}")
@@ -120,21 +97,24 @@ def check_kernel(kernel: str, owner: str) -> str:
 
 
 def resolve(
-    kernel: str, device: torch.device, dtype: torch.dtype, node: str, supported: bool = True
+    kernel: str, device: torch.device, dtype: torch.dtype, node: str, supported: str | None = None
 ) -> Kernels | None:
-    """The kernels a population should call, or ``None`` for the eager code.
+    """The kernels a node should run on, or ``None`` for its eager code.
 
     Args:
-        kernel: the population's ``kernel`` setting.
+        kernel: the node's ``kernel`` setting.
         device, dtype: where its tensors live.
         node: the node's name, for the error message.
-        supported: whether the population's configuration has a native path
-            (e.g. softmax exploration has none).
+        supported: ``None`` if the node's kind and configuration have a
+            kernel, else why not (e.g. "softmax exploration has no kernel").
+
+    Raises:
+        ValueError: ``kernel="native"`` and the node cannot be fused.
     """
     if kernel == "eager":
         return None
-    if not supported:
-        problem = "its configuration has no native path"
+    if supported is not None:
+        problem = supported
     elif device.type != "cpu":
         problem = f"it runs on {device} (the kernels are CPU code)"
     elif dtype != torch.float32:
@@ -147,3 +127,13 @@ def resolve(
     if kernel == "native":
         raise ValueError(f"node '{node}': kernel='native' but {problem}; use kernel='auto'")
     return None
+
+
+def fuse(node, *, required: bool = False):
+    """A population on its kernel alone, with the node's own calls (see :class:`FusedNode`).
+
+    Returns ``node`` itself where it has no kernel (``required=False``).
+    """
+    from coagents.native.fused import FusedNode
+
+    return FusedNode.wrap(node, required=required)

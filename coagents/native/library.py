@@ -1,17 +1,21 @@
-"""Build and load the fused CPU kernels of ``kernels.c``.
+"""Build and load fused CPU kernels: plain C, compiled on first use, loaded with ``ctypes``.
 
 The kernels are plain C (no torch headers), compiled on first use with the
 system's C compiler (``$CC``, else ``cc``) into a per-user cache and loaded
-with :mod:`ctypes`; a compile takes about a second. The cached library is
-keyed by a hash of the source, the compiler's version, the flags and the
+with :mod:`ctypes`; a compile takes about a second. A cached library is
+keyed by a hash of its sources, the compiler's version, the flags and the
 CPU's feature flags (``-march=native``), so a home directory shared by
 machines with different CPUs (a cluster) gets one library per kind of CPU.
 It is written to a temporary file and renamed into place, so processes that
 start together (a multirun) never load a half-written library.
 
+Two libraries are built this way: the network's kernels (the ``*.c`` files
+next to this module, :func:`library`) and the LIDAR room's step
+(``envs/room.c``, through :func:`build`).
+
 Environment:
     ``COAGENTS_NATIVE=0``: never build or use the kernels (units fall back to
-    their eager torch code).
+    their eager torch code, the rooms to their torch step).
     ``COAGENTS_NATIVE_CACHE``: the cache directory (default
     ``$XDG_CACHE_HOME/coagents`` or ``~/.cache/coagents``).
 """
@@ -26,40 +30,42 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
-SOURCE = Path(__file__).with_name("kernels.c")
+HERE = Path(__file__).resolve().parent
+SOURCES = tuple(sorted(HERE.glob("*.c")))
+HEADERS = tuple(sorted(HERE.glob("*.h")))
 # -ffp-contract=off: no fused multiply-adds, so that each elementwise update
 # rounds exactly as the eager torch operations it replaces.
-FLAGS = ["-O3", "-std=gnu11", "-ffp-contract=off", "-fPIC", "-shared"]
+FLAGS = ["-O3", "-std=gnu11", "-ffp-contract=off", "-fPIC", "-shared", "-pthread"]
 # tried in order: the best build the compiler accepts (not every compiler
-# knows -march=native or has OpenMP)
-VARIANTS = (
-    ["-march=native", "-mprefer-vector-width=512", "-fopenmp"],
-    ["-march=native", "-fopenmp"],
-    ["-fopenmp"],
-    ["-march=native"],
-    [],
-)
+# knows -march=native)
+VARIANTS = (["-march=native", "-mprefer-vector-width=512"], ["-march=native"], [])
 
 _i64, _ptr, _int = ctypes.c_int64, ctypes.c_void_p, ctypes.c_int
-# argument types of each kernel, in order (see kernels.c)
+# argument types of the functions called from Python (the ops of a plan are
+# called through their addresses by run_plan; see fused.py)
 SIGNATURES = {
-    "qlambda_step": [_int]
-    + [_i64] * 4
-    + [_ptr] * 7
-    + [_int]
-    + [_ptr] * 4
-    + [_i64, _int]
-    + [_ptr] * 6,
-    "qlambda_learn": [_i64] * 4 + [_ptr] * 10 + [_int, _int] + [_ptr] * 7,
-    "linear_value": [_i64] * 2 + [_ptr] * 3,
-    "td_critic_learn": [_i64] * 2 + [_ptr] * 9 + [_int, _ptr, _int, _ptr, _ptr, _ptr],
-    "bernoulli_act": [_i64] * 3 + [_ptr] * 5,
-    "bernoulli_learn": [_i64] * 3 + [_ptr] * 12,
-    "uniform_fill": [ctypes.c_uint64, ctypes.c_uint64, _i64, _ptr],
-    "copy_input": [_i64, _i64, _ptr, _int, _ptr, _i64],
+    "run_plan": ([_ptr, _i64, _ptr, _i64, _i64, _int], None),
+    "uniform_fill": ([ctypes.c_uint64, ctypes.c_uint64, _i64, _ptr], None),
+    "stream_pass": ([_ptr, _i64, _i64, _int], None),
+    "struct_size": ([ctypes.c_char_p], _i64),
+    "pool_workers": ([], _i64),
 }
+#: the ops, by the symbol of their C function
+OPS = (
+    "noise_act",
+    "basis_act",
+    "mux_act",
+    "gate_learn",
+    "qlambda_act",
+    "qlambda_learn",
+    "critic_act",
+    "critic_learn",
+    "bernoulli_act",
+    "bernoulli_learn",
+)
 
 _library: ctypes.CDLL | None = None
 _failure: str | None = None
@@ -91,46 +97,59 @@ def _cpu_fingerprint() -> str:
     return f"{platform.machine()} {flags}"
 
 
-def _build(compiler: str) -> Path:
+def _compile(compiler: str, name: str, sources: Sequence[Path], headers: Sequence[Path]) -> Path:
     version = subprocess.run(
         [compiler, "--version"], capture_output=True, text=True, check=False
     ).stdout
-    source = SOURCE.read_bytes()
+    text = b"".join(p.name.encode() + p.read_bytes() for p in (*sources, *headers))
+    error = ""
     for variant in VARIANTS:
         flags = FLAGS + variant
         key = hashlib.sha256(
-            source + version.encode() + " ".join(flags).encode() + _cpu_fingerprint().encode()
+            text + version.encode() + " ".join(flags).encode() + _cpu_fingerprint().encode()
         ).hexdigest()[:16]
-        target = cache_dir() / f"kernels-{key}.so"
+        target = cache_dir() / f"{name}-{key}.so"
         if target.exists():
             return target
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
         os.close(fd)
-        result = subprocess.run(
-            [compiler, *flags, str(SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True
-        )
+        command = [compiler, *flags, *map(str, sources), "-o", tmp, "-lm"]
+        result = subprocess.run(command, capture_output=True, text=True)
         if result.returncode == 0:
             os.replace(tmp, target)  # atomic: concurrent builders all end with a whole file
             return target
         os.unlink(tmp)
         error = result.stderr.strip()
-    raise RuntimeError(f"compiling {SOURCE.name} with {compiler} failed:\n{error}")
+    names = ", ".join(p.name for p in sources)
+    raise RuntimeError(f"compiling {names} with {compiler} failed:\n{error}")
+
+
+def build(name: str, sources: Sequence[Path], headers: Sequence[Path] = ()) -> ctypes.CDLL:
+    """Compile ``sources`` (cached) and load the library; raises ``RuntimeError``/``OSError``.
+
+    For callers other than :func:`library` (the LIDAR room's step): they
+    declare the argument types themselves and fall back to torch code when
+    this raises or :func:`disabled` is true.
+    """
+    if disabled():
+        raise RuntimeError("COAGENTS_NATIVE=0 is set")
+    compiler = _compiler()
+    if compiler is None:
+        raise RuntimeError("no C compiler found (set $CC, or install gcc)")
+    return ctypes.CDLL(str(_compile(compiler, name, sources, headers)))
 
 
 def library() -> ctypes.CDLL | None:
-    """The loaded kernels, building them on first use; ``None`` if unavailable."""
+    """The network's kernels, built on first use; ``None`` if unavailable."""
     global _library, _failure
     if _library is not None or _failure is not None or disabled():
         return _library
-    compiler = _compiler()
     try:
-        if compiler is None:
-            raise RuntimeError("no C compiler found (set $CC, or install gcc)")
-        lib = ctypes.CDLL(str(_build(compiler)))
-        for name, argtypes in SIGNATURES.items():
+        lib = build("kernels", SOURCES, HEADERS)
+        for name, (argtypes, restype) in SIGNATURES.items():
             fn = getattr(lib, name)
-            fn.argtypes, fn.restype = argtypes, None
+            fn.argtypes, fn.restype = argtypes, restype
         _library = lib
     except (OSError, RuntimeError) as exc:
         _failure = str(exc)

@@ -38,7 +38,6 @@ from collections.abc import Sequence
 
 import torch
 
-from coagents.native import as_kernel_input, contiguous_as, gates_as_bytes, pointer
 from coagents.node import BuildContext, OutputSpec
 from coagents.units.base import Population
 
@@ -123,8 +122,6 @@ class _Actor(Population):
                 f"node '{self.node_name}' ({type(self).__name__}) needs a TD error from a "
                 "critic; wire it with critic=<critic node>"
             )
-        if self._native is not None:
-            return self._learn_native(reward, done, td_error, active, mask)
         b = self._buffers
         score = self._score()
         unit = (score.shape[0], self.n_units) + (1,) * (score.dim() - 2)  # broadcast per unit
@@ -185,7 +182,6 @@ class BernoulliActor(_Actor):
 
     def build(self, inputs: list[OutputSpec], ctx: BuildContext) -> OutputSpec:
         self._build_common(inputs, ctx, per_unit=())
-        self._use_native(ctx)
         zeros = dict(device=ctx.device, dtype=ctx.dtype)
         self.register_buffer("p_prev", torch.zeros(ctx.batch_size, self.n_units, **zeros))
         self.register_buffer("p_cur", torch.zeros(ctx.batch_size, self.n_units, **zeros))
@@ -204,11 +200,7 @@ class BernoulliActor(_Actor):
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         if not self.training:
             return self._act_greedy(inputs)
-        x = self._read(inputs)
-        weight = self._parameters["weight"]
-        if self._native is not None:
-            return self._act_native(x, weight, noise)
-        out, action, p = self._sample(x, noise)
+        out, action, p = self._sample(self._read(inputs), noise)
         self._shift_actions(action)
         b = self._buffers
         b["p_prev"], b["p_cur"] = b["p_cur"], p
@@ -232,39 +224,6 @@ class BernoulliActor(_Actor):
         logits = torch.matmul(self._parameters["weight"], x.unsqueeze(-1)).squeeze(-1)
         return (logits > 0).long().view(-1, *self.unit_shape)
 
-    def _act_native(self, x, weight, noise) -> torch.Tensor:
-        """:meth:`act` by the fused kernel (same rule; see ``kernels.c``)."""
-        B, n, D = weight.shape
-        if noise is None:
-            noise = torch.rand(B, n, dtype=x.dtype)
-        elif tuple(noise.shape) != (B, n):
-            raise ValueError(f"node '{self.node_name}': noise must be {(B, n)}, got {noise.shape}")
-        noise = contiguous_as(noise, x.dtype)
-        b = self._buffers
-        b["p_prev"], b["p_cur"] = b["p_cur"], b["p_prev"]  # p_cur is overwritten in place
-        action = torch.empty(B, n, dtype=torch.long)
-        self._native.bernoulli_act(
-            B, D, n, x.data_ptr(), weight.data_ptr(), noise.data_ptr(), b["p_cur"].data_ptr(),
-            action.data_ptr(),
-        )  # fmt: skip
-        self._shift_actions(action)
-        return action.view(-1, *self.unit_shape)
-
-    def _learn_native(self, reward, done, td_error, active, mask) -> None:
-        """:meth:`learn` by the fused kernel (same rule; see ``kernels.c``)."""
-        b = self._buffers
-        weight = self._parameters["weight"]
-        B, n, D = weight.shape
-        _, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
-        td_error = contiguous_as(td_error, weight.dtype)
-        active = gates_as_bytes(active, self.unit_shape)
-        self._native.bernoulli_learn(
-            B, D, n, b["x_prev"].data_ptr(), weight.data_ptr(), b["trace"].data_ptr(),
-            b["p_prev"].data_ptr(), b["a_prev"].data_ptr(), pointer(active),
-            td_error.data_ptr(), done.data_ptr(), b["alpha"].data_ptr(), b["gamma"].data_ptr(),
-            b["lam"].data_ptr(), pointer(mask),
-        )  # fmt: skip
-
     def _score(self) -> torch.Tensor:
         b = self._buffers
         centred = b["a_prev"].to(b["p_prev"].dtype) - b["p_prev"]  # [B, n]
@@ -283,7 +242,7 @@ class SoftmaxActor(_Actor):
         temperature: the softmax temperature ``tau`` per unit.
         alpha, gamma, lam, state_independent, bias, in_features, init_std: as
             for :class:`BernoulliActor`.
-        kernel: ``"auto"`` or ``"eager"`` (softmax actors have no native path).
+        kernel: ``"auto"`` or ``"eager"`` (softmax actors have no kernel).
 
     Tensors: ``weight``/``trace`` ``[B, n, A, D]``; ``pi_prev``/``pi_cur``
     ``[B, n, A]``.
@@ -322,7 +281,6 @@ class SoftmaxActor(_Actor):
 
     def build(self, inputs: list[OutputSpec], ctx: BuildContext) -> OutputSpec:
         self._build_common(inputs, ctx, per_unit=(self.n_actions,))
-        self._use_native(ctx, supported=False)
         self._hyper(self._specs["temperature"], ctx, "temperature", low=0.0, low_inclusive=False)
         shape = (ctx.batch_size, self.n_units, self.n_actions)
         zeros = dict(device=ctx.device, dtype=ctx.dtype)

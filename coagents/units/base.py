@@ -25,9 +25,6 @@ def _as_unit_shape(n_units: int | Sequence[int], name: str) -> tuple[int, ...]:
     return shape
 
 
-_NATIVE_INPUTS = (torch.long, torch.float32)  # input dtypes the native input copy takes
-
-
 class Population(Node):
     """Base class of populations of linear units over a shared input vector.
 
@@ -38,10 +35,11 @@ class Population(Node):
         in_features: the expected input length (without the bias); ``None``
             infers it from the node's inputs at build time, an int is checked.
         init_std: initial weights are drawn ``N(0, init_std^2)`` (0: zeros).
-        kernel: ``"auto"``, ``"native"`` or ``"eager"``: whether ``act`` and
-            ``learn`` run the fused C kernels or the torch code (see
-            :mod:`coagents.native`); populations without a native path accept
-            ``"auto"`` and ``"eager"``.
+        kernel: ``"auto"``, ``"native"`` or ``"eager"``: whether a network
+            may run the population on its fused C kernel or must run this
+            torch code (see :mod:`coagents.native`); populations without a
+            kernel accept ``"auto"`` and ``"eager"`` (``"native"`` is an
+            error when the network is set up).
 
     Buffers common to all populations (per replica ``b``; ``D`` = input
     length including the bias):
@@ -63,7 +61,6 @@ class Population(Node):
     ) -> None:
         super().__init__()
         self.kernel = native.check_kernel(kernel, type(self).__name__)
-        self._native = None  # the kernel library once built with a native path
         self.unit_shape = _as_unit_shape(n_units, type(self).__name__)
         self.n_units = math.prod(self.unit_shape)
         self.bias = bool(bias)
@@ -97,21 +94,6 @@ class Population(Node):
         self.register_buffer("x_prev", x.clone())
         self.register_buffer("x_cur", x)
 
-    def _use_native(self, ctx: BuildContext, supported: bool = True) -> None:
-        """Decide at build time between the fused kernels and the torch code."""
-        self._native = native.resolve(self.kernel, ctx.device, ctx.dtype, ctx.name, supported)
-        self._native_supported = supported
-
-    def _apply(self, fn, recurse=True):
-        # moving the built population (``.to(...)``): the kernels only take CPU float32
-        out = super()._apply(fn, recurse)
-        weight = self._parameters.get("weight")
-        if self._native is not None and weight is not None:
-            self._native = native.resolve(
-                self.kernel, weight.device, weight.dtype, self.node_name, self._native_supported
-            )
-        return out
-
     def _hyper(self, spec, ctx: BuildContext, name: str, shape=None, **limits) -> torch.Tensor:
         """Draw a per-unit hyperparameter ``[B, n_units]`` (or ``shape``) and register it."""
         shape = (ctx.batch_size, self.n_units) if shape is None else shape
@@ -142,19 +124,10 @@ class Population(Node):
         b["x_prev"], b["x_cur"] = b["x_cur"], b["x_prev"]
         x = b["x_cur"]
         start = 0
-        lib = self._native
         for value in inputs:
             flat = value.reshape(value.shape[0], -1)
             stop = start + flat.shape[1]
-            fits = flat.shape[0] == x.shape[0] and stop <= x.shape[1]  # else torch says why
-            if lib is not None and fits and flat.dtype in _NATIVE_INPUTS and flat.is_contiguous():
-                # a strided, casting slice copy is slow in torch for [32, 1000]
-                lib.copy_input(
-                    flat.shape[0], flat.shape[1], flat.data_ptr(), int(flat.dtype == torch.long),
-                    x.data_ptr() + 4 * start, x.shape[1],
-                )  # fmt: skip
-            else:
-                x[:, start:stop] = flat  # casts discrete outputs to float
+            x[:, start:stop] = flat  # casts discrete outputs to float
             start = stop
         return x
 
@@ -209,8 +182,7 @@ class Population(Node):
         return alpha
 
     def extra_repr(self) -> str:
-        kernel = "native" if self._native is not None else "eager"
         return (
             f"units={self.unit_shape}, in_features={self.in_features}, bias={self.bias}, "
-            f"kernel={kernel}"
+            f"kernel={self.kernel}"
         )

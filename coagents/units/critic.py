@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import torch
 
-from coagents.native import as_kernel_input, contiguous_as, pointer
 from coagents.node import BuildContext, OutputSpec
 from coagents.units.base import Population
 
@@ -74,7 +73,6 @@ class TDCritic(Population):
             self._hyper(self._specs[name], ctx, name, **limits)
         self.weight = self._init_weight((ctx.batch_size, self.input_dim), ctx)
         self.register_buffer("trace", torch.zeros_like(self.weight.data))
-        self._use_native(ctx)
         self.output = OutputSpec((1,))
         return self.output
 
@@ -85,15 +83,7 @@ class TDCritic(Population):
     def act(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         if not self.training:  # greedy mode: the value, no caches touched
             return self.value(self._input_vector(inputs)).unsqueeze(-1)
-        x = self._read_inputs(inputs)
-        if self._native is None:
-            return self.value(x).unsqueeze(-1)
-        value = torch.empty(x.shape[0], 1, dtype=x.dtype)
-        weight = self._parameters["weight"]
-        self._native.linear_value(
-            x.shape[0], x.shape[1], x.data_ptr(), weight.data_ptr(), value.data_ptr()
-        )
-        return value
+        return self.value(self._read_inputs(inputs)).unsqueeze(-1)
 
     def act_final(self, *inputs: torch.Tensor, noise: torch.Tensor | None = None) -> torch.Tensor:
         """``v(x_f)`` ``[B, 1]`` at the final inputs of a truncated episode, cached for learn."""
@@ -108,8 +98,6 @@ class TDCritic(Population):
         if not self.training:
             self._check_training()
         final = self._take_final("_final_value", truncated)  # [B] or None
-        if self._native is not None:
-            return self._learn_native(reward, terminated, truncated, final, mask)
         b = self._buffers
         x, trace, weight = b["x_prev"], b["trace"], self._parameters["weight"]
         both = torch.bmm(torch.stack((x, b["x_cur"]), 1), weight.unsqueeze(-1))  # [B, 2, 1]
@@ -127,23 +115,6 @@ class TDCritic(Population):
         step = self._step_size(b["alpha"], x, self.normalize_step, mask)[:, 0] * delta
         weight.addcmul_(trace, step.unsqueeze(-1))
         trace.mul_((keep * b["lam"][:, 0]).unsqueeze(-1))
-        return delta
-
-    def _learn_native(self, reward, done, truncated, final, mask) -> torch.Tensor:
-        """:meth:`learn` by the fused kernel (same rule; see ``kernels.c``)."""
-        b = self._buffers
-        reward, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
-        if final is not None:
-            truncated = contiguous_as(truncated, torch.bool)
-        delta = torch.empty_like(reward)
-        x = b["x_prev"]
-        self._native.td_critic_learn(
-            x.shape[0], x.shape[1], x.data_ptr(), b["x_cur"].data_ptr(),
-            self._parameters["weight"].data_ptr(), b["trace"].data_ptr(), reward.data_ptr(),
-            done.data_ptr(), b["alpha"].data_ptr(), b["gamma"].data_ptr(), b["lam"].data_ptr(),
-            int(self.normalize_step), pointer(mask), int(self.traces == "replacing"),
-            None if final is None else truncated.data_ptr(), pointer(final), delta.data_ptr(),
-        )  # fmt: skip
         return delta
 
     def reset(self, mask: torch.Tensor) -> None:

@@ -43,7 +43,7 @@ whatever is drawn, so the rewards no longer depend on the draw and the rule
 gets no signal to bring the mean back; keep the step sizes modest (or
 ``normalize_step``) so that the mean does not overshoot early on.
 
-There is no native kernel: the unit runs the torch code (``kernel="auto"``
+There is no kernel: the unit runs the torch code (``kernel="auto"``
 or ``"eager"``), on any device and dtype.
 """
 
@@ -98,7 +98,7 @@ class GaussianActor(Population):
             inputs); the log std's step is not divided.
         state_independent: ignore the inputs (the mean is the bias alone).
         bias, in_features, init_std, kernel: see
-            :class:`~coagents.units.base.Population` (no native path).
+            :class:`~coagents.units.base.Population` (no kernel).
 
     Tensors (``D`` = input length with bias): ``weight`` and ``trace``
     ``[B, n, D]``; ``log_sigma`` and ``trace_sigma`` ``[B, n]``; per-unit
@@ -158,7 +158,6 @@ class GaussianActor(Population):
         self._build_inputs(inputs, ctx, used=not self.state_independent)
         if self.state_independent and self.declared_in_features not in (None, 0):
             raise ValueError(f"node '{ctx.name}': a state_independent actor reads no inputs")
-        self._use_native(ctx, supported=False)
         B, n, D = ctx.batch_size, self.n_units, self.input_dim
         s = self._specs
         self._hyper(s["alpha"], ctx, "alpha", low=0.0)

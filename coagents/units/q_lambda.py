@@ -39,7 +39,6 @@ from collections.abc import Sequence
 
 import torch
 
-from coagents.native import as_kernel_input, contiguous_as, gates_as_bytes, pointer
 from coagents.node import BuildContext, OutputSpec
 from coagents.units.base import Population
 
@@ -86,8 +85,8 @@ class QLambda(Population):
         init_value: initial value of every Q(s, a), through the bias weights
             (optimistic initial values drive exploration; Sutton & Barto 2.6).
         bias, in_features, init_std, kernel: see
-            :class:`~coagents.units.base.Population` (the native kernels cover
-            epsilon-greedy exploration; softmax runs the torch code).
+            :class:`~coagents.units.base.Population` (epsilon-greedy
+            exploration has a kernel, softmax runs this torch code).
 
     Tensors (``D`` = input length with bias, ``A`` = ``n_actions``):
         ``weight`` and ``trace`` ``[B, D, n * A]`` (input-major; see
@@ -163,14 +162,6 @@ class QLambda(Population):
         self.register_buffer("a_prev", torch.zeros(B, n, **index))
         self.register_buffer("a_cur", torch.zeros(B, n, **index))
         self.register_buffer("greedy_cur", torch.ones(B, n, device=ctx.device, dtype=torch.bool))
-        self._use_native(ctx, supported=self.exploration == "epsilon_greedy")
-        self._pending = None  # the native path's update, applied by the next act
-        # its input, step sizes and trace decays (not state: applied before any save)
-        self._update_buffers = (
-            torch.empty(B, D, dtype=ctx.dtype),
-            torch.empty(B, n, dtype=ctx.dtype),
-            torch.empty(B, n, dtype=ctx.dtype),
-        )
         self.output = OutputSpec(self.unit_shape, n_actions=A)
         return self.output
 
@@ -202,8 +193,6 @@ class QLambda(Population):
         if not self.training:
             return self._act_greedy(inputs)
         x = self._read_inputs(inputs)
-        if self._native is not None:
-            return self._act_native(x, noise)
         b = self._buffers  # plain dict access: this is the per-step hot path
         B, n, A = x.shape[0], self.n_units, self.n_actions
         # One pass over the weights evaluates both Q(x_prev, .) and Q(x_cur, .):
@@ -246,7 +235,7 @@ class QLambda(Population):
 
     def _act_greedy(self, inputs) -> torch.Tensor:
         """Greedy mode: the first maximising action; no draws, no state changed."""
-        q = self.q_values(self._input_vector(inputs))  # (reading weight applies a pending update)
+        q = self.q_values(self._input_vector(inputs))
         greedy = (q[..., 1] > q[..., 0]).long() if self.n_actions == 2 else q.argmax(-1)
         return greedy.view(-1, *self.unit_shape)
 
@@ -255,9 +244,8 @@ class QLambda(Population):
 
         Watkins: ``max_a Q(x_f, a)``; Sarsa: ``Q(x_f, a_f)`` for the action
         ``a_f`` drawn here (with ``noise`` as :meth:`act` draws it). Computed
-        by the torch code on both paths (a rare step; the native path's
-        pending update is applied first), under the weights the next
-        ``learn`` bootstraps with.
+        by this torch code also where the network runs the population on its
+        kernel (a rare step), under the weights the next ``learn`` bootstraps with.
         """
         if not self.training:
             return self._act_greedy(inputs)
@@ -267,116 +255,12 @@ class QLambda(Population):
         self.__dict__["_final_target"] = target.contiguous()
         return action.view(-1, *self.unit_shape)
 
-    def _act_native(self, x: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
-        """:meth:`act` by the native kernel, which first applies the pending update."""
-        b = self._buffers
-        B, n, A, D = x.shape[0], self.n_units, self.n_actions, self.input_dim
-        shape = self.noise_shape()
-        if noise is None:
-            noise = torch.rand(shape, dtype=x.dtype)
-        elif tuple(noise.shape) != shape:
-            raise ValueError(f"node '{self.node_name}': noise must be {shape}, got {noise.shape}")
-        noise = contiguous_as(noise, x.dtype)
-        state = self.__dict__  # (past nn.Module.__setattr__, slow on this hot path)
-        pending, state["_pending"] = state["_pending"], None  # referenced until the call returns
-        x_old, a_old, active, step, decay = pending or (None,) * 5
-        a_prev = b["a_cur"]
-        action = torch.empty(B, n, dtype=torch.long)
-        # the caches are written in place: only the returned action is new
-        self._native.qlambda_step(
-            torch.get_num_threads(), B, D, n, A,
-            self._parameters["weight"].data_ptr(), b["trace"].data_ptr(),
-            pointer(x_old), pointer(a_old), pointer(active), pointer(step), pointer(decay),
-            int(self.traces == "replacing"),
-            b["x_prev"].data_ptr(), x.data_ptr(), noise.data_ptr(), b["epsilon"].data_ptr(),
-            shape[-1], int(self.tie_break == "random"), a_prev.data_ptr(), action.data_ptr(),
-            b["q_cur"].data_ptr(), b["q_max_cur"].data_ptr(), b["q_sa_prev"].data_ptr(),
-            b["greedy_cur"].data_ptr(),
-        )  # fmt: skip
-        b["a_prev"], b["a_cur"] = a_prev, action
-        return action.view(-1, *self.unit_shape)
-
-    def _learn_native(self, reward, done, truncated, final, active, mask) -> torch.Tensor:
-        """:meth:`learn` by the native kernels: the TD errors now, the update pending.
-
-        The weights and traces are updated by the next :meth:`act` in the same
-        pass that evaluates the new action values (one pass over them per step
-        instead of two), or by :meth:`flush`, which everything that reads them
-        calls first.
-        """
-        b = self._buffers
-        B, n, A, D = reward.shape[0], self.n_units, self.n_actions, self.input_dim
-        self.flush()  # (a second learn without an act in between)
-        reward, done, mask = as_kernel_input(reward, done, mask)  # kept alive for the call
-        if final is not None:
-            truncated = contiguous_as(truncated, torch.bool)
-        x = b["x_prev"]
-        delta = torch.empty(B, n, dtype=x.dtype)
-        # the pending update's own storage: its last use (the flush above) is over
-        x_old, step, decay = self._update_buffers
-        watkins = self.algorithm == "watkins"
-        self._native.qlambda_learn(
-            B, D, n, A, x.data_ptr(), reward.data_ptr(), done.data_ptr(), b["q_cur"].data_ptr(),
-            b["q_max_cur"].data_ptr(), b["q_sa_prev"].data_ptr(), b["a_cur"].data_ptr(),
-            b["alpha"].data_ptr(), b["gamma"].data_ptr(), b["lam"].data_ptr(),
-            int(self.normalize_step), int(not watkins), pointer(mask),
-            b["greedy_cur"].data_ptr() if watkins else None,
-            None if final is None else truncated.data_ptr(), pointer(final),
-            delta.data_ptr(), step.data_ptr(), decay.data_ptr(),
-        )  # fmt: skip
-        # x_prev's storage is reused by the next act: the update keeps a copy
-        x_old.copy_(x)
-        pending = (x_old, b["a_prev"], gates_as_bytes(active, self.unit_shape), step, decay)
-        self.__dict__["_pending"] = pending
-        return delta
-
-    def flush(self) -> None:
-        """Apply the pending update of the native path now (a no-op otherwise).
-
-        Reading ``weight`` or ``trace`` as attributes, ``state_dict()``,
-        ``parameters()``, ``buffers()``, :meth:`reset` and moving the module
-        all flush first; call it yourself before reading the tensors another
-        way (e.g. through ``_parameters``).
-        """
-        pending = self.__dict__.get("_pending")
-        if pending is None:
-            return
-        self.__dict__["_pending"] = None
-        x_old, a_old, active, step, decay = pending
-        B, D = x_old.shape
-        self._native.qlambda_step(
-            torch.get_num_threads(), B, D, self.n_units, self.n_actions,
-            self._parameters["weight"].data_ptr(), self._buffers["trace"].data_ptr(),
-            x_old.data_ptr(), a_old.data_ptr(), pointer(active), step.data_ptr(),
-            decay.data_ptr(), int(self.traces == "replacing"),
-            None, None, None, None, 0, 0, None, None, None, None, None, None,
-        )  # fmt: skip
-
-    def __getattr__(self, name: str):
-        if name in ("weight", "trace"):
-            self.flush()
-        return super().__getattr__(name)
-
-    def named_parameters(self, *args, **kwargs):
-        self.flush()
-        return super().named_parameters(*args, **kwargs)
-
-    def named_buffers(self, *args, **kwargs):
-        self.flush()
-        return super().named_buffers(*args, **kwargs)
-
-    def _save_to_state_dict(self, *args, **kwargs):
-        self.flush()
-        super()._save_to_state_dict(*args, **kwargs)
-
     def learn(
         self, reward, terminated, truncated=None, *, td_error=None, active=None, mask=None
     ) -> torch.Tensor:
         if not self.training:
             self._check_training()
         final = self._take_final("_final_target", truncated)  # [B, n] or None
-        if self._native is not None:
-            return self._learn_native(reward, terminated, truncated, final, active, mask)
         b = self._buffers
         x, weight, trace = b["x_prev"], self._parameters["weight"], b["trace"]
         B, D, _ = weight.shape
@@ -427,14 +311,6 @@ class QLambda(Population):
         """``[B, n]`` -> ``[B, 1, n * A]``, each unit's value repeated for its actions."""
         B, n, A = per_unit.shape[0], self.n_units, self.n_actions
         return per_unit.unsqueeze(-1).expand(B, n, A).reshape(B, 1, n * A)
-
-    def _load_from_state_dict(self, *args, **kwargs):
-        self.__dict__["_pending"] = None  # an update of the weights being replaced
-        super()._load_from_state_dict(*args, **kwargs)
-
-    def _apply(self, fn, recurse=True):
-        self.flush()
-        return super()._apply(fn, recurse)
 
     def reset(self, mask: torch.Tensor) -> None:
         self.trace.mul_((~mask).to(self.trace.dtype).view(-1, 1, 1))

@@ -1,0 +1,238 @@
+/*
+ * The plan and the structural ops of a fused network (coagents/native/fused.py):
+ * running a plan's ops over the replicas, reading a population's inputs, the
+ * uniform draws (coagents.noise), the identity basis (coagents.nodes.BasisNode),
+ * the multiplexer and its credit gates (coagents.nodes.Multiplexer).
+ */
+#include <string.h>
+
+#include "kernels.h"
+
+/* ------------------------------------------------------------------ plan */
+
+typedef struct plan_job {
+    const op_t *ops;
+    i64 n_ops;
+    const call_t *call;
+} plan_job_t;
+
+static void plan_range(const void *args, i64 b0, i64 b1)
+{
+    const plan_job_t *job = args;
+    for (i64 i = 0; i < job->n_ops; i++)
+        if (job->ops[i].enabled) job->ops[i].fn(job->ops[i].args, job->call, b0, b1);
+}
+
+/* Every (enabled) op for replicas [0, B), in order; `work`: float updates in all. */
+void run_plan(const op_t *ops, i64 n_ops, const call_t *call, i64 B, i64 work, int threads)
+{
+    const plan_job_t job = {ops, n_ops, call};
+    parallel(B, work, threads, plan_range, &job);
+}
+
+/* ---------------------------------------------------------------- inputs */
+
+void read_inputs(const inputs_t *in, float *x_prev, float *x_cur, i64 D, i64 b)
+{
+    memcpy(x_prev, x_cur, sizeof(float) * D);
+    i64 start = 0;
+    for (i64 i = 0; i < in->n; i++) {
+        const i64 w = in->width[i];
+        float *restrict out = x_cur + start;
+        if (in->is_long[i]) {
+            const i64 *restrict src = (const i64 *)*in->src[i] + b * w;
+            for (i64 j = 0; j < w; j++) out[j] = (float)src[j];
+        } else {
+            const float *restrict src = (const float *)*in->src[i] + b * w;
+            for (i64 j = 0; j < w; j++) out[j] = src[j];
+        }
+        start += w;
+    }
+}
+
+/* ------------------------------------------------------------ uniform draws */
+
+/*
+ * out[i] = the (position + i)-th draw of a SplitMix64 stream keyed by `key`,
+ * as a float in [0, 1) with 24 random bits (the resolution of torch.rand).
+ * Counter-based: any stretch of the stream is computed directly from its
+ * position, so a network's draws depend only on (seed, position), not on how
+ * they are split into calls or threads; saving the position resumes it.
+ */
+void uniform_fill(uint64_t key, uint64_t position, i64 count, float *out)
+{
+    const uint64_t golden = 0x9e3779b97f4a7c15ULL;
+    for (i64 i = 0; i < count; i++) {
+        uint64_t z = key + (position + (uint64_t)i + 1) * golden;
+        z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+        z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+        z ^= z >> 31;
+        out[i] = (float)(z >> 40) * 0x1.0p-24f;
+    }
+}
+
+/*
+ * The draws of a network's act (CoagentNetwork._draws, UniformNoise.draw):
+ * node i's [B, per[i]] draws are the stretch of the stream that starts
+ * base[i] draws after the call's position, replica-major, so each replica's
+ * share is filled on the thread that handles it.
+ */
+typedef struct noise {
+    i64 n;
+    float *const *out; /* [n] */
+    const i64 *per;    /* [n] draws per replica */
+    const i64 *base;   /* [n] */
+} noise_t;
+
+void noise_act(const void *args, const call_t *call, i64 b0, i64 b1)
+{
+    const noise_t *g = args;
+    for (i64 i = 0; i < g->n; i++) {
+        const i64 per = g->per[i];
+        uniform_fill(call->noise_key, call->noise_position + g->base[i] + b0 * per, (b1 - b0) * per,
+                     g->out[i] + b0 * per);
+    }
+}
+
+/* --------------------------------------------------------------- basis */
+
+/* The identity basis, clipped: out = [1,] clamp((x - low) / span, 0, 1) (BasisNode). */
+typedef struct basis {
+    i64 d, constant;
+    const void *const *src; /* float32 [B, d] */
+    const float *low, *span; /* [d] */
+    float *out;             /* [B, constant + d] */
+} basis_t;
+
+void basis_act(const void *args, const call_t *call, i64 b0, i64 b1)
+{
+    (void)call;
+    const basis_t *g = args;
+    const i64 d = g->d, m = d + g->constant;
+    for (i64 b = b0; b < b1; b++) {
+        const float *restrict x = (const float *)*g->src + b * d;
+        float *restrict out = g->out + b * m;
+        if (g->constant) *out++ = 1.0f;
+        for (i64 j = 0; j < d; j++) {
+            const float v = (x[j] - g->low[j]) / g->span[j];
+            out[j] = v < 0.0f ? 0.0f : (v > 1.0f ? 1.0f : v); /* NaN stays NaN, as clamp_ */
+        }
+    }
+}
+
+/* ---------------------------------------------------------- multiplexer */
+
+/*
+ * out[b] = source sel[b]'s output of replica b (Multiplexer.act), for G
+ * sources of `width` elements of `size` bytes: one grouped source [B, G,
+ * width] (grouped) or G sources [B, width]; the selection is recorded
+ * (selection_prev = selection_cur; selection_cur = sel) for the credit gates.
+ */
+typedef struct mux {
+    i64 G, width, size, grouped;
+    /* *src[0]: the selector [B] (int64); *src[1]: the grouped source, or
+     * *src[1 + g]: source g (pointers to pointers, as inputs_t's) */
+    const void *const *const *src;
+    i64 *selection_prev, *selection_cur; /* [B] */
+    char *out;                           /* [B, width] */
+} mux_t;
+
+void mux_act(const void *args, const call_t *call, i64 b0, i64 b1)
+{
+    (void)call;
+    const mux_t *g = args;
+    const i64 row = g->width * g->size;
+    for (i64 b = b0; b < b1; b++) {
+        const i64 s = ((const i64 *)*g->src[0])[b];
+        g->selection_prev[b] = g->selection_cur[b];
+        g->selection_cur[b] = s;
+        const char *src = g->grouped ? (const char *)*g->src[1] + (b * g->G + s) * row
+                                     : (const char *)*g->src[1 + s] + b * row;
+        memcpy(g->out + b * row, src, row);
+    }
+}
+
+/*
+ * The credit gates of one learning source of a multiplexer
+ * (Multiplexer.source_masks): which of its units were selected at the
+ * previous act. Grouped: unit u of replica b is on iff u / per_group ==
+ * selection_prev[b]; one of G sources: all its units are on iff
+ * selection_prev[b] == index.
+ */
+typedef struct gate {
+    i64 n, grouped, per_group, index;
+    const i64 *selection_prev; /* [B] */
+    uint8_t *active;           /* [B, n] */
+} gate_t;
+
+void gate_learn(const void *args, const call_t *call, i64 b0, i64 b1)
+{
+    (void)call;
+    const gate_t *g = args;
+    for (i64 b = b0; b < b1; b++) {
+        const i64 s = g->selection_prev[b];
+        uint8_t *restrict on = g->active + b * g->n;
+        if (g->grouped)
+            for (i64 u = 0; u < g->n; u++) on[u] = u / g->per_group == s;
+        else
+            memset(on, g->index == s, g->n);
+    }
+}
+
+/* ----------------------------------------------------------- reference */
+
+/*
+ * One pass over arrays as a learning step makes over its weights and traces:
+ * every float of w and z read and written once (w += c z; z *= d, with c = 0
+ * and d = 1, which leave them as they are), replicas split between threads
+ * as a plan splits them. The benchmark's memory-traffic bound.
+ */
+typedef struct stream {
+    i64 n_arrays;
+    float *const *w, *const *z; /* [n_arrays], each [B, per[i]] */
+    const i64 *per;
+    float c, d;
+} stream_t;
+
+static void stream_range(const void *args, i64 b0, i64 b1)
+{
+    const stream_t *g = args;
+    for (i64 i = 0; i < g->n_arrays; i++) {
+        const i64 per = g->per[i];
+        float *restrict w = g->w[i] + b0 * per, *restrict z = g->z[i] + b0 * per;
+        const float c = g->c, d = g->d;
+        for (i64 j = 0; j < (b1 - b0) * per; j++) {
+            w[j] += c * z[j];
+            z[j] *= d;
+        }
+    }
+}
+
+void stream_pass(const stream_t *args, i64 B, i64 work, int threads)
+{
+    parallel(B, work, threads, stream_range, args);
+}
+
+/* ------------------------------------------------------------- layouts */
+
+typedef struct qlambda qlambda_t;
+typedef struct critic critic_t;
+typedef struct bernoulli bernoulli_t;
+extern const i64 QLAMBDA_SIZE, CRITIC_SIZE, BERNOULLI_SIZE;
+
+/* sizeof of each argument struct, checked against the ctypes mirrors at load */
+i64 struct_size(const char *name)
+{
+    if (!strcmp(name, "call")) return sizeof(call_t);
+    if (!strcmp(name, "op")) return sizeof(op_t);
+    if (!strcmp(name, "inputs")) return sizeof(inputs_t);
+    if (!strcmp(name, "noise")) return sizeof(noise_t);
+    if (!strcmp(name, "basis")) return sizeof(basis_t);
+    if (!strcmp(name, "mux")) return sizeof(mux_t);
+    if (!strcmp(name, "gate")) return sizeof(gate_t);
+    if (!strcmp(name, "stream")) return sizeof(stream_t);
+    if (!strcmp(name, "qlambda")) return QLAMBDA_SIZE;
+    if (!strcmp(name, "critic")) return CRITIC_SIZE;
+    if (!strcmp(name, "bernoulli")) return BERNOULLI_SIZE;
+    return -1;
+}

@@ -1,0 +1,243 @@
+/*
+ * The kernels' threads: a small pool that never waits for a thread the OS
+ * does not run.
+ *
+ * A call hands the pool a job: a function over replicas [0, n). The calling
+ * thread and up to `threads - 1` workers claim replicas one at a time from a
+ * shared counter until none is left, so the job ends as soon as the
+ * replicas are done, whoever did them. A worker that is not scheduled (other
+ * processes hold the cores) simply takes no replicas; the caller never waits
+ * for it to arrive, as an OpenMP barrier would, and loses at most the one
+ * replica such a worker has claimed. That is what makes the default number
+ * of threads safe on a busy machine (docs/native.md, "Threads").
+ *
+ * Idle workers spin for a short while (COAGENTS_SPIN_US microseconds,
+ * default 20: the gap between a network's act and learn) and then sleep on
+ * a condition variable; with OMP_WAIT_POLICY=passive they sleep at once.
+ * Each replica is handled whole by one thread, so the number of threads
+ * never changes a result.
+ */
+#define _GNU_SOURCE
+#include <pthread.h>
+#include <sched.h>
+#include <stdatomic.h>
+#include <string.h>
+#include <time.h>
+
+#include "kernels.h"
+
+#if defined(__SSE__) || defined(__x86_64__)
+#include <xmmintrin.h>
+#define CPU_RELAX() _mm_pause()
+#else
+#define CPU_RELAX() ((void)0)
+#endif
+
+/*
+ * Subnormal floats: traces decay geometrically (by gamma * lambda each step,
+ * lambda as small as 0) and soon reach the subnormal range below 1.2e-38,
+ * where x86 arithmetic is ~100x slower. The kernels flush subnormals to zero
+ * (the MXCSR FTZ and DAZ bits: set for good on the pool's workers, and on the
+ * calling thread for the duration of a call); the values lost are below 1.2e-38.
+ */
+typedef unsigned int fp_mode;
+
+static fp_mode flush_subnormals(void)
+{
+#if defined(__SSE__) || defined(__x86_64__)
+    const unsigned int saved = _mm_getcsr();
+    _mm_setcsr(saved | 0x8040); /* FTZ (bit 15) | DAZ (bit 6) */
+    return saved;
+#else
+    return 0;
+#endif
+}
+
+static void restore_fp_mode(fp_mode saved)
+{
+#if defined(__SSE__) || defined(__x86_64__)
+    _mm_setcsr(saved);
+#else
+    (void)saved;
+#endif
+}
+
+/* below this many float updates in all, a call runs on the calling thread alone,
+ * and each further thread needs as many again (waking one costs microseconds) */
+#define PARALLEL_MIN_WORK 131072
+#define MAX_WORKERS 63
+
+/* A job, in one of two slots (by the parity of its number), so that a worker
+ * late for one job never reads the fields of the next (see pool_run). */
+typedef struct job {
+    _Atomic(range_fn) fn;
+    _Atomic(const void *) args;
+    _Atomic i64 n;
+    _Atomic int helpers;   /* workers with a lower index take part */
+    _Atomic i64 finished;  /* replicas done */
+} job_t;
+
+static struct pool {
+    pthread_mutex_t lock;
+    pthread_cond_t wake;
+    int workers;           /* started */
+    _Atomic int sleeping;  /* workers waiting on `wake` */
+    /* (job number << 32) | next replica: claimed by compare-and-swap, so that a
+     * worker holding an old job number can never claim from a newer job */
+    _Atomic uint64_t state;
+    job_t jobs[2];
+    long spin_ns;
+} pool = {PTHREAD_MUTEX_INITIALIZER, PTHREAD_COND_INITIALIZER, 0, 0, 0, {{0}}, -1};
+
+/* every job call is made by one thread at a time */
+static pthread_mutex_t caller = PTHREAD_MUTEX_INITIALIZER;
+
+static long now_ns(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return t.tv_sec * 1000000000L + t.tv_nsec;
+}
+
+static long spin_ns(void)
+{
+    const char *policy = getenv("OMP_WAIT_POLICY");
+    if (policy && (!strcmp(policy, "passive") || !strcmp(policy, "PASSIVE"))) return 0;
+    const char *us = getenv("COAGENTS_SPIN_US");
+    return us ? atol(us) * 1000L : 20000L;
+}
+
+/*
+ * Claim and run replicas of job `number` until none is left. A worker late
+ * for a job may read the fields of a newer one in the same slot, but it runs
+ * nothing with them: its compare-and-swap succeeds only while the state still
+ * holds its job's number, and a slot is rewritten only two jobs later.
+ */
+static void work_on(uint32_t number)
+{
+    job_t *job = &pool.jobs[number & 1];
+    const range_fn fn = atomic_load(&job->fn);
+    const void *args = atomic_load(&job->args);
+    const i64 n = atomic_load(&job->n);
+    uint64_t s = atomic_load(&pool.state);
+    while ((uint32_t)(s >> 32) == number && (i64)(s & 0xffffffffu) < n) {
+        if (!atomic_compare_exchange_weak(&pool.state, &s, s + 1)) continue; /* s reloaded */
+        const i64 b = (i64)(s & 0xffffffffu);
+        fn(args, b, b + 1);
+        atomic_fetch_add(&job->finished, 1);
+        s = atomic_load(&pool.state);
+    }
+}
+
+static void *worker(void *arg)
+{
+    const int index = (int)(intptr_t)arg;
+    flush_subnormals(); /* this thread runs only kernels */
+    uint32_t seen = (uint32_t)(atomic_load(&pool.state) >> 32);
+    for (;;) {
+        uint32_t number = (uint32_t)(atomic_load(&pool.state) >> 32);
+        if (number == seen && pool.spin_ns > 0) {
+            const long until = now_ns() + pool.spin_ns;
+            for (int i = 0; number == seen; i++) {
+                CPU_RELAX();
+                number = (uint32_t)(atomic_load(&pool.state) >> 32);
+                if ((i & 63) == 63 && now_ns() > until) break;
+            }
+        }
+        if (number == seen) {
+            pthread_mutex_lock(&pool.lock);
+            atomic_fetch_add(&pool.sleeping, 1);
+            while ((number = (uint32_t)(atomic_load(&pool.state) >> 32)) == seen)
+                pthread_cond_wait(&pool.wake, &pool.lock);
+            atomic_fetch_sub(&pool.sleeping, 1);
+            pthread_mutex_unlock(&pool.lock);
+        }
+        seen = number;
+        if (index < atomic_load(&pool.jobs[number & 1].helpers))
+            work_on(number); /* claims nothing if the job is already over or replaced */
+    }
+    return NULL;
+}
+
+static void start_workers(int wanted)
+{
+    if (pool.spin_ns < 0) pool.spin_ns = spin_ns();
+    while (pool.workers < wanted) {
+        pthread_t thread;
+        pthread_attr_t attr;
+        pthread_attr_init(&attr);
+        pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
+        const int failed =
+            pthread_create(&thread, &attr, worker, (void *)(intptr_t)pool.workers);
+        pthread_attr_destroy(&attr);
+        if (failed) break;
+        pool.workers++;
+    }
+}
+
+/* after fork() only the forking thread exists in the child: start afresh there */
+static void forget_workers(void)
+{
+    pthread_mutex_init(&pool.lock, NULL);
+    pthread_cond_init(&pool.wake, NULL);
+    pthread_mutex_init(&caller, NULL);
+    pool.workers = 0;
+    atomic_store(&pool.sleeping, 0);
+}
+
+static pthread_once_t registered = PTHREAD_ONCE_INIT;
+static void register_fork_handler(void) { pthread_atfork(NULL, NULL, forget_workers); }
+
+static void pool_run(i64 n, int helpers, range_fn fn, const void *args)
+{
+    pthread_mutex_lock(&caller);
+    pthread_once(&registered, register_fork_handler);
+    start_workers(helpers);
+    if (helpers > pool.workers) helpers = pool.workers;
+    const uint32_t number = (uint32_t)(atomic_load(&pool.state) >> 32) + 1;
+    job_t *job = &pool.jobs[number & 1];
+    atomic_store(&job->fn, fn);
+    atomic_store(&job->args, args);
+    atomic_store(&job->n, n);
+    atomic_store(&job->helpers, helpers);
+    atomic_store(&job->finished, 0);
+    atomic_store(&pool.state, (uint64_t)number << 32);
+    if (atomic_load(&pool.sleeping) > 0) {
+        pthread_mutex_lock(&pool.lock);
+        pthread_cond_broadcast(&pool.wake);
+        pthread_mutex_unlock(&pool.lock);
+    }
+    const fp_mode saved = flush_subnormals();
+    work_on(number);
+    restore_fp_mode(saved);
+    /* replicas claimed by workers may still be running: spin briefly, then
+     * yield (a worker that holds a replica may be waiting for this core) */
+    if (atomic_load(&job->finished) < n) {
+        const long until = now_ns() + 20000L;
+        for (int i = 0; atomic_load(&job->finished) < n; i++) {
+            if ((i & 15) == 15 && now_ns() > until)
+                sched_yield();
+            else
+                CPU_RELAX();
+        }
+    }
+    pthread_mutex_unlock(&caller);
+}
+
+void parallel(i64 n, i64 work, int threads, range_fn fn, const void *args)
+{
+    i64 helpers = threads - 1;
+    if (helpers > n - 1) helpers = n - 1;
+    if (helpers > work / PARALLEL_MIN_WORK - 1) helpers = work / PARALLEL_MIN_WORK - 1;
+    if (helpers > MAX_WORKERS) helpers = MAX_WORKERS;
+    if (helpers <= 0 || n > 0xffffffffLL) {
+        const fp_mode saved = flush_subnormals();
+        fn(args, 0, n);
+        restore_fp_mode(saved);
+        return;
+    }
+    pool_run(n, (int)helpers, fn, args);
+}
+
+/* The number of workers started so far (for tests and the benchmark). */
+i64 pool_workers(void) { return pool.workers; }

@@ -1,0 +1,276 @@
+/*
+ * Q(lambda) / Sarsa(lambda) populations: coagents.units.q_lambda.QLambda.
+ *
+ * act:   q_cur = Q(x_cur, .), q_prev = Q(x_prev, .) in one pass over the
+ *        weights; epsilon-greedy actions; q_max, greedy_cur and
+ *        q_sa_prev = Q(x_prev, a_prev) for the next learn.
+ * learn: the TD errors, then the update of the weights and traces.
+ *
+ * The arithmetic follows the eager code operation by operation
+ * (-ffp-contract=off: no fused multiply-adds) except the order of the sums of
+ * products: Q values add up the inputs in index order, the |x|^2 of the
+ * normalised step in LANES partial sums (kernels.h).
+ */
+#include <math.h>
+
+#include "kernels.h"
+
+typedef struct qlambda {
+    i64 D, n, A, k; /* input length (bias included), units, actions, draws per unit */
+    inputs_t in;
+    float *x_prev, *x_cur;                      /* [B, D] */
+    float *weight, *trace;                      /* [B, D, n * A] */
+    const float *alpha, *gamma, *lam, *epsilon; /* [B, n] */
+    i64 *a_prev, *a_cur;                        /* [B, n] */
+    float *q_cur;                               /* [B, n, A] */
+    float *q_max, *q_sa_prev;                   /* [B, n] */
+    uint8_t *greedy_cur;                        /* [B, n] */
+    const float *noise;                         /* [B, n, k]: draw 0 explores, 1..A break ties */
+    i64 tie_random, replacing, normalize, sarsa;
+    /* learn */
+    const uint8_t *active; /* [B, n] credit gates, or NULL: all */
+    const float *final;    /* [B, n] bootstrap targets of truncated replicas (set per call) */
+    float *delta;          /* [B, n] out: the TD errors */
+} qlambda_t;
+
+/* The indices of the nonzero entries of x [D] (binary feature inputs are half zero). */
+static i64 nonzero_rows(const float *x, i64 D, i64 *rows)
+{
+    i64 m = 0;
+    for (i64 d = 0; d < D; d++) {
+        rows[m] = d;
+        m += x[d] != 0.0f; /* branch-free: the pattern of zeros is random */
+    }
+    return m;
+}
+
+#ifdef __AVX512F__
+#include <immintrin.h>
+#endif
+
+/*
+ * out[c] = sum_d x[d] w[d, c] over the m rows listed, for w [D, C] input-major:
+ * row by row, so the weights stream through once in memory order.
+ */
+static void input_major_product(const float *x, const i64 *rows, i64 m, const float *w, i64 C,
+                                float *restrict out)
+{
+#ifdef __AVX512F__
+    if (C <= 16) { /* a short row (an agent's actions) is one masked vector: the same
+                      sums in the same order, without a loop over the columns */
+        const __mmask16 lanes = (__mmask16)((1u << C) - 1u);
+        __m512 acc = _mm512_setzero_ps();
+        for (i64 r = 0; r < m; r++) {
+            const __m512 row = _mm512_maskz_loadu_ps(lanes, w + rows[r] * C);
+            acc = _mm512_add_ps(acc, _mm512_mul_ps(_mm512_set1_ps(x[rows[r]]), row));
+        }
+        _mm512_mask_storeu_ps(out, lanes, acc);
+        return;
+    }
+#endif
+    for (i64 c = 0; c < C; c++) out[c] = 0.0f;
+    for (i64 r = 0; r < m; r++) {
+        const float xd = x[rows[r]];
+        const float *restrict row = w + rows[r] * C;
+        for (i64 c = 0; c < C; c++) out[c] += xd * row[c];
+    }
+}
+
+/* q_cur = x_cur . w and q_prev = x_prev . w [C] in one pass over w [D, C]. */
+static void two_products(const float *x_cur, const float *x_prev, const float *w, i64 D, i64 C,
+                         float *restrict q_cur, float *restrict q_prev)
+{
+    for (i64 c = 0; c < C; c++) q_cur[c] = q_prev[c] = 0.0f;
+    for (i64 d = 0; d < D; d++) {
+        const float xc = x_cur[d], xp = x_prev[d];
+        const float *restrict row = w + d * C;
+        for (i64 c = 0; c < C; c++) {
+            q_cur[c] += xc * row[c];
+            q_prev[c] += xp * row[c];
+        }
+    }
+}
+
+void qlambda_act(const void *args, const call_t *call, i64 b0, i64 b1)
+{
+    (void)call;
+    const qlambda_t *g = args;
+    const i64 D = g->D, n = g->n, A = g->A, C = n * A, k = g->k;
+    float *qp = malloc(sizeof(float) * C);
+    i64 *rows = malloc(sizeof(i64) * D);
+    for (i64 b = b0; b < b1; b++) {
+        float *xp = g->x_prev + b * D, *xc = g->x_cur + b * D;
+        read_inputs(&g->in, xp, xc, D, b);
+        const float *w = g->weight + b * D * C;
+        float *qc = g->q_cur + b * C;
+        if (n > 1) {
+            two_products(xc, xp, w, D, C, qc, qp);
+        } else { /* one unit over many (binary) inputs: over the nonzero rows */
+            input_major_product(xc, rows, nonzero_rows(xc, D, rows), w, C, qc);
+            input_major_product(xp, rows, nonzero_rows(xp, D, rows), w, C, qp);
+        }
+        const float *restrict eps = g->epsilon + b * n;
+        const float *restrict noise = g->noise + b * n * k;
+        i64 *restrict a_prev = g->a_prev + b * n, *restrict action = g->a_cur + b * n;
+        float *restrict q_max = g->q_max + b * n, *restrict q_sa_prev = g->q_sa_prev + b * n;
+        uint8_t *restrict greedy_cur = g->greedy_cur + b * n;
+        for (i64 u = 0; u < n; u++) {
+            a_prev[u] = action[u];
+            const float *q = qc + u * A;
+            const float *z = noise + u * k;
+            /* branch-free (which action is greedy is a coin flip for the
+             * predictor): strict >, so the first maximum, as torch.max */
+            float best = q[0];
+            i64 greedy = 0;
+            for (i64 a = 1; a < A; a++) {
+                const int better = q[a] > best;
+                best = better ? q[a] : best;
+                greedy = better ? a : greedy;
+            }
+            if (g->tie_random) { /* argmax of the tie-breaking draws over the tied actions */
+                float rank = -INFINITY;
+                for (i64 a = 0; a < A; a++) {
+                    const float r = (q[a] == best) ? z[1 + a] : -1.0f;
+                    const int better = r > rank;
+                    rank = better ? r : rank;
+                    greedy = better ? a : greedy;
+                }
+            }
+            i64 chosen = greedy;
+            if (z[0] < eps[u]) { /* explore (rare: a predictable branch); the same
+                                    draw, rescaled, picks the action uniformly */
+                const float r = z[0] / (eps[u] < 1e-30f ? 1e-30f : eps[u]) * (float)A;
+                chosen = r < (float)(A - 1) ? (i64)r : A - 1;
+            }
+            action[u] = chosen;
+            q_max[u] = best;
+            greedy_cur[u] = q[chosen] >= best;
+            q_sa_prev[u] = qp[u * A + a_prev[u]];
+        }
+    }
+    free(rows);
+    free(qp);
+}
+
+/* The per-unit TD errors, step sizes and trace decays of one replica. (A
+ * separate function: GCC trusts `restrict` on parameters, so this loop vectorises.) */
+static void unit_factors(i64 n, float r, float not_done, float keep, float norm, float learns,
+                         const float *restrict alpha, const float *restrict gamma,
+                         const float *restrict lam, const float *restrict q_sa_prev,
+                         const float *restrict target, const float *restrict cut,
+                         float *restrict delta, float *restrict step, float *restrict decay)
+{
+    for (i64 u = 0; u < n; u++) {
+        const float d = (r + gamma[u] * not_done * target[u]) - q_sa_prev[u];
+        delta[u] = d;
+        step[u] = alpha[u] / norm * learns * d;
+        decay[u] = gamma[u] * lam[u] * keep * cut[u];
+    }
+}
+
+/*
+ * The update of one replica, for per-unit step sizes `step` and trace decays
+ * `decay` [n]:
+ *   traces of the taken action += x (accumulating) or = x where x != 0 (replacing);
+ *   weight += step * trace;   trace *= decay.
+ * x [D] is the input the actions a [n] were taken at; active [n] or NULL.
+ * scratch: 3 * n * A floats.
+ */
+static void update(i64 D, i64 n, i64 A, const float *x, const i64 *a, const uint8_t *active,
+                   const float *step_u, const float *decay_u, int replacing, float *w, float *z,
+                   float *scratch)
+{
+    const i64 C = n * A;
+    if (n == 1) {
+        /* one unit (an agent): the trace increment touches one column and
+         * the step and decay are scalars, so the update is one flat loop */
+        const float on = active ? (float)active[0] : 1.0f;
+        for (i64 d = 0; d < D; d++) {
+            float *zd = z + d * C;
+            if (!replacing)
+                zd[a[0]] += x[d] * on;
+            else if (x[d] != 0.0f && on != 0.0f)
+                for (i64 c = 0; c < C; c++) zd[c] = (c == a[0] ? on : 0.0f) * x[d];
+        }
+        const float s = step_u[0], dc = decay_u[0];
+        float *restrict wf = w, *restrict zf = z;
+        for (i64 j = 0; j < D * C; j++) {
+            wf[j] += zf[j] * s;
+            zf[j] *= dc;
+        }
+        return;
+    }
+    float *restrict taken = scratch, *restrict step = scratch + C, *restrict decay = scratch + 2 * C;
+    for (i64 u = 0; u < n; u++) {
+        const float on = active ? (float)active[u] : 1.0f;
+        for (i64 k = 0; k < A; k++) {
+            taken[u * A + k] = (k == a[u]) ? on : 0.0f;
+            step[u * A + k] = step_u[u];
+            decay[u * A + k] = decay_u[u];
+        }
+    }
+    for (i64 d = 0; d < D; d++) {
+        const float xd = x[d];
+        float *restrict wr = w + d * C;
+        float *restrict zr = z + d * C;
+        if (!replacing) {
+            for (i64 c = 0; c < C; c++) zr[c] += xd * taken[c];
+        } else if (xd != 0.0f) {
+            for (i64 u = 0; u < n; u++) {
+                if (active && !active[u]) continue;
+                for (i64 k = 0; k < A; k++) zr[u * A + k] = taken[u * A + k] * xd;
+            }
+        }
+        for (i64 c = 0; c < C; c++) {
+            wr[c] += zr[c] * step[c];
+            zr[c] *= decay[c];
+        }
+    }
+}
+
+/*
+ * learn, per replica b (coagents.units.q_lambda.QLambda.learn):
+ *   delta = r + gamma (1 - terminated) target - q_sa_prev,
+ *       target = q_max_cur (Watkins) or q_cur[a_cur] (Sarsa), or, for a
+ *       truncated replica, final[b] (the same target at the final
+ *       observation of its episode, computed by QLambda.act_final);
+ *   step = alpha [/ |x|^2] [* mask] * delta;
+ *   decay = gamma lambda (1 - terminated) (1 - truncated)
+ *           [* greedy_cur (Watkins: cut after exploring)];
+ * then the update at x_prev for the actions a_prev.
+ */
+void qlambda_learn(const void *args, const call_t *call, i64 b0, i64 b1)
+{
+    const qlambda_t *g = args;
+    const i64 D = g->D, n = g->n, A = g->A, C = n * A;
+    /* the per-unit loop is branch-free so that it vectorises: an absent mask
+     * or cut multiplies by 1 and no normalisation divides by 1, both exact */
+    float *scratch = malloc(sizeof(float) * (4 * n + 3 * C));
+    float *target = scratch, *cut = scratch + n, *step = scratch + 2 * n, *decay = scratch + 3 * n;
+    for (i64 b = b0; b < b1; b++) {
+        const i64 o = b * n;
+        const float *x = g->x_prev + b * D;
+        const float not_done = call->terminated[b] ? 0.0f : 1.0f, r = call->reward[b];
+        const int cut_here = call->truncated && call->truncated[b]; /* bootstrap at s_final */
+        const float keep = cut_here ? 0.0f : not_done;
+        const float learns = call->mask ? (float)call->mask[b] : 1.0f;
+        float norm = 1.0f;
+        if (g->normalize) {
+            const float ss = dot(x, x, D);
+            norm = ss < 1e-12f ? 1e-12f : ss;
+        }
+        for (i64 u = 0; u < n; u++) {
+            target[u] = g->sarsa ? g->q_cur[(o + u) * A + g->a_cur[o + u]] : g->q_max[o + u];
+            cut[u] = g->sarsa ? 1.0f : (float)g->greedy_cur[o + u];
+        }
+        if (cut_here)
+            for (i64 u = 0; u < n; u++) target[u] = g->final[o + u];
+        unit_factors(n, r, not_done, keep, norm, learns, g->alpha + o, g->gamma + o, g->lam + o,
+                     g->q_sa_prev + o, target, cut, g->delta + o, step, decay);
+        update(D, n, A, x, g->a_prev + o, g->active ? g->active + o : NULL, step, decay,
+               (int)g->replacing, g->weight + b * D * C, g->trace + b * D * C, scratch + 4 * n);
+    }
+    free(scratch);
+}
+
+const i64 QLAMBDA_SIZE = sizeof(qlambda_t); /* checked against the ctypes mirror */
