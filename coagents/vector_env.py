@@ -62,6 +62,8 @@ class TorchVectorEnv:
 
     # -- gym calls ----------------------------------------------------------------------
     def _tensor(self, value, dtype) -> torch.Tensor:
+        if type(value) is torch.Tensor and value.dtype == dtype and value.device == self.device:
+            return value  # (a torch env's own tensors: no call into torch on this hot path)
         return torch.as_tensor(value, device=self.device).to(dtype)
 
     def reset(self, seed: int | None = None, mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -88,6 +90,14 @@ class TorchVectorEnv:
             action = action.reshape(self.num_envs)
         elif self.box_action:
             action = action.reshape(self.num_envs, *self.single_action_space.shape)
+        if self.batched:  # a torch env: its tensors as they are
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            obs, reward = self._tensor(obs, torch.float32), self._tensor(reward, torch.float32)
+            terminated = self._tensor(terminated, torch.bool)
+            truncated = self._tensor(truncated, torch.bool)
+            if "_final_obs" in info:
+                info = self._final_obs(obs, info)
+            return obs, reward, terminated, truncated, info
         if not self.batched:
             action = action.cpu().numpy()
         obs, reward, terminated, truncated, info = self.env.step(action)

@@ -4,6 +4,15 @@
 rooms at once in a fixed, short sequence of tensor operations (about 25 per
 step, no Python loop over rooms), on CPU or CUDA (``device=``).
 
+Two backends step the rooms (``backend=``): ``"torch"``, the tensor code
+below, the reference, on any device; and ``"native"``, one call of the C
+step of ``envs/room.c`` (:mod:`envs.native_room`), CPU only, which gives the
+same floats (bit-identical: same positions, readings, rewards, ends and
+speeds) with the same random stream (the draws stay with the torch
+generator), 20-50 times faster for a few rooms. ``"auto"`` (the default)
+takes the C step on the CPU when it could be built (``COAGENTS_NATIVE=0``
+turns it off).
+
 It is a *torch* environment: it takes and returns torch tensors on its
 device, so that a trainer consumes them without copies.
 
@@ -63,7 +72,7 @@ from gymnasium import logger, spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from envs.actions import active_from_torch
+from envs.actions import TORCH_ACTION_DTYPES, active_from_torch
 from envs.dynamics import (
     ACTUATOR_DIRECTIONS,
     LIDAR_INVERSE,
@@ -128,9 +137,13 @@ class BatchedLidarRoom(VectorEnv):
         max_episode_steps: truncate episodes after this many steps (``None``:
             never; the trainer imposes its own caps).
         validate: check every step that action values are 0/1 (costs three
-            tensor operations and a synchronisation for non-bool actions;
-            shape and dtype are always checked).
+            tensor operations and a synchronisation for non-bool actions on
+            the torch backend, next to nothing on the native one; shape and
+            dtype are always checked).
         render_mode: ``None`` or ``"rgb_array"``.
+        backend: ``"auto"`` (default: the C step on the CPU where it builds),
+            ``"native"`` (the C step, or an error saying why not) or
+            ``"torch"`` (see the module docs).
 
     Raises:
         ValueError: for an invalid argument, naming it.
@@ -158,6 +171,7 @@ class BatchedLidarRoom(VectorEnv):
         max_episode_steps: int | None = None,
         validate: bool = True,
         render_mode: str | None = None,
+        backend: str = "auto",
     ) -> None:
         self.config = RoomConfig(
             modified=modified,
@@ -232,6 +246,27 @@ class BatchedLidarRoom(VectorEnv):
         self._pending = self._no_pending
         self._pending_any = False
         self._last_actions: torch.Tensor | None = None
+        self._native = self._native_step(backend)
+        self.backend = "torch" if self._native is None else "native"
+
+    def _native_step(self, backend: str):
+        """The C step for ``backend``, or ``None`` for the torch step."""
+        from envs import native_room
+
+        if backend not in native_room.BACKENDS:
+            raise ValueError(f"backend must be one of {native_room.BACKENDS}, got {backend!r}")
+        if backend == "torch":
+            return None
+        problem = None
+        if self.device.type != "cpu":
+            problem = f"it runs on {self.device} (the C step is CPU code)"
+        elif native_room.library() is None:
+            problem = f"the C room step is unavailable ({native_room.failure() or 'turned off'})"
+        if problem is None:
+            return native_room.NativeStep(self)
+        if backend == "native":
+            raise ValueError(f"backend='native' but {problem}; use backend='auto'")
+        return None
 
     # ------------------------------------------------------------------ gym API
 
@@ -293,6 +328,8 @@ class BatchedLidarRoom(VectorEnv):
         """
         if self._pos is None:
             raise RuntimeError("BatchedLidarRoom.step called before reset()")
+        if self._native is not None:
+            return self._step_native(actions)
         acts = active_from_torch(actions, self.num_envs, self.device, self.validate)
         scale = self._draw_noise()
         frozen = None
@@ -330,6 +367,61 @@ class BatchedLidarRoom(VectorEnv):
             self._pending = done.clone() if any_done else self._no_pending
             self._pending_any = any_done
         return obs, reward, terminated, truncated, info
+
+    def _step_native(self, actions):
+        """:meth:`step` by the C step (the same draws, in the same order, and floats)."""
+        acts = self._native_actions(actions)
+        scale = self._draw_noise()
+        frozen = None
+        if self._pending_any:  # NEXT_STEP: restart the rooms that ended last step
+            frozen = self._pending
+            self._native.restart(self, frozen, int(frozen.sum()), None)
+        n = self.num_envs
+        obs = torch.empty(n, N_RAYS)
+        reward, speed, moved = torch.empty(n), torch.empty(n), torch.empty(n)
+        flags = dict(dtype=torch.bool)
+        terminated, truncated = torch.empty(n, **flags), torch.empty(n, **flags)
+        done = torch.empty(n, **flags)
+        out = (obs, reward, terminated, truncated, speed, moved, done)
+        ended = self._native.step(
+            acts, self.validate, scale, frozen, self._pos, self._d2s, self._steps, out
+        )
+        if ended < 0:  # a value other than 0/1: the torch check says which
+            active_from_torch(acts, n, self.device, validate=True)
+            raise ValueError(f"actions row {-1 - ended} must hold only 0 and 1")  # (not reached)
+        self._last_actions = acts
+        info: dict[str, Any] = {"speed": speed, "moved_speed": moved}
+        if self.autoreset_mode is AutoresetMode.SAME_STEP:
+            if ended:
+                info["final_obs"] = obs.clone()
+                info["_final_obs"] = done
+                info["final_episode_steps"] = self._steps.masked_fill(~done, 0)
+                self._native.restart(self, done, ended, obs)
+        else:
+            self._pending = done if ended else self._no_pending
+            self._pending_any = ended > 0
+        return obs, reward, terminated, truncated, info
+
+    def _native_actions(self, actions) -> torch.Tensor:
+        """``actions`` as a contiguous CPU tensor the C step reads (checked as
+        :func:`envs.actions.active_from_torch` checks them; values in C)."""
+        from envs.native_room import ACTION_CODES
+
+        if isinstance(actions, np.ndarray) and actions.dtype.kind in "biuf":
+            actions = torch.from_numpy(actions)
+        if (
+            not isinstance(actions, torch.Tensor)
+            or actions.dtype not in TORCH_ACTION_DTYPES
+            or actions.shape != (self.num_envs, N_ACTUATORS)
+        ):
+            return active_from_torch(actions, self.num_envs, self.device, self.validate)  # raises
+        if actions.requires_grad:
+            actions = actions.detach()
+        if actions.device.type != "cpu":
+            actions = actions.cpu()
+        if actions.dtype not in ACTION_CODES:  # (float16, int32, ...): exactly as float32
+            actions = actions.to(torch.float32)
+        return actions if actions.is_contiguous() else actions.contiguous()
 
     def task_hook(self):
         """The trainer's task hook for these rooms (see :mod:`coagents.task`)."""
@@ -554,12 +646,12 @@ class BatchedLidarRoom(VectorEnv):
                     f"state['rng_state'] is not a valid generator state: {err}"
                 ) from None
         if "positions" in new:
-            self._pos = new["positions"]
+            self._pos = new["positions"].contiguous()
             self._d2s = self._squared_distance_to_q(self._pos)
             self._pending = self._no_pending
             self._last_actions = None
         if "episode_steps" in new:
-            self._steps = new["episode_steps"].clone()
+            self._steps = new["episode_steps"].contiguous().clone()
         if "needs_reset" in new:
             if self.autoreset_mode is not AutoresetMode.NEXT_STEP and bool(
                 new["needs_reset"].any()

@@ -1,4 +1,9 @@
-"""The batched torch rooms: agreement with the single room, autoreset, make_vec, checks, state."""
+"""The batched rooms: agreement with the single room, autoreset, make_vec, checks, state.
+
+Every test runs on both backends of :class:`envs.BatchedLidarRoom` (the
+fixture below): the torch step, and the C step that ``backend="auto"``
+takes on the CPU (tests/test_envs_native.py holds the two bit-identical).
+"""
 
 from __future__ import annotations
 
@@ -16,6 +21,20 @@ from envs import BatchedLidarRoom, LidarRoomEnv
 from envs.dynamics import in_goal, lidar
 
 SAME, NEXT = AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP
+
+
+@pytest.fixture(autouse=True, params=["native", "torch"])
+def backend(request, monkeypatch):
+    """Rooms built with the default ``backend="auto"`` take this backend."""
+    from envs import native_room
+
+    if request.param == "torch":
+        monkeypatch.setattr(native_room, "library", lambda: None)
+    elif native_room.library() is None:
+        pytest.skip(f"the C room step is unavailable: {native_room.failure()}")
+    return request.param
+
+
 SPEEDS = {"speed", "moved_speed"}  # in every step's info
 TOL = 1e-5
 GOAL = np.array([5.0, 5.0])

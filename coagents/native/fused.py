@@ -145,9 +145,8 @@ class Binder:
         container = m._parameters if key in m._parameters else m._buffers
         if key not in container:
             raise RuntimeError(f"node '{self.name}' has no tensor '{key}' for its kernel")
-        value = container[key]
-        pointer = self.check(value, shape, dtype, f"'{key}'")
-        self.owner.watch(container, key, value)
+        pointer = self.check(container[key], shape, dtype, f"'{key}'")
+        self.owner.watch(m)
         return pointer
 
     def own(self, shape, dtype) -> torch.Tensor:
@@ -159,7 +158,7 @@ class Binder:
     def keep(self, *objects) -> None:
         """Watch tensors the node holds outside its buffers (e.g. a basis's bounds)."""
         for value in objects:
-            self.owner.watch(None, None, value)
+            self.owner.watch(None, value)
 
     def array(self, ctype, values) -> int:
         array = (ctype * max(len(values), 1))(*values)
@@ -191,26 +190,50 @@ class Binder:
 
 
 class _Owner:
-    """What a plan keeps alive and watches."""
+    """What a plan keeps alive, and the node tensors it must find unchanged at every call."""
 
     def __init__(self) -> None:
         self._kept: list = []
-        self._watched: list = []  # (container or None, key, tensor, data pointer)
+        self._modules: dict[int, tuple] = {}  # id -> (module, its tensor dicts' contents)
+        self._checks: list = []  # (module's buffers, their values, parameters, their values)
+        self._pointers: list = []  # (parameter, data pointer): `param.data = x` keeps the object
+        self._others: list = []  # (tensor, data pointer) held outside the nodes' dicts
 
     def keep(self, value) -> None:
         self._kept.append(value)
 
-    def watch(self, container, key, tensor) -> None:
-        self._watched.append((container, key, tensor, tensor.data_ptr()))
+    def watch(self, module, tensor=None) -> None:
+        """Check at every call that ``module``'s parameters and buffers are the same
+        tensors as now (at the same addresses); or, for a ``tensor`` of the node
+        held elsewhere, that it stays at its address."""
+        if tensor is not None:
+            self._others.append((tensor, tensor.data_ptr()))
+            return
+        if id(module) in self._modules:
+            return
+        self._modules[id(module)] = module
+        buffers, parameters = module._buffers, module._parameters
+        self._checks.append(
+            (buffers, tuple(buffers.values()), parameters, tuple(parameters.values()))
+        )
+        self._pointers += [(p, p.data_ptr()) for p in parameters.values() if p is not None]
 
     def valid(self) -> bool:
-        """Whether every watched tensor is still its node's, at the same address."""
-        for container, key, tensor, pointer in self._watched:
-            if container is not None and container.get(key) is not tensor:
+        """Whether every tensor bound is still its node's, at the same address.
+
+        (Identity of every parameter and buffer, in one tuple comparison per
+        module, and the parameters' data pointers: a moved node, a replaced
+        tensor or a parameter given new storage all fail it.)
+        """
+        for buffers, bound_buffers, parameters, bound_parameters in self._checks:
+            if tuple(buffers.values()) != bound_buffers:
                 return False
+            if tuple(parameters.values()) != bound_parameters:
+                return False
+        for tensor, pointer in self._pointers:
             if tensor.data_ptr() != pointer:
                 return False
-        return True
+        return all(tensor.data_ptr() == pointer for tensor, pointer in self._others)
 
 
 def _ops(lib, entries) -> tuple:
@@ -371,6 +394,15 @@ class Plan(_Owner):
         self.learn_work = self.batch * sum(b.work for b in self.bound.values())  # all replicas
         copied = getattr(self, "copied", set())
         self.copy_after = {n for n in copied}  # eager nodes whose outputs fused ops read
+        # the signals learn returns from fused nodes, in the network's order (critics first)
+        order = [*net.critics, *(n for n, _, _ in net._learning)]
+        self.fused_signals = [
+            (n, self.bound[n].delta)
+            for n in order
+            if n in self.bound and self.bound[n].delta is not None
+        ]
+        self.all_fused = all(type(s) is _Segment for s in [*self.act_steps, *self.learn_steps])
+        self.finals = [(n, b) for n, b in self.bound.items() if b.final is not None]
 
     def _segments(self, entries) -> list:
         steps, run = [], []
@@ -472,13 +504,16 @@ class Plan(_Owner):
         call.mask = None if mask is None else mask.data_ptr()
         finals = []  # the bootstrap values of truncated replicas, kept alive for the call
         if truncated is not None or final_pass:
-            for name, bound in self.bound.items():
-                if bound.final is not None:
-                    final = net.graph[name].module._take_final(bound.final, truncated)
-                    if final is not None:
-                        final = final.contiguous()
-                        finals.append(final)
-                    bound.args.final = None if final is None else final.data_ptr()
+            for name, bound in self.finals:
+                final = net.graph[name].module._take_final(bound.final, truncated)
+                if final is not None:
+                    final = final.contiguous()
+                    finals.append(final)
+                bound.args.final = None if final is None else final.data_ptr()
+        if self.all_fused and not paused and not finals and not self.python_gates:
+            for step in self.learn_steps:  # (the whole step in C: the common case)
+                self._run(step, self.learn_work)
+            return {name: delta.clone() for name, delta in self.fused_signals}
         for source, mux_name, index in self.python_gates:
             masks = net.graph[mux_name].module.source_masks(
                 [net.specs[s] for s in net.graph[mux_name].inputs[1:]]
@@ -520,9 +555,8 @@ class Plan(_Owner):
                     if type(step) is _Segment:
                         for op in step.ops:
                             op.enabled = 1
-            for bound in self.bound.values():
-                if bound.final is not None:
-                    bound.args.final = None
+            for _, bound in self.finals:
+                bound.args.final = None
         # the signals in the network's order: critics, then learners
         ordered = {}
         for name in [*net.critics, *(n for n, _, _ in net._learning)]:
@@ -608,7 +642,7 @@ class FusedNode(_Owner):
         for slot in self.slots:
             slot.point(torch.zeros(slot.shape, dtype=slot.dtype))
         wiring = Wiring(self.slots, self.noise, self.active, self.td_error)
-        self._watched.clear()
+        _Owner.__init__(self)
         self.bound = self.binding.bind(node, Binder(self, node.node_name, node), wiring)
         self.acts = _ops(self.lib, [(self.bound.act, self.bound.args)])
         self.learns = _ops(self.lib, [(self.bound.learn, self.bound.args)])

@@ -76,6 +76,43 @@ static void input_major_product(const float *x, const i64 *rows, i64 m, const fl
     }
 }
 
+/*
+ * input_major_product for two inputs at once (an agent's q_cur and q_prev):
+ * the same sums in the same order, as two independent chains of additions
+ * that the CPU overlaps.
+ */
+static void two_sparse_products(const float *xa, const i64 *ra, i64 ma, const float *xb,
+                                const i64 *rb, i64 mb, const float *w, i64 C,
+                                float *restrict qa, float *restrict qb)
+{
+#ifdef __AVX512F__
+    if (C <= 16) {
+        const __mmask16 lanes = (__mmask16)((1u << C) - 1u);
+        __m512 acc_a = _mm512_setzero_ps(), acc_b = _mm512_setzero_ps();
+        const i64 m = ma < mb ? ma : mb;
+        for (i64 r = 0; r < m; r++) {
+            const __m512 row_a = _mm512_maskz_loadu_ps(lanes, w + ra[r] * C);
+            const __m512 row_b = _mm512_maskz_loadu_ps(lanes, w + rb[r] * C);
+            acc_a = _mm512_add_ps(acc_a, _mm512_mul_ps(_mm512_set1_ps(xa[ra[r]]), row_a));
+            acc_b = _mm512_add_ps(acc_b, _mm512_mul_ps(_mm512_set1_ps(xb[rb[r]]), row_b));
+        }
+        for (i64 r = m; r < ma; r++) {
+            const __m512 row = _mm512_maskz_loadu_ps(lanes, w + ra[r] * C);
+            acc_a = _mm512_add_ps(acc_a, _mm512_mul_ps(_mm512_set1_ps(xa[ra[r]]), row));
+        }
+        for (i64 r = m; r < mb; r++) {
+            const __m512 row = _mm512_maskz_loadu_ps(lanes, w + rb[r] * C);
+            acc_b = _mm512_add_ps(acc_b, _mm512_mul_ps(_mm512_set1_ps(xb[rb[r]]), row));
+        }
+        _mm512_mask_storeu_ps(qa, lanes, acc_a);
+        _mm512_mask_storeu_ps(qb, lanes, acc_b);
+        return;
+    }
+#endif
+    input_major_product(xa, ra, ma, w, C, qa);
+    input_major_product(xb, rb, mb, w, C, qb);
+}
+
 /* q_cur = x_cur . w and q_prev = x_prev . w [C] in one pass over w [D, C]. */
 static void two_products(const float *x_cur, const float *x_prev, const float *w, i64 D, i64 C,
                          float *restrict q_cur, float *restrict q_prev)
@@ -97,7 +134,7 @@ void qlambda_act(const void *args, const call_t *call, i64 b0, i64 b1)
     const qlambda_t *g = args;
     const i64 D = g->D, n = g->n, A = g->A, C = n * A, k = g->k;
     float *qp = malloc(sizeof(float) * C);
-    i64 *rows = malloc(sizeof(i64) * D);
+    i64 *rows = malloc(sizeof(i64) * 2 * D);
     for (i64 b = b0; b < b1; b++) {
         float *xp = g->x_prev + b * D, *xc = g->x_cur + b * D;
         read_inputs(&g->in, xp, xc, D, b);
@@ -106,8 +143,8 @@ void qlambda_act(const void *args, const call_t *call, i64 b0, i64 b1)
         if (n > 1) {
             two_products(xc, xp, w, D, C, qc, qp);
         } else { /* one unit over many (binary) inputs: over the nonzero rows */
-            input_major_product(xc, rows, nonzero_rows(xc, D, rows), w, C, qc);
-            input_major_product(xp, rows, nonzero_rows(xp, D, rows), w, C, qp);
+            const i64 mc = nonzero_rows(xc, D, rows), mp = nonzero_rows(xp, D, rows + D);
+            two_sparse_products(xc, rows, mc, xp, rows + D, mp, w, C, qc, qp);
         }
         const float *restrict eps = g->epsilon + b * n;
         const float *restrict noise = g->noise + b * n * k;
@@ -213,9 +250,15 @@ static void update(i64 D, i64 n, i64 A, const float *x, const i64 *a, const uint
         const float xd = x[d];
         float *restrict wr = w + d * C;
         float *restrict zr = z + d * C;
-        if (!replacing) {
-            for (i64 c = 0; c < C; c++) zr[c] += xd * taken[c];
-        } else if (xd != 0.0f) {
+        if (!replacing) { /* one pass: the trace's increment, then its use, per entry */
+            for (i64 c = 0; c < C; c++) {
+                const float e = zr[c] + xd * taken[c];
+                wr[c] += e * step[c];
+                zr[c] = e * decay[c];
+            }
+            continue;
+        }
+        if (xd != 0.0f) {
             for (i64 u = 0; u < n; u++) {
                 if (active && !active[u]) continue;
                 for (i64 k = 0; k < A; k++) zr[u * A + k] = taken[u * A + k] * xd;

@@ -1,0 +1,147 @@
+"""The C step of the batched rooms against the torch step, its reference: bit-identical.
+
+Both backends are driven with the same seed and actions through whole
+episodes (agents steered to the goal, so episodes end by reaching it, and
+cut by a step cap), in both autoreset modes, both tasks, both noise modes
+and terminal potentials; every returned tensor, every info entry and the
+state must be equal exactly (``torch.equal``), and a state saved on one
+backend continues identically on the other.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from gymnasium.vector import AutoresetMode
+
+from envs import BatchedLidarRoom, native_room
+from tests.test_envs_batched import towards
+
+pytestmark = pytest.mark.skipif(native_room.library() is None, reason="no C room step")
+
+SAME, NEXT = AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP
+
+
+def _pair(n, **kwargs):
+    torch_env = BatchedLidarRoom(n, backend="torch", **kwargs)
+    c_env = BatchedLidarRoom(n, backend="native", **kwargs)
+    assert (torch_env.backend, c_env.backend) == ("torch", "native")
+    return torch_env, c_env
+
+
+def _actions(env, g, step, modified):
+    """Mostly steered to the goal (episodes end there), sometimes random; dtypes vary."""
+    pos = env.positions.numpy()
+    steer = np.stack([towards(p, modified) for p in pos])
+    random = torch.rand(env.num_envs, 50, generator=g) < 0.4
+    pick = torch.rand(env.num_envs, 1, generator=g) < 0.7
+    actions = torch.where(pick, torch.from_numpy(steer), random)
+    dtype = (torch.bool, torch.long, torch.float32, torch.uint8, torch.float64)[step % 5]
+    return actions.to(dtype)
+
+
+def _same(a, b, where):
+    for x, y in zip(a[:4], b[:4], strict=True):
+        assert x.dtype == y.dtype and torch.equal(x, y), where
+    assert a[4].keys() == b[4].keys(), where
+    for key in a[4]:
+        assert torch.equal(a[4][key], b[4][key]), (key, where)
+
+
+CASES = list(
+    itertools.product(
+        [False, True],  # modified
+        ["global", "actuator"],  # noise mode
+        [SAME, NEXT],
+        [None, 25],  # step cap
+        ["zero", "state"],  # terminal potential
+    )
+)
+
+
+@pytest.mark.parametrize("modified, noise_mode, mode, cap, terminal", CASES)
+def test_the_c_step_gives_the_torch_steps_floats(modified, noise_mode, mode, cap, terminal):
+    kwargs = dict(
+        modified=modified, noise_mode=noise_mode, autoreset_mode=mode, max_episode_steps=cap,
+        terminal_potential=terminal, gamma=0.99 if terminal == "zero" else 1.0,
+    )  # fmt: skip
+    envs = _pair(6, **kwargs)
+    obs = [env.reset(seed=11)[0] for env in envs]
+    assert torch.equal(*obs)
+    g = torch.Generator().manual_seed(3)
+    ended = 0
+    for step in range(150):
+        actions = _actions(envs[0], g, step, modified)
+        results = [env.step(actions) for env in envs]
+        _same(*results, (step, kwargs))
+        ended += int(results[0][2].sum())
+    assert ended >= 6  # the goal was reached, in several rooms
+    states = [env.get_state() for env in envs]
+    for key in states[0]:
+        assert torch.equal(states[0][key], states[1][key]), key
+
+
+def test_a_state_saved_on_one_backend_continues_on_the_other():
+    torch_env, c_env = _pair(4, autoreset_mode=NEXT)
+    torch_env.reset(seed=5)
+    g = torch.Generator().manual_seed(0)
+    for step in range(40):
+        torch_env.step(_actions(torch_env, g, step, False))
+    c_env.reset(seed=0)
+    c_env.set_state(torch_env.get_state())
+    for step in range(60):
+        actions = _actions(torch_env, g, step, False)
+        _same(torch_env.step(actions), c_env.step(actions), step)
+
+
+def test_reset_masks_and_noise_free_rooms_agree():
+    envs = _pair(5, noise=0.0, autoreset_mode=SAME)
+    for env in envs:
+        env.reset(seed=2)
+    g = torch.Generator().manual_seed(1)
+    for step in range(30):
+        actions = _actions(envs[0], g, step, False)
+        _same(envs[0].step(actions), envs[1].step(actions), step)
+        if step % 7 == 3:
+            mask = torch.rand(5, generator=g) < 0.5
+            assert torch.equal(*(env.reset(options={"reset_mask": mask})[0] for env in envs))
+
+
+@pytest.mark.parametrize("value", [2, -1, 0.5, float("nan")])
+def test_bad_action_values_are_refused_as_on_torch(value):
+    for env in _pair(3):
+        env.reset(seed=0)
+        actions = torch.zeros(3, 50)
+        actions[1, 7] = value
+        with pytest.raises(ValueError, match="must hold only 0 and 1"):
+            env.step(actions)
+
+
+def test_unvalidated_actions_are_used_as_floats_on_both():
+    envs = _pair(2, validate=False, noise=0.0)
+    for env in envs:
+        env.reset(seed=0)
+    actions = torch.zeros(2, 50, dtype=torch.int32)
+    actions[:, 3] = 2  # twice the velocity, unchecked
+    _same(envs[0].step(actions), envs[1].step(actions), "int32")
+
+
+def test_backend_argument_is_checked():
+    with pytest.raises(ValueError, match="backend must be one of"):
+        BatchedLidarRoom(1, backend="fast")
+
+
+def test_turned_off_by_the_environment_variable():
+    code = "from envs import BatchedLidarRoom; print(BatchedLidarRoom(2).backend)"
+    env = dict(os.environ, COAGENTS_NATIVE="0")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.stdout.strip() == "torch", out.stderr
+    code = "from envs import BatchedLidarRoom; BatchedLidarRoom(2, backend='native')"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.returncode != 0 and "backend='native' but" in out.stderr
