@@ -1,42 +1,64 @@
-"""Benchmark: full learning steps per second of the paper-sized coagent network.
+"""Benchmark: learning steps per second of the paper-sized coagent network, and what bounds them.
 
-    python -m coagents.bench [--json] [--steps N] [--repeats R] [--threads T] [--device cpu|cuda]
+    python -m coagents.bench [--json] [--threads T] [--trials 1 32 128 512] [--skip PARTS]
     python -m coagents.bench --breakdown [--trials B ...]
+    python -m coagents.bench --experiment          # also the whole paper_fig2 run (~1.5 min)
 
 Builds the network of ``conf/network/paper_cn.yaml`` (1000 Q(lambda) binary
 feature units over the 20 LIDAR inputs plus a bias, an agent over 10 motor
 primitives using the 1000 features, 10 x 50 state-independent Bernoulli actor
 units, one critic on the features, the multiplexer, APCA(0)) on the batched
-LIDAR room, and times complete steps: act, environment step and every update,
-for 1 trial and for 32 batched trials. For reference it also times the same
-network built from single-unit modules stepped in a Python loop (1500 units),
-and reports peak resident memory for 32 trials.
+LIDAR room, as ``train.py`` builds them, and times complete steps: the
+environment step, ``act`` and ``learn``. Parts of the report, each measured
+in its own process (a fresh heap, so that the peak resident memory is that
+size's own):
 
-Timings are the best of many short repeats (``--repeats`` of ``--steps``
-steps each): other work on a shared machine only ever slows a repeat down,
-and short repeats let some of them run undisturbed. Which code runs is the
-populations' ``kernel`` setting (``auto``: the native kernels of
-:mod:`coagents.native` when available); ``COAGENTS_NATIVE=0`` times the eager
-torch code instead. ``--threads`` defaults to torch's own default, one per
-core: with 32 trials the threads split the trials; for one trial one
-thread is as fast (``train.py`` defaults to ``threads=1`` so that a sweep can
-run one job per core).
+- **sizes** (``--trials``, default 1, 32, 128, 512): per size the best time
+  of ``--repeats`` short repeats of ``--steps`` steps (other work on a shared
+  machine only ever slows a repeat down), the sustained rate over all
+  repeats, the peak resident memory, and the **memory-traffic bound**: the
+  time of one pass over the weights and traces of every population (each
+  float read and written once, the trials split between the same threads,
+  :func:`coagents.native.fused.stream_seconds`) divided by the time per step:
+  the fraction of the step a learning step cannot do without;
+- **loop**: the same network built from 1500 single-unit modules stepped one
+  by one (the reference the batched populations are measured against);
+- **train** (30 trials, the paper's): ``train.py +experiment=paper_fig2`` as
+  the README's commands give it (``threads=2``), cut at ``--train-steps``
+  steps per trial, against the same network stepped alone for as many steps
+  in the same way: the trainer's own overhead per step (bookkeeping, metrics,
+  TensorBoard);
+- **busy** (the thread trap, issue 14): two other multi-threaded torch
+  processes are started and kept busy, and whole short runs are timed
+  (sustained, not best of repeats) for 1 and 32 trials and for ``train.py``:
+  at the defaults (torch's default threads; ``threads=2`` for ``train.py``)
+  and with explicit ``threads=1`` and ``threads=2``. The defaults should stay
+  within 1.5x of the best explicit setting under the same load.
+
+``--skip`` leaves parts out (``--skip busy,train,loop``). ``--experiment``
+adds the whole ``train.py +experiment=paper_fig2 threads=2`` run (its wall
+time). Which code runs is the populations' ``kernel`` setting (``auto``: the
+fused kernels of :mod:`coagents.native`); ``COAGENTS_NATIVE=0`` times the
+eager torch code instead. ``--threads`` defaults to torch's own default (one
+per core).
 
 ``--breakdown`` instead prints where a step's time goes, for each batch size
-given by ``--trials``: the environment step, every node's ``act`` and
-``learn``, the network's own bookkeeping (random draws, credit gates, the APCA
-schedule), and three reference figures: the number of ATen operations a
-step calls (from the profiler), one pass over the feature units'
-weights (a copy of ``32 x 21 x 2000`` floats for 32 trials: the memory
-bandwidth that bounds the batched step) and one trivial tensor operation (the
-per-operation overhead that bounds a single trial).
+given by ``--trials``: the environment step, the network's ``act`` and
+``learn`` (the C plan of each and the Python around it), every fused op alone
+(all trials, its threads), and reference figures: the ATen operations a step
+calls (profiler), one pass over the weights and traces, one trivial tensor
+operation.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
+import subprocess
+import sys
+import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -50,7 +72,17 @@ from coagents.network import CoagentNetwork, Wire
 from coagents.nodes import BasisNode, Concat, Multiplexer
 from coagents.units import BernoulliActor, QLambda, TDCritic
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+PARTS = ("sizes", "loop", "train", "busy")
+#: the competitors of the busy-machine figure: a training job's many mid-sized
+#: parallel tensor operations on torch's default threads
+COMPETITOR = (
+    "import torch\n"
+    "x, w = torch.randn(2048, 256), torch.randn(256, 256) / 16\n"
+    "while True:\n"
+    "    x = torch.tanh(x @ w)\n"
+)
 
 
 def paper_setup(trials: int, device: str):
@@ -60,18 +92,6 @@ def paper_setup(trials: int, device: str):
         cfg = compose("config", overrides=[f"trainer.trials={trials}", f"device={device}"])
     env = build_env(cfg)
     return env, build_learner(cfg, env)
-
-
-def time_steps(env, learner, steps: int, repeats: int = 30) -> float:
-    """Best seconds per full learning step."""
-    action = learner.act(env.reset(seed=0))
-    action = run_steps(env, learner, action, max(steps // 10, 5))  # warm up
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        action = run_steps(env, learner, action, steps)
-        best = min(best, (time.perf_counter() - start) / steps)
-    return best
 
 
 def run_steps(env, learner, action: torch.Tensor, n: int) -> torch.Tensor:
@@ -84,9 +104,102 @@ def run_steps(env, learner, action: torch.Tensor, n: int) -> torch.Tensor:
     return action
 
 
+def time_steps(env, learner, steps: int, repeats: int = 30, budget: float = float("inf")):
+    """``(best, sustained)`` seconds per step: the best repeat of ``steps`` steps,
+    and all repeats together (``repeats`` of them, fewer if ``budget`` seconds run out)."""
+    action = learner.act(env.reset(seed=0))
+    action = run_steps(env, learner, action, max(steps // 10, 5))  # warm up
+    best, total, done = float("inf"), 0.0, 0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        action = run_steps(env, learner, action, steps)
+        elapsed = time.perf_counter() - start
+        best, total, done = min(best, elapsed / steps), total + elapsed, done + steps
+        if total > budget and done >= 3 * steps:
+            break
+    return best, total / done
+
+
 def _synchronize(device: torch.device) -> None:
     if device.type == "cuda":  # kernels run asynchronously: wait before reading the clock
         torch.cuda.synchronize()
+
+
+def peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _bound_seconds(net) -> float | None:
+    """One pass over the weights and traces (``None`` when the network is not fused)."""
+    if set(net.kernels().values()) == {"eager"}:
+        return None
+    from coagents.native.fused import stream_seconds
+
+    return stream_seconds(net)
+
+
+def measure_size(trials: int, device: str, steps: int, repeats: int, budget: float) -> dict:
+    """The figures of one batch size (in this process)."""
+    env, net = paper_setup(trials, device)
+    best, sustained = time_steps(env, net, steps, repeats, budget)
+    bound = _bound_seconds(net) if device == "cpu" else None
+    return {
+        "trials": trials,
+        "trial_steps_per_s": round(trials / best, 1),
+        "sustained_trial_steps_per_s": round(trials / sustained, 1),
+        "us_per_step": round(1e6 * best, 1),
+        "bound_us": None if bound is None else round(1e6 * bound, 1),
+        "bound_fraction": None if bound is None else round(bound / best, 3),
+        "peak_rss_mib": round(peak_rss_mib(), 1),
+        "kernels": "native" if "native" in net.kernels().values() else "eager",
+        "threads": torch.get_num_threads(),
+    }
+
+
+def sustained_rate(trials: int, device: str, steps: int) -> float:
+    """Trial-steps per second of one whole run of ``steps`` steps (after a short warm-up)."""
+    env, net = paper_setup(trials, device)
+    action = run_steps(env, net, net.act(env.reset(seed=0)), 20)
+    start = time.perf_counter()
+    run_steps(env, net, action, steps)
+    return trials * steps / (time.perf_counter() - start)
+
+
+def _child(args: list[str], threads: int | None, env: dict | None = None) -> dict:
+    """``python -m coagents.bench --child ...`` in a fresh process; its JSON line."""
+    command = [sys.executable, "-m", "coagents.bench", *args]
+    if threads is not None:
+        command += ["--threads", str(threads)]
+    result = subprocess.run(
+        command, capture_output=True, text=True, cwd=ROOT, env=env, timeout=1800
+    )
+    if result.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-3000:]}")
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def train_rate(threads: int | None, steps: int, extra: list[str] = ()) -> dict:
+    """``train.py +experiment=paper_fig2`` cut at ``steps`` steps per trial: its summary figures."""
+    with tempfile.TemporaryDirectory(prefix="coagents-bench-") as tmp:
+        command = [
+            sys.executable, str(ROOT / "train.py"), "+experiment=paper_fig2",
+            f"trainer.trial_step_cap={steps}", "logger.progress=false", f"hydra.run.dir={tmp}/run",
+            *extra,
+        ]  # fmt: skip
+        if threads is not None:
+            command.append(f"threads={threads}")
+        result = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=3600)
+        if result.returncode != 0:
+            raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-3000:]}")
+        summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
+    return {
+        "trial_steps_per_s": summary["trial_steps_per_second"],
+        "wall_seconds": summary["wall_seconds"],
+        "global_step": summary["global_step"],
+    }
+
+
+# -- where the time goes ----------------------------------------------------------------
 
 
 def _timed(obj, method: str, key: str, totals: Counter, device: torch.device) -> None:
@@ -103,42 +216,70 @@ def _timed(obj, method: str, key: str, totals: Counter, device: torch.device) ->
     setattr(obj, method, wrapper)
 
 
+def _op_seconds(plan, segment, index: int, repeats: int = 50) -> float:
+    """The best time of one op of a plan segment alone (all trials, the plan's threads)."""
+    saved = [op.enabled for op in segment.ops]
+    for j, op in enumerate(segment.ops):
+        op.enabled = int(j == index)
+    try:
+        best = float("inf")
+        for _ in range(repeats):
+            start = time.perf_counter()
+            plan._run(segment, plan.learn_work)
+            best = min(best, time.perf_counter() - start)
+    finally:
+        for op, enabled in zip(segment.ops, saved, strict=True):
+            op.enabled = enabled
+    return best
+
+
 def breakdown(trials: int, device: str, steps: int) -> dict[str, float]:
     """Microseconds per learning step spent in each part, for ``trials`` batched trials."""
     env, net = paper_setup(trials, device)
     totals: Counter = Counter()
     _timed(env, "step", "env.step", totals, env.device)
-    for name, node in net.graph.items():
-        _timed(node.module, "act", f"{name}.act", totals, env.device)
-        if node.module.learns:
-            _timed(node.module, "learn", f"{name}.learn", totals, env.device)
     _timed(net, "act", "network.act", totals, env.device)
     _timed(net, "learn", "network.learn", totals, env.device)
+    plan = net._fused()
+    if plan is not None:
+        _timed(plan, "_run", "plan", totals, env.device)
     action = run_steps(env, net, net.act(env.reset(seed=0)), max(steps // 10, 5))  # warm up
     totals.clear()
     start = time.perf_counter()
     action = run_steps(env, net, action, steps)
     total = time.perf_counter() - start
-    per_step = {key: 1e6 * value / steps for key, value in totals.items()}
-    nodes = [k for k in per_step if not k.startswith(("network.", "env."))]
-    per_step["network bookkeeping"] = (
-        per_step.pop("network.act")
-        + per_step.pop("network.learn")
-        - sum(per_step[k] for k in nodes)
+    parts = {key: 1e6 * value / steps for key, value in totals.items()}
+    out = {"environment step": parts["env.step"]}
+    if plan is not None:
+        c_time = parts["plan"]
+        python = parts["network.act"] + parts["network.learn"] - c_time
+        out["network act + learn: the C plan"] = c_time
+        out["network act + learn: Python around it"] = python
+        for kind, steps_list in (("act", plan.act_steps), ("learn", plan.learn_steps)):
+            for segment in steps_list:
+                if isinstance(segment, str):
+                    continue
+                for index, name in enumerate(segment.names):
+                    seconds = _op_seconds(plan, segment, index)
+                    key = f"op {kind}: {name}"
+                    out[key] = out.get(key, 0.0) + 1e6 * seconds
+    else:
+        out["network act (eager)"] = parts["network.act"]
+        out["network learn (eager)"] = parts["network.learn"]
+    out["loop (the rest)"] = 1e6 * total / steps - sum(
+        parts[k] for k in ("env.step", "network.act", "network.learn")
     )
-    per_step["total"] = 1e6 * total / steps
+    out["total"] = 1e6 * total / steps
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
         run_steps(env, net, action, 10)
     calls = sum(e.count for e in prof.key_averages() if e.key.startswith("aten::"))
-    per_step["ref: ATen calls per step (nested included)"] = calls / 10
-    weight = net.graph["features"].module.weight
-    copy = torch.empty_like(weight)
-    per_step["ref: one pass over the feature weights"] = 1e6 * _best_seconds(
-        lambda: copy.copy_(weight)
-    )
-    tiny = torch.zeros(8, device=weight.device)
-    per_step["ref: one trivial tensor op"] = 1e6 * _best_seconds(lambda: tiny.add_(tiny))
-    return per_step
+    out["ref: ATen calls per step (nested included)"] = calls / 10
+    bound = _bound_seconds(net) if device == "cpu" else None
+    if bound is not None:
+        out["ref: one pass over the weights and traces"] = 1e6 * bound
+    tiny = torch.zeros(8, device=env.device)
+    out["ref: one trivial tensor op"] = 1e6 * _best_seconds(lambda: tiny.add_(tiny))
+    return out
 
 
 def _best_seconds(fn, calls: int = 200, repeats: int = 5) -> float:
@@ -154,13 +295,17 @@ def _best_seconds(fn, calls: int = 200, repeats: int = 5) -> float:
 
 def print_breakdown(tables: dict[int, dict[str, float]]) -> None:
     sizes = list(tables)
-    keys = sorted(
-        tables[sizes[0]], key=lambda k: (k.startswith("ref:"), k == "total", -tables[sizes[0]][k])
-    )
+    keys = list(dict.fromkeys(k for table in tables.values() for k in table))
     print("microseconds per learning step (paper network, batched LIDAR room):")
-    print(f"  {'part':42s}" + "".join(f"{f'{b} trial(s)':>16s}" for b in sizes))
+    print(f"  {'part':46s}" + "".join(f"{f'{b} trial(s)':>16s}" for b in sizes))
     for key in keys:
-        print(f"  {key:42s}" + "".join(f"{tables[b][key]:>16,.1f}" for b in sizes))
+        cells = "".join(
+            f"{tables[b][key]:>16,.1f}" if key in tables[b] else f"{'-':>16s}" for b in sizes
+        )
+        print(f"  {key:46s}" + cells)
+
+
+# -- the reference: a loop over single units --------------------------------------------
 
 
 class UnitLoop:
@@ -179,6 +324,7 @@ class UnitLoop:
                 init_std=1.0,
                 tie_break="first",
                 normalize_step=True,
+                kernel="eager",
             )
             nodes[name] = Wire(unit, ["lidar"])
         nodes["critic"] = Wire(TDCritic(alpha=0.1, normalize_step=True), features)
@@ -186,15 +332,81 @@ class UnitLoop:
         for p in range(n_primitives):
             units = [f"b{p}_{j}" for j in range(50)]
             for name in units:
-                nodes[name] = Wire(BernoulliActor(1, state_independent=True), [], critic="critic")
+                nodes[name] = Wire(
+                    BernoulliActor(1, state_independent=True, kernel="eager"), [], critic="critic"
+                )
             nodes[f"p{p}"] = Wire(Concat(), units)  # primitive p: its 50 units side by side
         sources = [f"p{p}" for p in range(n_primitives)]
         nodes["action"] = Wire(Multiplexer(gate_credit=False), ["agent", *sources])
         self.network = CoagentNetwork(nodes, output="action")
 
 
-def peak_rss_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+def unit_loop_rate(steps: int) -> float:
+    env, _ = paper_setup(1, "cpu")
+    loop = UnitLoop().network.setup(
+        env.single_observation_space, env.single_action_space, batch_size=1
+    )
+    best, _ = time_steps(env, loop, steps, repeats=1)
+    return 1.0 / best
+
+
+# -- the busy machine ------------------------------------------------------------------
+
+
+def busy_machine(train_steps: int, steps_1: int, steps_32: int, log=print) -> dict:
+    """Sustained rates at the defaults and explicit threads while two torch jobs compete."""
+    competitors = [
+        subprocess.Popen([sys.executable, "-c", COMPETITOR], stdout=subprocess.DEVNULL)
+        for _ in range(2)
+    ]
+    results: dict = {}
+    try:
+        time.sleep(2.0)  # let them get going
+        settings = {"default": None, "threads_1": 1, "threads_2": 2}
+        for trials, steps in ((1, steps_1), (32, steps_32)):
+            rates = {name: [] for name in settings}
+            for _ in range(2):  # interleaved, so that a change of load hits every setting
+                for name, threads in settings.items():
+                    child = _child(["--child", "sustained", str(trials), str(steps)], threads)
+                    rates[name].append(child["trial_steps_per_s"])
+            means = {name: sum(v) / len(v) for name, v in rates.items()}
+            best = max(means["threads_1"], means["threads_2"])
+            results[f"busy_{trials}"] = {
+                **{name: round(v, 1) for name, v in means.items()},
+                "best_over_default": round(best / means["default"], 2),
+            }
+            log(f"  busy, {trials} trial(s): {results[f'busy_{trials}']}")
+        train = {}
+        for name, threads in (("default_threads_2", 2), ("threads_1", 1)):
+            train[name] = train_rate(threads, train_steps)["trial_steps_per_s"]
+        best = max(train.values())
+        results["busy_train"] = {
+            **train,
+            "best_over_default": round(best / train["default_threads_2"], 2),
+        }
+        log(f"  busy, train.py: {results['busy_train']}")
+    finally:
+        for process in competitors:
+            process.kill()
+            process.wait()
+    return results
+
+
+# -- the command -------------------------------------------------------------------------
+
+
+def _run_child(args) -> None:
+    """The measurements made in a process of their own (``--child``)."""
+    kind, trials, steps = args.child[0], int(args.child[1]), int(args.child[2])
+    if kind == "size":
+        out = measure_size(trials, args.device, steps, args.repeats, args.budget)
+    elif kind == "sustained":
+        out = {"trial_steps_per_s": sustained_rate(trials, args.device, steps)}
+    elif kind == "loop":
+        out = {"unit_loop_steps_per_s": unit_loop_rate(steps)}
+    else:
+        raise SystemExit(f"unknown --child {kind}")
+    print(json.dumps(out))
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -207,71 +419,138 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--steps", type=int, default=20, help="timed steps per repeat")
     parser.add_argument("--repeats", type=int, default=40, help="repeats (the best counts)")
     parser.add_argument(
-        "--threads",
-        type=int,
-        default=torch.get_num_threads(),
-        help="torch intra-op threads (default: torch's default, one per core: %(default)s)",
+        "--budget", type=float, default=6.0, help="seconds per size at most (after 3 repeats)"
+    )
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch threads (default: torch's, one per core)"
     )
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--trials", type=int, nargs="+", default=None, help="batch sizes (default 1 32 128 512)"
+    )
     parser.add_argument("--loop-steps", type=int, default=3, help="steps for the unit loop")
+    parser.add_argument("--train-steps", type=int, default=3000, help="steps per trial, train.py")
+    parser.add_argument("--skip", default="", help=f"parts to leave out, of {','.join(PARTS)}")
+    parser.add_argument(
+        "--experiment", action="store_true", help="also time the whole paper_fig2 run"
+    )
     parser.add_argument(
         "--breakdown", action="store_true", help="print where a step's time goes instead"
     )
-    parser.add_argument(
-        "--trials", type=int, nargs="+", default=[1, 32], help="batch sizes for --breakdown"
-    )
+    parser.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if any(b < 1 for b in args.trials):
-        parser.error(f"--trials must be positive batch sizes, got {args.trials}")
-    if args.threads < 1:
+    trials = args.trials or ([1, 32] if args.breakdown else [1, 32, 128, 512])
+    if any(b < 1 for b in trials):
+        parser.error(f"--trials must be positive batch sizes, got {trials}")
+    if args.threads is not None and args.threads < 1:
         parser.error(f"--threads must be >= 1, got {args.threads}")
     if args.steps < 1 or args.repeats < 1:
         parser.error(f"--steps and --repeats must be >= 1, got {args.steps} and {args.repeats}")
-    torch.set_num_threads(args.threads)
+    skip = {p for p in args.skip.split(",") if p}
+    if skip - set(PARTS):
+        parser.error(f"--skip takes parts of {list(PARTS)}, got {sorted(skip - set(PARTS))}")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
+    if args.child:
+        _run_child(args)
+        return {}
     if args.breakdown:
         steps = args.steps * args.repeats  # one window: the parts are timed together
-        tables = {b: breakdown(b, args.device, steps) for b in args.trials}
+        tables = {b: breakdown(b, args.device, steps) for b in trials}
         if args.json:
             print(json.dumps({str(b): t for b, t in tables.items()}))
         else:
             print_breakdown(tables)
         return tables
 
-    env1, net1 = paper_setup(1, args.device)
-    per_step_1 = time_steps(env1, net1, args.steps, args.repeats)
-    loop = UnitLoop().network.setup(
-        env1.single_observation_space, env1.single_action_space, batch_size=1
-    )
-    per_step_loop = time_steps(env1, loop, args.loop_steps, repeats=1)
-    del loop
-    env32, net32 = paper_setup(32, args.device)
-    per_step_32 = time_steps(env32, net32, args.steps, args.repeats)
-    results = {
+    log = (lambda *a, **k: None) if args.json else print
+    threads = torch.get_num_threads()
+    results: dict = {
         "device": args.device,
-        "threads": args.threads,
-        "steps_per_s_1": round(1.0 / per_step_1, 1),
-        "trial_steps_per_s_32": round(32.0 / per_step_32, 1),
-        "unit_loop_steps_per_s": round(1.0 / per_step_loop, 2),
-        "speedup_vs_unit_loop": round(per_step_loop / per_step_1, 1),
-        "peak_rss_mib_32": round(peak_rss_mib(), 1),
-        "kernels": "native" if net1.graph["features"].module._native is not None else "eager",
+        "threads": threads,
         "torch": torch.__version__,
+        "cpus": os.cpu_count(),
+        "date": time.strftime("%Y-%m-%d"),
     }
+    log(
+        f"paper network (1000 features, 10 x 50 primitives) on the batched LIDAR room, "
+        f"{args.device}, {threads} thread(s):"
+    )
+    common = ["--steps", str(args.steps), "--repeats", str(args.repeats), "--device", args.device]
+    common += ["--budget", str(args.budget)]
+    if "sizes" not in skip:
+        for b in trials:
+            size = _child([*common, "--child", "size", str(b), str(args.steps)], args.threads)
+            results[f"size_{b}"] = size
+            results[f"trial_steps_per_s_{b}"] = size["trial_steps_per_s"]
+            results[f"bound_fraction_{b}"] = size["bound_fraction"]
+            results[f"peak_rss_mib_{b}"] = size["peak_rss_mib"]
+            bound = ""
+            if size["bound_fraction"] is not None:
+                bound = f", bound {size['bound_us']:,.0f} us = {size['bound_fraction']:.2f} of it"
+            log(
+                f"  {b:4d} trial(s)  {size['trial_steps_per_s']:>10,.0f} trial-steps/s "
+                f"(best; sustained {size['sustained_trial_steps_per_s']:,.0f}), "
+                f"{size['us_per_step']:,.0f} us/step{bound}, "
+                f"peak RSS {size['peak_rss_mib']:,.0f} MiB"
+            )
+        results["kernels"] = results[f"size_{trials[0]}"]["kernels"]
+        if 1 in trials:
+            results["steps_per_s_1"] = results["trial_steps_per_s_1"]
+        rss = [(b, results[f"peak_rss_mib_{b}"]) for b in trials]
+        if len(rss) >= 2:
+            (b0, m0), (b1, m1) = rss[0], rss[-1]
+            results["rss_mib_per_trial"] = round((m1 - m0) / (b1 - b0), 3)
+            log(f"  memory: {results['rss_mib_per_trial']:.2f} MiB per trial beyond {b0}")
+    if "loop" not in skip and args.device == "cpu":
+        loop = _child(["--child", "loop", "1", str(args.loop_steps)], args.threads)
+        results["unit_loop_steps_per_s"] = round(loop["unit_loop_steps_per_s"], 2)
+        if "steps_per_s_1" in results:
+            results["speedup_vs_unit_loop"] = round(
+                results["steps_per_s_1"] / loop["unit_loop_steps_per_s"], 1
+            )
+        log(
+            f"  per-unit Python loop {results['unit_loop_steps_per_s']:>10,.1f} steps/s"
+            + (
+                f" (vectorised: {results['speedup_vs_unit_loop']:,.0f}x faster)"
+                if "speedup_vs_unit_loop" in results
+                else ""
+            )
+        )
+    if "train" not in skip and args.device == "cpu":
+        steps = args.train_steps
+        network = _child(["--child", "sustained", "30", str(steps)], 2)["trial_steps_per_s"]
+        train = train_rate(2, steps)["trial_steps_per_s"]
+        results["network_trial_steps_per_s_30"] = round(network, 1)
+        results["train_trial_steps_per_s_30"] = train
+        results["trainer_overhead_us_per_step"] = round(1e6 * 30 * (1 / train - 1 / network), 1)
+        log(
+            f"  30 trials, {steps} steps: network alone {network:,.0f} trial-steps/s, "
+            f"train.py {train:,.0f}: the trainer adds "
+            f"{results['trainer_overhead_us_per_step']:,.0f} us per step"
+        )
+    if args.experiment and args.device == "cpu":
+        with tempfile.TemporaryDirectory(prefix="coagents-bench-") as tmp:
+            command = [sys.executable, str(ROOT / "train.py"), "+experiment=paper_fig2"]
+            command += ["threads=2", "logger.progress=false", f"hydra.run.dir={tmp}/run"]
+            start = time.perf_counter()
+            subprocess.run(command, capture_output=True, text=True, cwd=ROOT, check=True)
+            process_seconds = time.perf_counter() - start
+            summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
+        results["paper_fig2_wall_s"] = summary["wall_seconds"]
+        results["paper_fig2_process_s"] = round(process_seconds, 1)
+        results["paper_fig2_trial_steps_per_s"] = summary["trial_steps_per_second"]
+        log(
+            f"  train.py +experiment=paper_fig2 threads=2: {summary['wall_seconds']:,.1f} s "
+            f"({process_seconds:,.1f} s with start-up), "
+            f"{summary['trial_steps_per_second']:,.0f} trial-steps/s"
+        )
+    if "busy" not in skip and args.device == "cpu":
+        log("  busy machine (two multi-threaded torch jobs running beside):")
+        results.update(busy_machine(min(args.train_steps, 1500), 3000, 300, log=log))
     if args.json:
         print(json.dumps(results))
-    else:
-        print(
-            f"paper network (1000 features, 10 x 50 primitives) on the batched LIDAR room, "
-            f"{args.device}, {args.threads} thread(s), {results['kernels']} kernels:"
-        )
-        print(f"  1 trial                  {results['steps_per_s_1']:>10,.0f} steps/s")
-        print(f"  32 batched trials        {results['trial_steps_per_s_32']:>10,.0f} trial-steps/s")
-        print(
-            f"  per-unit Python loop     {results['unit_loop_steps_per_s']:>10,.1f} steps/s "
-            f"(vectorised: {results['speedup_vs_unit_loop']:,.0f}x faster)"
-        )
-        print(f"  peak memory (32 trials)  {results['peak_rss_mib_32']:>10,.0f} MiB")
     return results
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+from operator import is_
 
 import torch
 
@@ -226,9 +227,11 @@ class _Owner:
         tensor or a parameter given new storage all fail it.)
         """
         for buffers, bound_buffers, parameters, bound_parameters in self._checks:
-            if tuple(buffers.values()) != bound_buffers:
+            now, bound = tuple(buffers.values()), bound_buffers
+            if len(now) != len(bound) or not all(map(is_, now, bound)):
                 return False
-            if tuple(parameters.values()) != bound_parameters:
+            now, bound = tuple(parameters.values()), bound_parameters
+            if len(now) != len(bound) or not all(map(is_, now, bound)):
                 return False
         for tensor, pointer in self._pointers:
             if tensor.data_ptr() != pointer:

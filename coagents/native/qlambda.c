@@ -33,27 +33,38 @@ typedef struct qlambda {
     float *delta;          /* [B, n] out: the TD errors */
 } qlambda_t;
 
+#ifdef __AVX512F__
+#include <immintrin.h>
+#endif
+
 /* The indices of the nonzero entries of x [D] (binary feature inputs are half zero). */
-static i64 nonzero_rows(const float *x, i64 D, i64 *rows)
+static i64 nonzero_rows(const float *x, i64 D, int32_t *rows)
 {
-    i64 m = 0;
-    for (i64 d = 0; d < D; d++) {
-        rows[m] = d;
+    i64 m = 0, d = 0;
+#ifdef __AVX512F__
+    const __m512i step = _mm512_set1_epi32(16);
+    __m512i index = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    for (; d + 16 <= D; d += 16) { /* 16 at a time: compare, then compress the indices */
+        const __mmask16 on = _mm512_cmp_ps_mask(_mm512_loadu_ps(x + d), _mm512_setzero_ps(),
+                                                _CMP_NEQ_UQ);
+        _mm512_mask_compressstoreu_epi32(rows + m, on, index);
+        m += __builtin_popcount(on);
+        index = _mm512_add_epi32(index, step);
+    }
+#endif
+    for (; d < D; d++) {
+        rows[m] = (int32_t)d;
         m += x[d] != 0.0f; /* branch-free: the pattern of zeros is random */
     }
     return m;
 }
 
-#ifdef __AVX512F__
-#include <immintrin.h>
-#endif
-
 /*
  * out[c] = sum_d x[d] w[d, c] over the m rows listed, for w [D, C] input-major:
  * row by row, so the weights stream through once in memory order.
  */
-static void input_major_product(const float *x, const i64 *rows, i64 m, const float *w, i64 C,
-                                float *restrict out)
+static void input_major_product(const float *x, const int32_t *rows, i64 m, const float *w,
+                                i64 C, float *restrict out)
 {
 #ifdef __AVX512F__
     if (C <= 16) { /* a short row (an agent's actions) is one masked vector: the same
@@ -81,8 +92,8 @@ static void input_major_product(const float *x, const i64 *rows, i64 m, const fl
  * the same sums in the same order, as two independent chains of additions
  * that the CPU overlaps.
  */
-static void two_sparse_products(const float *xa, const i64 *ra, i64 ma, const float *xb,
-                                const i64 *rb, i64 mb, const float *w, i64 C,
+static void two_sparse_products(const float *xa, const int32_t *ra, i64 ma, const float *xb,
+                                const int32_t *rb, i64 mb, const float *w, i64 C,
                                 float *restrict qa, float *restrict qb)
 {
 #ifdef __AVX512F__
@@ -113,7 +124,8 @@ static void two_sparse_products(const float *xa, const i64 *ra, i64 ma, const fl
     input_major_product(xb, rb, mb, w, C, qb);
 }
 
-/* q_cur = x_cur . w and q_prev = x_prev . w [C] in one pass over w [D, C]. */
+/* q_cur = x_cur . w and q_prev = x_prev . w [C] in one pass over w [D, C], row by row
+ * (each column's sum in row order). */
 static void two_products(const float *x_cur, const float *x_prev, const float *w, i64 D, i64 C,
                          float *restrict q_cur, float *restrict q_prev)
 {
@@ -134,7 +146,7 @@ void qlambda_act(const void *args, const call_t *call, i64 b0, i64 b1)
     const qlambda_t *g = args;
     const i64 D = g->D, n = g->n, A = g->A, C = n * A, k = g->k;
     float *qp = malloc(sizeof(float) * C);
-    i64 *rows = malloc(sizeof(i64) * 2 * D);
+    int32_t *rows = malloc(sizeof(int32_t) * 2 * D);
     for (i64 b = b0; b < b1; b++) {
         float *xp = g->x_prev + b * D, *xc = g->x_cur + b * D;
         read_inputs(&g->in, xp, xc, D, b);
@@ -206,6 +218,24 @@ static void unit_factors(i64 n, float r, float not_done, float keep, float norm,
 }
 
 /*
+ * One input row of the update of n binary units (columns 2u, 2u + 1), for
+ * the taken-action indicators t0, t1 and the per-unit step and decay: the
+ * operations of the general loop below, entry by entry.
+ */
+static void update_pairs(i64 n, float xd, const float *restrict t0, const float *restrict t1,
+                         const float *restrict step, const float *restrict decay,
+                         float *restrict w, float *restrict z)
+{
+    for (i64 u = 0; u < n; u++) {
+        const float e0 = z[2 * u] + xd * t0[u], e1 = z[2 * u + 1] + xd * t1[u];
+        w[2 * u] += e0 * step[u];
+        w[2 * u + 1] += e1 * step[u];
+        z[2 * u] = e0 * decay[u];
+        z[2 * u + 1] = e1 * decay[u];
+    }
+}
+
+/*
  * The update of one replica, for per-unit step sizes `step` and trace decays
  * `decay` [n]:
  *   traces of the taken action += x (accumulating) or = x where x != 0 (replacing);
@@ -235,6 +265,17 @@ static void update(i64 D, i64 n, i64 A, const float *x, const i64 *a, const uint
             wf[j] += zf[j] * s;
             zf[j] *= dc;
         }
+        return;
+    }
+    if (A == 2 && !replacing) { /* binary units (the paper's features): per unit, no expansion */
+        float *restrict t0 = scratch, *restrict t1 = scratch + n;
+        for (i64 u = 0; u < n; u++) {
+            const float on = active ? (float)active[u] : 1.0f;
+            t0[u] = (a[u] == 0 ? 1.0f : 0.0f) * on;
+            t1[u] = (a[u] == 1 ? 1.0f : 0.0f) * on;
+        }
+        for (i64 d = 0; d < D; d++)
+            update_pairs(n, x[d], t0, t1, step_u, decay_u, w + d * C, z + d * C);
         return;
     }
     float *restrict taken = scratch, *restrict step = scratch + C, *restrict decay = scratch + 2 * C;
