@@ -449,12 +449,16 @@ class Trainer:
         if self.divergence_check and signals and not finite_sum(total):
             self._raise_divergence(signals)
         ended = (terminated | truncated) & live
+        # (an episode in progress, or a trial, cannot have taken more steps than the
+        # run: below each threshold its check is skipped, with the same outcome)
         failing = None
-        if self.settings.failure_steps is not None:
-            failing = (self.stats.steps >= self.settings.failure_steps) & live & ~ended
+        fail_at = self.settings.failure_steps
+        if fail_at is not None and self.step >= fail_at:
+            failing = (self.stats.steps >= fail_at) & live & ~ended
         capped = None
-        if self.settings.trial_step_cap is not None:
-            capped = (self.trial_steps >= self.settings.trial_step_cap) & live
+        cap = self.settings.trial_step_cap
+        if cap is not None and self.step >= cap:
+            capped = (self.trial_steps >= cap) & live
         if not bool(ended.any()) and not _any(failing) and not _any(capped):
             return next_action, False
         self._end_episodes(ended, terminated, failing, capped)
@@ -546,11 +550,12 @@ class Trainer:
                 stopped.setdefault(i, STEP_CAP)
         steps = self.stats.steps.tolist()
         censored = [i for i in sorted(stopped) if i not in finished and steps[i] > 0]
+        episodes = self.episode.tolist()  # (Python ints: no tensor indexing per trial)
         fields = {}
         for trial in finished + censored:
             fields[trial] = {
                 "trial": trial,
-                "episode": int(self.episode[trial]),
+                "episode": episodes[trial],
                 "terminated": trial in finished and bool(terminated[trial]),
                 "censored": trial in censored,
                 "global_step": self.step,
@@ -560,9 +565,11 @@ class Trainer:
         rows += self.stats.rows(censored, fields)
         self.censored += len(censored)
         for trial in finished:
-            self.episode[trial] += 1
-            if self.episode[trial] >= self.settings.episodes:
+            episodes[trial] += 1
+            if episodes[trial] >= self.settings.episodes:
                 self.status[trial] = DONE
+        if finished:
+            self.episode = torch.tensor(episodes, dtype=torch.long)
         for trial, status in stopped.items():
             if self.status[trial] == RUNNING:
                 self.status[trial] = status
@@ -574,43 +581,78 @@ class Trainer:
             self._start_episodes(ended)
         if rows:
             self.table.append(rows)
-            self._log_rows(rows, finished=len(finished))
+            self._log_rows(rows, finished=len(finished), total=sum(episodes))
 
     # -- logging ------------------------------------------------------------------------
-    def _log_rows(self, rows: list[dict], finished: int) -> None:
-        log, step = self.logger, self.step
+    def _log_rows(self, rows: list[dict], finished: int, total: int | None = None) -> None:
+        """Log the rows of one step's ended episodes; ``total``: episodes finished in all."""
+        step = self.step
+        if total is None:
+            total = int(self.episode.sum())
         self._recent_rows.extend(rows)
         self._recent_rows = self._recent_rows[-self.trials * max(self.settings.episodes // 10, 1) :]
+        scalars = []
         for row in rows:
             trial = padded(row["trial"], self.trials)
-            log.scalar(f"trials/episode_steps/{trial}", row["steps"], step)
-            log.scalar(f"trials/episode_return/{trial}", row["return"], step)
+            scalars.append((f"trials/episode_steps/{trial}", row["steps"]))
+            scalars.append((f"trials/episode_return/{trial}", row["return"]))
             self._recent.append(row["steps"])
         self._recent = self._recent[-10 * self.trials :]
         n = len(rows)
-        log.scalar("charts/episode_steps", sum(r["steps"] for r in rows) / n, step)
-        log.scalar("charts/episode_return", sum(r["return"] for r in rows) / n, step)
-        log.scalar("charts/episodes", int(self.episode.sum()), step)
+        scalars.append(("charts/episode_steps", sum(r["steps"] for r in rows) / n))
+        scalars.append(("charts/episode_return", sum(r["return"] for r in rows) / n))
+        scalars.append(("charts/episodes", total))
         for m in self.task.metrics:
-            log.scalar(f"charts/{m.tag}", sum(r[m.key] for r in rows) / n, step)
+            scalars.append((f"charts/{m.tag}", sum(r[m.key] for r in rows) / n))
         for key in rows[0]:
             if key.startswith("td_abs/"):
-                log.scalar(f"losses/{key}", sum(r[key] for r in rows) / n, step)
+                scalars.append((f"losses/{key}", sum(r[key] for r in rows) / n))
         wall = time.monotonic() - self._t0
         sps = self.trials * self.step / max(wall + self.elapsed - self.eval_seconds, 1e-9)
-        log.scalar("charts/steps_per_second", sps, step)
+        scalars.append(("charts/steps_per_second", sps))
+        self._scalars(scalars, step)
         self._bar.update(finished)
         recent = sum(self._recent) / len(self._recent)
         length = "steps_to_goal" if self.task.goal else "episode_length"
         self._bar.set_postfix(
             {length: f"{recent:.1f}", "trial_steps_s": f"{sps:.0f}"}, refresh=False
         )
-        self._maybe_log_model(before=int(self.episode.sum()) - finished)
-        log.flush()
+        self._maybe_log_model(before=total - finished, total=total)
+        self.logger.flush()
 
-    def _maybe_log_model(self, before: int) -> None:
+    def _scalars(self, scalars: list[tuple[str, float]], step: int) -> None:
+        """Scalars of one step as one TensorBoard event (a summary of several values).
+
+        TensorBoard shows exactly what one event per scalar shows (the same
+        tags, values and steps); one event instead of a dozen per step keeps
+        the dashboard cheap: each event costs a protobuf, a hand-off to the
+        writer thread and a checksum computed in Python there, and the writer
+        thread shares the interpreter with the training loop (measured: about
+        25 us per event, a dozen per step late in a run). A scalar that cannot
+        be logged is recorded as the logger records a failed call.
+        """
+        log = self.logger
+        if log.writer is None:
+            return
+        from tensorboard.compat.proto.summary_pb2 import Summary
+        from torch.utils.tensorboard.summary import scalar
+
+        values = []
+        for tag, value in scalars:
+            try:
+                values.extend(scalar(tag, value).value)
+            except Exception as error:  # noqa: BLE001  (logging never stops a run)
+                log._failed(tag, error)
+        if values:
+            try:
+                log.writer._get_file_writer().add_summary(Summary(value=values), step)
+            except Exception as error:  # noqa: BLE001
+                log._failed("charts", error)
+
+    def _maybe_log_model(self, before: int, total: int | None = None) -> None:
         """Histograms and images every ``*_every`` episodes of the trials' mean progress."""
-        total, per_round = int(self.episode.sum()), self.trials
+        total = int(self.episode.sum()) if total is None else total
+        per_round = self.trials
 
         def crossed(every: int) -> bool:
             return bool(every) and total // (every * per_round) > before // (every * per_round)

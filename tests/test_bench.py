@@ -1,18 +1,30 @@
-"""The network benchmark runs and reports the documented keys (figures are not asserted)."""
+"""The network benchmark runs and reports its documented keys.
+
+Speeds are benchmark figures that ``python -m coagents.bench`` prints, not
+assertions on wall time (which a busy machine makes fail by chance): these
+tests hold the report's structure and its relations that hold by
+construction, never a timing.
+"""
 
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
+
+from coagents import native
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_network_benchmark_prints_json_with_the_documented_keys():
+    args = ["--json", "--steps", "4", "--repeats", "2", "--trials", "1", "3", "--loop-steps", "1"]
     result = subprocess.run(
-        [sys.executable, "-m", "coagents.bench", "--json", "--steps", "8", "--loop-steps", "1"],
+        [sys.executable, "-m", "coagents.bench", *args, "--skip", "busy,train"],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -22,27 +34,49 @@ def test_network_benchmark_prints_json_with_the_documented_keys():
     figures = json.loads(result.stdout.strip().splitlines()[-1])
     for key in (
         "steps_per_s_1",
-        "trial_steps_per_s_32",
-        "speedup_vs_unit_loop",
-        "peak_rss_mib_32",
+        "trial_steps_per_s_1",
+        "trial_steps_per_s_3",
+        "peak_rss_mib_1",
+        "peak_rss_mib_3",
+        "rss_mib_per_trial",
         "unit_loop_steps_per_s",
+        "speedup_vs_unit_loop",
     ):
-        assert figures[key] > 0, key
-    # the vectorised network beats 1500 single-unit modules stepped one by one
-    assert figures["speedup_vs_unit_loop"] > 1
+        assert isinstance(figures[key], float | int) and math.isfinite(figures[key]), key
+    for b in (1, 3):
+        size = figures[f"size_{b}"]
+        assert size["trials"] == b and size["trial_steps_per_s"] > 0
+        # the best repeat is at least the sustained rate over all repeats
+        assert size["trial_steps_per_s"] >= size["sustained_trial_steps_per_s"]
+        if native.library() is not None:  # the bound is the fused plan's
+            assert size["kernels"] == "native"
+            assert 0 < size["bound_fraction"] == figures[f"bound_fraction_{b}"]
+            assert size["bound_fraction"] == pytest.approx(
+                size["bound_us"] / size["us_per_step"], rel=0.02, abs=2e-3
+            )
 
 
-def test_breakdown_accounts_for_the_whole_step():
+def test_the_benchmark_refuses_bad_arguments():
+    from coagents.bench import main
+
+    for args in (["--trials", "0"], ["--threads", "0"], ["--skip", "nothing"], ["--steps", "0"]):
+        with pytest.raises(SystemExit):
+            main(args)
+
+
+def test_breakdown_names_every_part_and_fused_op():
     from coagents.bench import breakdown
 
     parts = breakdown(1, "cpu", steps=5)
-    nodes = ["lidar", "features", "critic", "agent", "primitives", "action"]
-    expected = [f"{n}.act" for n in nodes] + [
-        f"{n}.learn" for n in ("features", "critic", "agent", "primitives")
-    ]
-    assert set(expected) <= set(parts)
-    timed = sum(v for k, v in parts.items() if not k.startswith("ref:") and k != "total")
-    # environment + nodes + bookkeeping are the loop's whole work, less its own overhead
-    assert 0.5 * parts["total"] <= timed <= parts["total"] * 1.001
-    assert parts["network bookkeeping"] >= 0
-    assert parts["ref: one pass over the feature weights"] > 0
+    assert {"environment step", "total", "ref: one trivial tensor op"} <= set(parts)
+    assert all(math.isfinite(v) for v in parts.values())
+    calls = parts["ref: ATen calls per step (nested included)"]
+    assert calls >= 0 and calls * 10 == int(calls * 10)  # a count over 10 steps
+    if native.library() is not None:
+        for kind, names in (
+            ("act", ["noise", "lidar", "features", "critic", "agent", "primitives", "action"]),
+            ("learn", ["critic", "features", "agent", "primitives"]),
+        ):
+            assert {f"op {kind}: {n}" for n in names} <= set(parts)
+        assert parts["ref: one pass over the weights and traces"] > 0
+        assert "network act + learn: the C plan" in parts
