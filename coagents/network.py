@@ -79,6 +79,35 @@ from coagents.noise import UniformNoise
 from coagents.spaces import check_action_space, spec_from_space
 
 INPUT = "obs"
+#: the eager step on the CPU uses at most one of torch's threads per this many float
+#: updates of its weights and traces, and at least one (for less, a thread costs more
+#: than it saves, and on a busy machine far more: it spin-waits for cores that other
+#: processes hold); the fused step chooses its own threads (docs/native.md)
+EAGER_WORK_PER_THREAD = 1_000_000
+
+
+class _Threads:
+    """torch's intra-op threads lowered to ``limit`` for a block (``None``: left alone)."""
+
+    __slots__ = ("limit", "saved")
+
+    def __init__(self, limit: int | None) -> None:
+        self.limit, self.saved = limit, None
+
+    def __enter__(self) -> None:
+        if self.limit is not None:
+            current = torch.get_num_threads()
+            if current > self.limit:
+                self.saved = current
+                torch.set_num_threads(self.limit)
+
+    def __exit__(self, *exc) -> None:
+        if self.saved is not None:
+            torch.set_num_threads(self.saved)
+            self.saved = None
+
+
+_ALL_THREADS = _Threads(None)  # (networks saved whole before threads were chosen)
 
 
 @dataclass
@@ -371,6 +400,15 @@ class CoagentNetwork(_Node):
             sources = self.graph[name].inputs[1:]
             self._gated.append((self.graph[name].module, sources, [specs[s] for s in sources]))
         self._bind_plan()  # (kernel='native' on a node that cannot be fused fails here)
+        # the eager step's threads, from its work (the nodes' weights and traces)
+        work = sum(
+            t.numel()
+            for m in self.nodes.values()
+            for k, t in [*m.named_parameters(recurse=False), *m.named_buffers(recurse=False)]
+            if t is not None and (k == "weight" or k.startswith("trace"))
+        )
+        limit = max(1, 2 * work // EAGER_WORK_PER_THREAD)  # (updated and read: twice)
+        self._threads = _Threads(limit if ctx.device.type == "cpu" else None)
         return self.output
 
     # -- fused execution (coagents.native) ----------------------------------------------
@@ -444,7 +482,7 @@ class CoagentNetwork(_Node):
         plan = self._fused()
         if plan is not None:
             return plan.act(obs, noise)
-        with torch.no_grad():
+        with torch.no_grad(), self.__dict__.get("_threads", _ALL_THREADS):
             values: dict[str, torch.Tensor] = {INPUT: obs}
             draws = self._draws(noise)
             for name, module, inputs in self._acting:
@@ -556,7 +594,7 @@ class CoagentNetwork(_Node):
             signals = plan.learn(reward, terminated, truncated, mask, paused, final_pass)
             self.schedule.advance()
             return signals
-        with torch.no_grad():
+        with torch.no_grad(), self.__dict__.get("_threads", _ALL_THREADS):
             gates = self._credit_gates()
             signals: dict[str, torch.Tensor] = {}
             for name in self.critics:

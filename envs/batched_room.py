@@ -377,14 +377,26 @@ class BatchedLidarRoom(VectorEnv):
             frozen = self._pending
             self._native.restart(self, frozen, int(frozen.sum()), None)
         n = self.num_envs
-        obs = torch.empty(n, N_RAYS)
-        reward, speed, moved = torch.empty(n), torch.empty(n), torch.empty(n)
-        flags = dict(dtype=torch.bool)
-        terminated, truncated = torch.empty(n, **flags), torch.empty(n, **flags)
-        done = torch.empty(n, **flags)
-        out = (obs, reward, terminated, truncated, speed, moved, done)
+        # new tensors every step (callers may keep them): the observations, and
+        # two more allocations whose rows are the other outputs
+        obs, reals, flags = (
+            torch.empty(n, N_RAYS),
+            torch.empty(3, n),
+            torch.empty(3, n, dtype=torch.bool),
+        )
+        reward, speed, moved = reals.unbind()
+        terminated, truncated, done = flags.unbind()
         ended = self._native.step(
-            acts, self.validate, scale, frozen, self._pos, self._d2s, self._steps, out
+            acts,
+            self.validate,
+            scale,
+            frozen,
+            self._pos,
+            self._d2s,
+            self._steps,
+            obs,
+            reals,
+            flags,
         )
         if ended < 0:  # a value other than 0/1: the torch check says which
             active_from_torch(acts, n, self.device, validate=True)
@@ -407,6 +419,15 @@ class BatchedLidarRoom(VectorEnv):
         :func:`envs.actions.active_from_torch` checks them; values in C)."""
         from envs.native_room import ACTION_CODES
 
+        if (  # (the network's own output: every check in one go)
+            type(actions) is torch.Tensor
+            and actions.dtype is torch.long
+            and actions.shape == (self.num_envs, N_ACTUATORS)
+            and actions.device.type == "cpu"
+            and not actions.requires_grad
+            and actions.is_contiguous()
+        ):
+            return actions
         if isinstance(actions, np.ndarray) and actions.dtype.kind in "biuf":
             actions = torch.from_numpy(actions)
         if (

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import math
-from operator import is_
+from itertools import chain
 
 import torch
 
@@ -195,10 +195,11 @@ class _Owner:
 
     def __init__(self) -> None:
         self._kept: list = []
-        self._modules: dict[int, tuple] = {}  # id -> (module, its tensor dicts' contents)
-        self._checks: list = []  # (module's buffers, their values, parameters, their values)
-        self._pointers: list = []  # (parameter, data pointer): `param.data = x` keeps the object
-        self._others: list = []  # (tensor, data pointer) held outside the nodes' dicts
+        self._modules: set[int] = set()
+        self._views: list = []  # live views of the watched modules' parameter and buffer dicts
+        self._ids: list[int] = []  # the ids of the tensors in them when bound ...
+        self._bound: list = []  # ... and the tensors, kept alive so that no id is reused
+        self._pointers: list = []  # (parameter or tensor, data pointer): `param.data = x`
 
     def keep(self, value) -> None:
         self._kept.append(value)
@@ -208,35 +209,28 @@ class _Owner:
         tensors as now (at the same addresses); or, for a ``tensor`` of the node
         held elsewhere, that it stays at its address."""
         if tensor is not None:
-            self._others.append((tensor, tensor.data_ptr()))
+            self._pointers.append((tensor, tensor.data_ptr()))
             return
         if id(module) in self._modules:
             return
-        self._modules[id(module)] = module
-        buffers, parameters = module._buffers, module._parameters
-        self._checks.append(
-            (buffers, tuple(buffers.values()), parameters, tuple(parameters.values()))
-        )
-        self._pointers += [(p, p.data_ptr()) for p in parameters.values() if p is not None]
+        self._modules.add(id(module))
+        for tensors in (module._buffers, module._parameters):
+            view = tensors.values()
+            self._views.append(view)
+            self._bound += list(view)
+            self._ids += [id(t) for t in view]
+        self._pointers += [(p, p.data_ptr()) for p in module._parameters.values() if p is not None]
 
     def valid(self) -> bool:
         """Whether every tensor bound is still its node's, at the same address.
 
-        (Identity of every parameter and buffer, in one tuple comparison per
-        module, and the parameters' data pointers: a moved node, a replaced
-        tensor or a parameter given new storage all fail it.)
+        (The identities of every parameter and buffer, in one comparison, and
+        the parameters' data pointers: a moved node, a replaced tensor or a
+        parameter given new storage all fail it.)
         """
-        for buffers, bound_buffers, parameters, bound_parameters in self._checks:
-            now, bound = tuple(buffers.values()), bound_buffers
-            if len(now) != len(bound) or not all(map(is_, now, bound)):
-                return False
-            now, bound = tuple(parameters.values()), bound_parameters
-            if len(now) != len(bound) or not all(map(is_, now, bound)):
-                return False
-        for tensor, pointer in self._pointers:
-            if tensor.data_ptr() != pointer:
-                return False
-        return all(tensor.data_ptr() == pointer for tensor, pointer in self._others)
+        if list(map(id, chain.from_iterable(self._views))) != self._ids:
+            return False
+        return all(tensor.data_ptr() == pointer for tensor, pointer in self._pointers)
 
 
 def _ops(lib, entries) -> tuple:
@@ -294,7 +288,7 @@ class Plan(_Owner):
         graph, B = net.graph, net.batch_size
         self.batch = B
         self.stream = net.noise
-        self.call = Call()
+        self.call = Call(noise_key=net.noise.key)
         self.call_address = ctypes.addressof(self.call)
         # -- the draws: one buffer, a [B, ...] view per sampled node, in the network's order
         shapes = [graph[n].module.noise_shape() for n in net._sampled]
@@ -405,6 +399,8 @@ class Plan(_Owner):
             if n in self.bound and self.bound[n].delta is not None
         ]
         self.all_fused = all(type(s) is _Segment for s in [*self.act_steps, *self.learn_steps])
+        name = net.output_name  # the network's output, when a fused node writes it
+        self.output = self.slots[name].value() if name in self.bound else None
         self.finals = [(n, b) for n, b in self.bound.items() if b.final is not None]
 
     def _segments(self, entries) -> list:
@@ -441,10 +437,12 @@ class Plan(_Owner):
                 f"obs must be [{B}, {', '.join(map(str, self.obs.shape[1:]))}], "
                 f"got {tuple(obs.shape)}"
             )
-        self.obs.point(obs)
-        stream, call = self.stream, self.call
+        self.obs.cell.value = obs.data_ptr()
+        self.obs.tensor = obs
+        stream = self.stream
         drawn = noise is None
-        if drawn:
+        if drawn:  # (the key too: loading a state may set another)
+            call = self.call
             call.noise_key, call.noise_position = stream.key, stream.position
             stream.position += self.noise_total
         else:
@@ -464,9 +462,8 @@ class Plan(_Owner):
                     self._run(step, work)
             else:  # a node without a kernel, on its torch code
                 values = self._eager_act(step, values)
-        output = self.slots.get(self.net.output_name)
-        if output is not None and output.tensor is not None and self.net.output_name in self.bound:
-            return output.value().clone()
+        if self.output is not None:
+            return self.output.clone()
         return values[self.net.output_name]
 
     def _given_noise(self, noise) -> None:

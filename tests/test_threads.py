@@ -1,0 +1,85 @@
+"""Threads are chosen per call from the work (issue 14's thread trap).
+
+One trial's step is small: it must not wake a second thread, on the fused
+path (the kernels' pool) or on the eager one (torch's threads), whatever
+``torch.set_num_threads`` says; a big step may use the threads it is given.
+(That the number of threads never changes a result: tests/test_native.py.)
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from gymnasium import spaces
+
+from coagents import native
+from coagents.network import CoagentNetwork, Wire
+from coagents.node import Node
+from coagents.units import QLambda
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Probe(Node):
+    """Passes its input on and records torch's thread setting while it acts."""
+
+    def build(self, inputs, ctx):
+        self._begin_build(ctx)
+        self.output = inputs[0]
+        self.seen: list[int] = []
+        return self.output
+
+    def act(self, x, noise=None):
+        self.seen.append(torch.get_num_threads())
+        return x
+
+    act_final = act
+
+
+def _eager_network(batch: int) -> CoagentNetwork:
+    nodes = {
+        "q": Wire(QLambda(1000, 2, init_std=1.0, tie_break="first", kernel="eager"), ["obs"]),
+        "probe": Wire(Probe(), ["q"]),
+    }
+    return CoagentNetwork(
+        nodes, "probe", observation_space=spaces.Box(0.0, 1.0, (20,)), batch_size=batch
+    )
+
+
+@pytest.mark.parametrize("batch, expected", [(1, 1), (32, 2)])
+def test_the_eager_step_takes_torch_threads_by_its_work(batch, expected):
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        net = _eager_network(batch)
+        net.act(torch.rand(batch, 20))
+        for _ in range(3):
+            net.act(torch.rand(batch, 20))
+            net.learn(torch.zeros(batch), torch.zeros(batch, dtype=torch.bool), None)
+            assert torch.get_num_threads() == 2  # the user's setting, restored after each call
+        assert net.nodes["probe"].seen == [expected] * 4
+    finally:
+        torch.set_num_threads(previous)
+
+
+@pytest.mark.skipif(native.library() is None, reason="no C compiler")
+def test_one_trial_never_wakes_a_kernel_thread():
+    code = (
+        "import torch; torch.set_num_threads(4)\n"
+        "from coagents import native; from coagents.bench import paper_setup, run_steps\n"
+        "env, net = paper_setup(1, 'cpu'); run_steps(env, net, net.act(env.reset(seed=0)), 30)\n"
+        "one = native.kernels().pool_workers()\n"
+        "env, net = paper_setup(12, 'cpu'); run_steps(env, net, net.act(env.reset(seed=0)), 5)\n"
+        "print(one, native.kernels().pool_workers())\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    one, twelve = map(int, out.stdout.split())
+    assert one == 0  # one trial: the calling thread alone
+    assert twelve >= 1  # twelve trials: the pool's workers take part
