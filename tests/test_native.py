@@ -117,6 +117,21 @@ def test_q_lambda_native_matches_eager(algorithm, traces, n_units):
     _drive(eager, fast, _real(5), gates=gates, masks=True)
 
 
+@pytest.mark.parametrize("n_units", [40, 16, 7])
+def test_q_lambda_native_binary_units_explore_and_exploit_as_eager(n_units):
+    # the paper's features: two actions, one draw, first-maximum ties (a vectorised path,
+    # 16 units at a time); frequent exploration and tied zero weights in half the units
+    def make(kernel):
+        return QLambda(n_units, 2, alpha=0.2, lam=0.8, epsilon=0.4, tie_break="first",
+                       init_std=0.5, normalize_step=True, kernel=kernel)  # fmt: skip
+
+    eager, fast = _pair(make, 5)
+    for q in (eager, fast):
+        q._parameters["weight"].data[:, :, : n_units // 2 * 2] = 0.0  # ties
+    _drive(eager, fast, _real(5), gates=lambda g: torch.rand(B, n_units, generator=g) < 0.6,
+           masks=True)  # fmt: skip
+
+
 def test_q_lambda_native_random_tie_breaking_on_binary_inputs():
     # zero initial weights: every action is tied at first, so the tie draws decide
     def make(kernel):

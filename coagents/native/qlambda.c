@@ -124,13 +124,26 @@ static void two_sparse_products(const float *xa, const int32_t *ra, i64 ma, cons
     input_major_product(xb, rb, mb, w, C, qb);
 }
 
-/* q_cur = x_cur . w and q_prev = x_prev . w [C] in one pass over w [D, C], row by row
- * (each column's sum in row order). */
+/*
+ * q_cur = x_cur . w and q_prev = x_prev . w [C] in one pass over w [D, C],
+ * each column's sum in row order. Two rows at a time: two streams of loads
+ * keep more of the memory system busy than one (the sums are unchanged:
+ * (q + x_d w_d) + x_{d+1} w_{d+1}, as row after row).
+ */
 static void two_products(const float *x_cur, const float *x_prev, const float *w, i64 D, i64 C,
                          float *restrict q_cur, float *restrict q_prev)
 {
     for (i64 c = 0; c < C; c++) q_cur[c] = q_prev[c] = 0.0f;
-    for (i64 d = 0; d < D; d++) {
+    i64 d = 0;
+    for (; d + 2 <= D; d += 2) {
+        const float xc0 = x_cur[d], xp0 = x_prev[d], xc1 = x_cur[d + 1], xp1 = x_prev[d + 1];
+        const float *restrict r0 = w + d * C, *restrict r1 = r0 + C;
+        for (i64 c = 0; c < C; c++) {
+            q_cur[c] = (q_cur[c] + xc0 * r0[c]) + xc1 * r1[c];
+            q_prev[c] = (q_prev[c] + xp0 * r0[c]) + xp1 * r1[c];
+        }
+    }
+    for (; d < D; d++) {
         const float xc = x_cur[d], xp = x_prev[d];
         const float *restrict row = w + d * C;
         for (i64 c = 0; c < C; c++) {
@@ -138,6 +151,62 @@ static void two_products(const float *x_cur, const float *x_prev, const float *w
             q_prev[c] += xp * row[c];
         }
     }
+}
+
+/*
+ * The loop below (qlambda_act) for binary units with one draw each, 16 units
+ * at a time in AVX-512 registers: the same comparisons and the same
+ * arithmetic, lane by lane (strict > for the first maximum; exploring where
+ * z < eps, then action 1 iff z / max(eps, 1e-30) * 2 >= 1). Returns how many
+ * units it did (a multiple of 16; the loop does the rest).
+ */
+static i64 select_binary(i64 n, const float *q, const float *qp, const float *noise,
+                         const float *eps, i64 *a_prev, i64 *action, float *q_max,
+                         uint8_t *greedy_cur, float *q_sa_prev)
+{
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512VL__)
+    const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28,
+                                           30);
+    const __m512i odd = _mm512_add_epi32(even, _mm512_set1_epi32(1));
+    const __m512 tiny = _mm512_set1_ps(1e-30f), two = _mm512_set1_ps(2.0f);
+    const __m512 one = _mm512_set1_ps(1.0f);
+    const __m512i ones = _mm512_set1_epi64(1);
+    i64 u = 0;
+    for (; u + 16 <= n; u += 16) {
+        const __m512 lo = _mm512_loadu_ps(q + 2 * u), hi = _mm512_loadu_ps(q + 2 * u + 16);
+        const __m512 q0 = _mm512_permutex2var_ps(lo, even, hi);
+        const __m512 q1 = _mm512_permutex2var_ps(lo, odd, hi);
+        const __mmask16 better = _mm512_cmp_ps_mask(q1, q0, _CMP_GT_OQ);
+        const __m512 best = _mm512_mask_blend_ps(better, q0, q1);
+        const __m512 e = _mm512_loadu_ps(eps + u), z = _mm512_loadu_ps(noise + u);
+        const __mmask16 explore = _mm512_cmp_ps_mask(z, e, _CMP_LT_OQ);
+        const __m512 floor_e = _mm512_mask_blend_ps(_mm512_cmp_ps_mask(e, tiny, _CMP_LT_OQ), e, tiny);
+        const __m512 r = _mm512_mul_ps(_mm512_div_ps(z, floor_e), two);
+        const __mmask16 random1 = _mm512_cmp_ps_mask(r, one, _CMP_NLT_UQ); /* !(r < 1) */
+        const __mmask16 chosen = (explore & random1) | (~explore & better);
+        /* the previous actions, as a mask, and moved to a_prev */
+        const __m512i p0 = _mm512_loadu_si512(action + u), p1 = _mm512_loadu_si512(action + u + 8);
+        _mm512_storeu_si512(a_prev + u, p0);
+        _mm512_storeu_si512(a_prev + u + 8, p1);
+        const __mmask16 before = (__mmask16)(_mm512_test_epi64_mask(p0, p0) |
+                                             (_mm512_test_epi64_mask(p1, p1) << 8));
+        _mm512_storeu_si512(action + u, _mm512_maskz_mov_epi64((__mmask8)chosen, ones));
+        _mm512_storeu_si512(action + u + 8, _mm512_maskz_mov_epi64((__mmask8)(chosen >> 8), ones));
+        _mm512_storeu_ps(q_max + u, best);
+        const __m512 taken = _mm512_mask_blend_ps(chosen, q0, q1);
+        const __mmask16 greedy = _mm512_cmp_ps_mask(taken, best, _CMP_GE_OQ);
+        _mm_storeu_si128((__m128i *)(greedy_cur + u), _mm_maskz_set1_epi8(greedy, 1));
+        const __m512 plo = _mm512_loadu_ps(qp + 2 * u), phi = _mm512_loadu_ps(qp + 2 * u + 16);
+        const __m512 p_0 = _mm512_permutex2var_ps(plo, even, phi);
+        const __m512 p_1 = _mm512_permutex2var_ps(plo, odd, phi);
+        _mm512_storeu_ps(q_sa_prev + u, _mm512_mask_blend_ps(before, p_0, p_1));
+    }
+    return u;
+#else
+    (void)n, (void)q, (void)qp, (void)noise, (void)eps, (void)a_prev, (void)action;
+    (void)q_max, (void)greedy_cur, (void)q_sa_prev;
+    return 0;
+#endif
 }
 
 void qlambda_act(const void *args, const call_t *call, i64 b0, i64 b1)
@@ -163,7 +232,10 @@ void qlambda_act(const void *args, const call_t *call, i64 b0, i64 b1)
         i64 *restrict a_prev = g->a_prev + b * n, *restrict action = g->a_cur + b * n;
         float *restrict q_max = g->q_max + b * n, *restrict q_sa_prev = g->q_sa_prev + b * n;
         uint8_t *restrict greedy_cur = g->greedy_cur + b * n;
-        for (i64 u = 0; u < n; u++) {
+        i64 u = 0;
+        if (A == 2 && k == 1 && !g->tie_random) /* binary units, one draw each (the features) */
+            u = select_binary(n, qc, qp, noise, eps, a_prev, action, q_max, greedy_cur, q_sa_prev);
+        for (; u < n; u++) {
             a_prev[u] = action[u];
             const float *q = qc + u * A;
             const float *z = noise + u * k;
@@ -343,9 +415,18 @@ void qlambda_learn(const void *args, const call_t *call, i64 b0, i64 b1)
             const float ss = dot(x, x, D);
             norm = ss < 1e-12f ? 1e-12f : ss;
         }
-        for (i64 u = 0; u < n; u++) {
-            target[u] = g->sarsa ? g->q_cur[(o + u) * A + g->a_cur[o + u]] : g->q_max[o + u];
-            cut[u] = g->sarsa ? 1.0f : (float)g->greedy_cur[o + u];
+        if (g->sarsa) {
+            for (i64 u = 0; u < n; u++) {
+                target[u] = g->q_cur[(o + u) * A + g->a_cur[o + u]];
+                cut[u] = 1.0f;
+            }
+        } else { /* (vectorised) */
+            const float *restrict q_max = g->q_max + o;
+            const uint8_t *restrict greedy = g->greedy_cur + o;
+            for (i64 u = 0; u < n; u++) {
+                target[u] = q_max[u];
+                cut[u] = (float)greedy[u];
+            }
         }
         if (cut_here)
             for (i64 u = 0; u < n; u++) target[u] = g->final[o + u];
