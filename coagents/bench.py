@@ -43,11 +43,12 @@ eager torch code instead. ``--threads`` defaults to torch's own default (one
 per core).
 
 ``--breakdown`` instead prints where a step's time goes, for each batch size
-given by ``--trials``: the environment step, the network's ``act`` and
-``learn`` (the C plan of each and the Python around it), every fused op alone
-(all trials, its threads), and reference figures: the ATen operations a step
-calls (profiler), one pass over the weights and traces, one trivial tensor
-operation.
+given by ``--trials``: the environment step, the network's ``act_learn`` (the
+C plan and the Python around it), every fused op alone (all trials, its
+threads), and reference figures: the ATen operations a step calls
+(profiler), one pass over the weights and traces, one trivial tensor
+operation. Steps are made as the trainer makes them: ``act_learn``, the
+network's ``act`` then ``learn`` in one call.
 """
 
 from __future__ import annotations
@@ -95,11 +96,16 @@ def paper_setup(trials: int, device: str):
 
 
 def run_steps(env, learner, action: torch.Tensor, n: int) -> torch.Tensor:
-    """``n`` full learning steps from ``action``; returns the next action."""
+    """``n`` full learning steps from ``action``, as the trainer makes them; returns the next
+    action (``act_learn`` where the learner has it: ``act`` then ``learn`` in one call)."""
+    both = getattr(learner, "act_learn", None)
     for _ in range(n):
         obs, reward, terminated, truncated, _ = env.step(action)  # (no time limit here)
-        action = learner.act(obs)
-        learner.learn(reward, terminated, truncated)
+        if both is not None:
+            action, _ = both(obs, reward, terminated, truncated)
+        else:
+            action = learner.act(obs)
+            learner.learn(reward, terminated, truncated)
     _synchronize(env.device)
     return action
 
@@ -238,8 +244,7 @@ def breakdown(trials: int, device: str, steps: int) -> dict[str, float]:
     env, net = paper_setup(trials, device)
     totals: Counter = Counter()
     _timed(env, "step", "env.step", totals, env.device)
-    _timed(net, "act", "network.act", totals, env.device)
-    _timed(net, "learn", "network.learn", totals, env.device)
+    _timed(net, "act_learn", "network", totals, env.device)
     plan = net._fused()
     if plan is not None:
         _timed(plan, "_run", "plan", totals, env.device)
@@ -252,9 +257,8 @@ def breakdown(trials: int, device: str, steps: int) -> dict[str, float]:
     out = {"environment step": parts["env.step"]}
     if plan is not None:
         c_time = parts["plan"]
-        python = parts["network.act"] + parts["network.learn"] - c_time
         out["network act + learn: the C plan"] = c_time
-        out["network act + learn: Python around it"] = python
+        out["network act + learn: Python around it"] = parts["network"] - c_time
         for kind, steps_list in (("act", plan.act_steps), ("learn", plan.learn_steps)):
             for segment in steps_list:
                 if isinstance(segment, str):
@@ -264,11 +268,8 @@ def breakdown(trials: int, device: str, steps: int) -> dict[str, float]:
                     key = f"op {kind}: {name}"
                     out[key] = out.get(key, 0.0) + 1e6 * seconds
     else:
-        out["network act (eager)"] = parts["network.act"]
-        out["network learn (eager)"] = parts["network.learn"]
-    out["loop (the rest)"] = 1e6 * total / steps - sum(
-        parts[k] for k in ("env.step", "network.act", "network.learn")
-    )
+        out["network act + learn (eager)"] = parts["network"]
+    out["loop (the rest)"] = 1e6 * total / steps - parts["env.step"] - parts["network"]
     out["total"] = 1e6 * total / steps
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
         run_steps(env, net, action, 10)

@@ -470,15 +470,7 @@ class CoagentNetwork(_Node):
             raise RuntimeError("the network is not set up; call setup(...) first")
         if not self.training:
             return self._act_greedy(obs)
-        if final_obs is not None:  # a truncation: the final observations' pass first
-            if final_obs.shape != obs.shape:
-                raise ValueError(
-                    f"final_obs must have the shape of obs {tuple(obs.shape)}, "
-                    f"got {tuple(final_obs.shape)}"
-                )
-            with torch.no_grad():
-                self._act_final(final_obs, final_noise)
-        self.__dict__["_acts"] += 1  # (past nn.Module.__setattr__: this is the hot path)
+        self._act_prelude(obs, final_obs, final_noise)
         plan = self._fused()
         if plan is not None:
             return plan.act(obs, noise)
@@ -554,6 +546,92 @@ class CoagentNetwork(_Node):
                 :meth:`act` ran); ``None`` when there are none.
             mask: ``[B]`` bool, replicas that learn (``None``: all).
         """
+        truncated, paused, final_pass = self._learn_prelude(truncated)
+        plan = self._fused()
+        if plan is not None:
+            signals = plan.learn(reward, terminated, truncated, mask, paused, final_pass)
+            self.schedule.advance()
+            return signals
+        with torch.no_grad(), self.__dict__.get("_threads", _ALL_THREADS):
+            gates = self._credit_gates()
+            signals: dict[str, torch.Tensor] = {}
+            for name in self.critics:
+                module = self.graph[name].module
+                signals[name] = module.learn(reward, terminated, truncated, mask=mask)
+            for name, module, critic in self._learning:
+                if name in paused:
+                    continue
+                out = module.learn(
+                    reward,
+                    terminated,
+                    truncated,
+                    td_error=signals[critic] if critic is not None else None,
+                    active=gates.get(name),
+                    mask=mask,
+                )
+                if isinstance(out, torch.Tensor):
+                    signals[name] = out
+                elif isinstance(out, Mapping):
+                    signals.update({f"{name}.{k}": v for k, v in out.items()})
+        self.schedule.advance()
+        return signals
+
+    def act_learn(
+        self,
+        obs: torch.Tensor,
+        reward: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor | None,
+        *,
+        mask: torch.Tensor | None = None,
+        final_obs: torch.Tensor | None = None,
+        noise: Mapping[str, torch.Tensor] | None = None,
+        final_noise: Mapping[str, torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """``act(obs, final_obs=...)`` then ``learn(reward, terminated, truncated, mask=...)``.
+
+        One step of Algorithm 1 after the environment's (lines 10-17): returns
+        ``(action, signals)``, exactly what the two calls return one after the
+        other. Where every node is fused, each trial goes through both in one
+        call into C (a trial's act and learn touch only its own tensors, so the
+        order of the work across trials does not matter), and the weights and
+        traces stream from memory once per step instead of twice: the act's
+        read of them leaves them in cache for the learn (docs/native.md).
+        """
+        plan = self._fused() if self.training and self.output is not None else None
+        if plan is None or plan.both is None or self._acts < 1 or not self._may_learn(truncated):
+            action = self.act(obs, final_obs=final_obs, noise=noise, final_noise=final_noise)
+            return action, self.learn(reward, terminated, truncated, mask=mask)
+        self._act_prelude(obs, final_obs, final_noise)
+        truncated, paused, final_pass = self._learn_prelude(truncated)
+        plan = self._fused()  # (the final pass ran torch code on the nodes: checked again)
+        action, signals = plan.act_learn(
+            obs, noise, reward, terminated, truncated, mask, paused, final_pass
+        )
+        self.schedule.advance()
+        return action, signals
+
+    def _act_prelude(self, obs, final_obs, final_noise) -> None:
+        """act's part before the nodes act: the pass at final observations, the count."""
+        if final_obs is not None:  # a truncation: the final observations' pass first
+            if final_obs.shape != obs.shape:
+                raise ValueError(
+                    f"final_obs must have the shape of obs {tuple(obs.shape)}, "
+                    f"got {tuple(final_obs.shape)}"
+                )
+            with torch.no_grad():
+                self._act_final(final_obs, final_noise)
+        self.__dict__["_acts"] += 1  # (past nn.Module.__setattr__: this is the hot path)
+
+    def _may_learn(self, truncated) -> bool:
+        """Whether learn's checks pass after the act now due (act_learn: else the two calls,
+        so that learn raises its error after the act, as they would)."""
+        if self.__dict__["_final_pass"] or truncated is None:
+            return True
+        return not bool(truncated.any())  # (learn's error: truncated without a final pass)
+
+    def _learn_prelude(self, truncated):
+        """learn's checks and APCA bookkeeping: ``(truncated or None, paused, final pass)``."""
         if not self.training:
             raise RuntimeError(
                 "the network is in greedy (eval) mode, where it does not learn; call "
@@ -588,35 +666,7 @@ class CoagentNetwork(_Node):
                 self._group_was_learning[index] = learning[index]
                 if not learning[index]:
                     paused.update(group)
-
-        plan = self._fused()
-        if plan is not None:
-            signals = plan.learn(reward, terminated, truncated, mask, paused, final_pass)
-            self.schedule.advance()
-            return signals
-        with torch.no_grad(), self.__dict__.get("_threads", _ALL_THREADS):
-            gates = self._credit_gates()
-            signals: dict[str, torch.Tensor] = {}
-            for name in self.critics:
-                module = self.graph[name].module
-                signals[name] = module.learn(reward, terminated, truncated, mask=mask)
-            for name, module, critic in self._learning:
-                if name in paused:
-                    continue
-                out = module.learn(
-                    reward,
-                    terminated,
-                    truncated,
-                    td_error=signals[critic] if critic is not None else None,
-                    active=gates.get(name),
-                    mask=mask,
-                )
-                if isinstance(out, torch.Tensor):
-                    signals[name] = out
-                elif isinstance(out, Mapping):
-                    signals.update({f"{name}.{k}": v for k, v in out.items()})
-        self.schedule.advance()
-        return signals
+        return truncated, paused, final_pass
 
     def reset(self, mask: torch.Tensor) -> None:
         for module in self.nodes.values():

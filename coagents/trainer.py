@@ -212,7 +212,11 @@ class Trainer:
         without a cut it gets ``final_obs=None`` and ``truncated=None`` (no work).
         """
         cut = truncated if "final_obs" in info and bool(truncated.any()) else None
-        next_action = self.learner.act(obs, final_obs=None if cut is None else info["final_obs"])
+        final = None if cut is None else info["final_obs"]
+        both = getattr(self.learner, "act_learn", None)
+        if both is not None:  # the same two calls in one (a fused network: one pass, not two)
+            return both(obs, reward, terminated, cut, mask=live, final_obs=final)
+        next_action = self.learner.act(obs, final_obs=final)
         signals = self.learner.learn(reward, terminated, cut, mask=live)
         return next_action, signals
 

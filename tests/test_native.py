@@ -328,6 +328,53 @@ def test_a_node_without_kernel_between_fused_ones_matches_the_eager_network():
     _same_steps(eager, mixed, 5, steps=60, rtol=1e-5)
 
 
+def test_act_learn_is_act_then_learn_bit_for_bit():
+    # with truncations (the final pass), masks, given draws, APCA pauses and trace resets
+    def network():
+        nodes = {
+            "lidar": Wire(BasisNode("identity", low=-1.0, high=1.0), ["obs"]),
+            "f": Wire(QLambda(20, 2, init_std=1.0, tie_break="first"), ["lidar"]),
+            "critic": Wire(TDCritic(normalize_step=True), ["f"]),
+            "agent": Wire(QLambda(1, 4, normalize_step=True, algorithm="sarsa"), ["f"]),
+            "prims": Wire(BernoulliActor((4, 5), state_independent=True), critic="critic"),
+            "out": Wire(Multiplexer(), ["agent", "prims"]),
+        }
+        apca = {"k": 3, "groups": [["agent"], ["f", "prims"]]}
+        return CoagentNetwork(nodes, "out", apca=apca, observation_space=_space(5), batch_size=B)
+
+    two, one = network(), network()
+    assert two._fused().both is not None
+    g = torch.Generator().manual_seed(7)
+    obs = torch.rand(B, 5, generator=g)
+    assert torch.equal(two.act(obs), one.act(obs))
+    for step in range(50):
+        obs = torch.rand(B, 5, generator=g) * 2 - 1
+        reward, done = torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.1
+        mask = torch.rand(B, generator=g) < 0.8
+        final = truncated = None
+        if step % 6 == 5:
+            final = torch.rand(B, 5, generator=g) * 2 - 1
+            truncated = torch.rand(B, generator=g) < 0.5
+        noise = None
+        if step % 9 == 4:
+            noise = {"f": torch.rand(two.nodes["f"].noise_shape(), generator=g)}
+        action = two.act(obs, final_obs=final, noise=noise)
+        signals = two.learn(reward, done, truncated, mask=mask)
+        action_1, signals_1 = one.act_learn(
+            obs, reward, done, truncated, mask=mask, final_obs=final, noise=noise
+        )
+        assert torch.equal(action, action_1), step
+        assert list(signals) == list(signals_1)
+        assert all(torch.equal(signals[k], signals_1[k]) for k in signals), step
+    for key, value in two.state_dict().items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(one.state_dict()[key], value), key
+    # the two calls' errors stay theirs: learn before two acts
+    fresh = network()
+    with pytest.raises(RuntimeError, match="learn\\(\\) needs a transition"):
+        fresh.act_learn(obs, reward, done, None)
+
+
 def _paper(trials):
     from coagents.bench import paper_setup
 

@@ -249,6 +249,16 @@ class _Segment:
         self.ops = _ops(lib, [(op, args) for _, op, args in entries])
         self.args = [args for _, _, args in entries]
         self.address, self.count, self.work = ctypes.addressof(self.ops), len(entries), work
+        # the learn ops (an APCA pause skips them; an act op of the same node runs)
+        self.learns = [op.endswith("_learn") for _, op, _ in entries]
+
+    def pause(self, paused) -> None:
+        for op, name, learns in zip(self.ops, self.names, self.learns, strict=True):
+            op.enabled = int(not (learns and name in paused))
+
+    def resume(self) -> None:
+        for op in self.ops:
+            op.enabled = 1
 
 
 class Plan(_Owner):
@@ -388,6 +398,10 @@ class Plan(_Owner):
             learn.append((name, bound.learn, bound.args, 0) if bound else (name, None))
         self.act_steps = self._segments(act)
         self.learn_steps = self._segments(learn)
+        # act then learn for each trial in one call (act_learn): where every node is fused
+        self.both = None
+        if all(e[1] is not None for e in [*act, *learn]):
+            self.both = _Segment(self.lib, [e[:3] for e in [*act, *learn]], 0)
         self.learn_work = self.batch * sum(b.work for b in self.bound.values())  # all replicas
         copied = getattr(self, "copied", set())
         self.copy_after = {n for n in copied}  # eager nodes whose outputs fused ops read
@@ -429,24 +443,9 @@ class Plan(_Owner):
 
     def act(self, obs: torch.Tensor, noise=None) -> torch.Tensor:
         """The network's act at ``obs`` (draws from the stream unless ``noise`` gives them)."""
-        B = self.batch
-        if obs.dtype != F32 or not obs.is_contiguous() or obs.device.type != "cpu":
-            obs = obs.to("cpu", F32).contiguous()
-        if obs.shape[0] != B or obs.numel() != B * self.obs.width:
-            raise ValueError(
-                f"obs must be [{B}, {', '.join(map(str, self.obs.shape[1:]))}], "
-                f"got {tuple(obs.shape)}"
-            )
-        self.obs.cell.value = obs.data_ptr()
-        self.obs.tensor = obs
-        stream = self.stream
+        self._point_obs(obs)
         drawn = noise is None
-        if drawn:  # (the key too: loading a state may set another)
-            call = self.call
-            call.noise_key, call.noise_position = stream.key, stream.position
-            stream.position += self.noise_total
-        else:
-            self._given_noise(noise)
+        self._noise(noise)
         values = None
         work = self.learn_work
         for step in self.act_steps:
@@ -490,8 +489,64 @@ class Plan(_Owner):
             self.slots[name].tensor.view(out.shape).copy_(out)
         return values
 
-    def learn(self, reward, terminated, truncated, mask, paused, final_pass: bool) -> dict:
-        """The network's learn (after its APCA bookkeeping); returns the signals by node."""
+    def act_learn(self, obs, noise, reward, terminated, truncated, mask, paused, final_pass):
+        """``act`` then ``learn``, each trial through both in one call: ``(action, signals)``.
+
+        For a network whose every node is fused (else the two calls). A trial's
+        act and learn touch only its own tensors, so running them back to back
+        per trial computes exactly what the two calls compute one after the
+        other, and the weights and traces stream from memory once per step: the
+        act's read of them leaves them in cache for the learn.
+        """
+        if self.both is None:
+            return self.act(obs, noise), self.learn(
+                reward, terminated, truncated, mask, paused, final_pass
+            )
+        self._point_obs(obs)
+        drawn = noise is None
+        self._noise(noise)
+        finals = self._learn_inputs(reward, terminated, truncated, mask, final_pass)
+        both = self.both
+        try:
+            if paused:
+                both.pause(paused)
+            if not drawn:
+                both.ops[0].enabled = 0
+            self._run(both, self.learn_work)
+        finally:
+            if paused or not drawn:
+                both.resume()
+            for _, bound in self.finals:
+                bound.args.final = None
+        del finals
+        signals = {name: delta.clone() for name, delta in self.fused_signals if name not in paused}
+        return self.output.clone(), signals
+
+    def _point_obs(self, obs) -> None:
+        """Point the plan's input at ``obs`` (checked: every call)."""
+        B = self.batch
+        if obs.dtype != F32 or not obs.is_contiguous() or obs.device.type != "cpu":
+            obs = obs.to("cpu", F32).contiguous()
+        if obs.shape[0] != B or obs.numel() != B * self.obs.width:
+            raise ValueError(
+                f"obs must be [{B}, {', '.join(map(str, self.obs.shape[1:]))}], "
+                f"got {tuple(obs.shape)}"
+            )
+        self.obs.cell.value = obs.data_ptr()
+        self.obs.tensor = obs
+
+    def _noise(self, noise) -> None:
+        """This call's draws: the stream's next stretch, or ``noise`` (tests)."""
+        if noise is None:  # (the key too: loading a state may set another)
+            stream, call = self.stream, self.call
+            call.noise_key, call.noise_position = stream.key, stream.position
+            stream.position += self.noise_total
+        else:
+            self._given_noise(noise)
+
+    def _learn_inputs(self, reward, terminated, truncated, mask, final_pass) -> list:
+        """Point the call at learn's per-replica arguments (checked) and the final
+        values of truncated replicas; returns what must stay alive for the call."""
         B, call, net = self.batch, self.call, self.net
         reward = _per_replica(reward, F32, B, "reward")
         terminated = _per_replica(terminated, BOOL, B, "terminated")
@@ -502,14 +557,22 @@ class Plan(_Owner):
             mask = _per_replica(mask, BOOL, B, "mask")
         call.truncated = None if truncated is None else truncated.data_ptr()
         call.mask = None if mask is None else mask.data_ptr()
-        finals = []  # the bootstrap values of truncated replicas, kept alive for the call
+        alive = [reward, terminated, truncated, mask]
         if truncated is not None or final_pass:
             for name, bound in self.finals:
                 final = net.graph[name].module._take_final(bound.final, truncated)
                 if final is not None:
                     final = final.contiguous()
-                    finals.append(final)
+                    alive.append(final)
                 bound.args.final = None if final is None else final.data_ptr()
+        return alive
+
+    def learn(self, reward, terminated, truncated, mask, paused, final_pass: bool) -> dict:
+        """The network's learn (after its APCA bookkeeping); returns the signals by node."""
+        B, net = self.batch, self.net
+        alive = self._learn_inputs(reward, terminated, truncated, mask, final_pass)
+        reward, terminated, truncated, mask = alive[:4]
+        finals = alive[4:]
         if self.all_fused and not paused and not finals and not self.python_gates:
             for step in self.learn_steps:  # (the whole step in C: the common case)
                 self._run(step, self.learn_work)
@@ -525,8 +588,7 @@ class Plan(_Owner):
             for step in self.learn_steps:
                 if type(step) is _Segment:
                     if paused:
-                        for op, name in zip(step.ops, step.names, strict=True):
-                            op.enabled = int(name not in paused)
+                        step.pause(paused)
                     self._run(step, self.learn_work)
                     continue
                 if step in paused:
@@ -553,8 +615,7 @@ class Plan(_Owner):
             if paused:
                 for step in self.learn_steps:
                     if type(step) is _Segment:
-                        for op in step.ops:
-                            op.enabled = 1
+                        step.resume()
             for _, bound in self.finals:
                 bound.args.final = None
         # the signals in the network's order: critics, then learners

@@ -16,11 +16,14 @@ typedef struct plan_job {
     const call_t *call;
 } plan_job_t;
 
+/* Trial by trial, every op: a trial's tensors stay in cache from one op to the next
+ * (its act's read of the weights serves its learn's update). */
 static void plan_range(const void *args, i64 b0, i64 b1)
 {
     const plan_job_t *job = args;
-    for (i64 i = 0; i < job->n_ops; i++)
-        if (job->ops[i].enabled) job->ops[i].fn(job->ops[i].args, job->call, b0, b1);
+    for (i64 b = b0; b < b1; b++)
+        for (i64 i = 0; i < job->n_ops; i++)
+            if (job->ops[i].enabled) job->ops[i].fn(job->ops[i].args, job->call, b, b + 1);
 }
 
 /* Every (enabled) op for replicas [0, B), in order; `work`: float updates in all. */
