@@ -600,7 +600,10 @@ class CoagentNetwork(_Node):
         """
         plan = self._fused() if self.training and self.output is not None else None
         if plan is None or plan.both is None or self._acts < 1 or not self._may_learn(truncated):
-            action = self.act(obs, final_obs=final_obs, noise=noise, final_noise=final_noise)
+            draws = {} if noise is None and final_noise is None else dict(noise=noise)
+            if final_noise is not None:
+                draws["final_noise"] = final_noise
+            action = self.act(obs, final_obs=final_obs, **draws)
             return action, self.learn(reward, terminated, truncated, mask=mask)
         self._act_prelude(obs, final_obs, final_noise)
         truncated, paused, final_pass = self._learn_prelude(truncated)

@@ -178,6 +178,7 @@ class Trainer:
         self.task = resolve_task(task if task is not None else find_hook(env))
         self.divergence_check = True
         self._stop_reason: str | None = None
+        self._both = None  # the learner's act_learn, when run() steps through it
         self.eval_env = None
         if settings.eval_every:
             if not callable(getattr(learner, "train", None)):
@@ -213,7 +214,7 @@ class Trainer:
         """
         cut = truncated if "final_obs" in info and bool(truncated.any()) else None
         final = None if cut is None else info["final_obs"]
-        both = getattr(self.learner, "act_learn", None)
+        both = self._both
         if both is not None:  # the same two calls in one (a fused network: one pass, not two)
             return both(obs, reward, terminated, cut, mask=live, final_obs=final)
         next_action = self.learner.act(obs, final_obs=final)
@@ -351,6 +352,11 @@ class Trainer:
         the network's hyperparameters and the final metrics.
         """
         self._hparams = hparams
+        # act then learn in one call where the learner offers it and its act and learn
+        # are its class's own (not replaced on the instance, e.g. wrapped by a test)
+        own = getattr(self.learner, "__dict__", {})
+        both = getattr(self.learner, "act_learn", None)
+        self._both = both if "act" not in own and "learn" not in own else None
         self._fresh_state()
         self._t0 = time.monotonic()
         self.eval_table = None
