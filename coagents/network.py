@@ -607,7 +607,8 @@ class CoagentNetwork(_Node):
             return action, self.learn(reward, terminated, truncated, mask=mask)
         self._act_prelude(obs, final_obs, final_noise)
         truncated, paused, final_pass = self._learn_prelude(truncated)
-        plan = self._fused()  # (the final pass ran torch code on the nodes: checked again)
+        if final_obs is not None:  # (the final pass ran torch code on the nodes: checked again)
+            plan = self._fused()
         action, signals = plan.act_learn(
             obs, noise, reward, terminated, truncated, mask, paused, final_pass
         )

@@ -637,6 +637,14 @@ class Plan(_Owner):
 
 def _per_replica(value, dtype, B: int, name: str) -> torch.Tensor:
     """A ``[B]`` argument of learn as a contiguous CPU tensor of ``dtype`` (checked every call)."""
+    if (
+        type(value) is torch.Tensor
+        and value.dtype is dtype
+        and value.shape == (B,)
+        and value.device.type == "cpu"
+        and value.is_contiguous()
+    ):
+        return value  # (what the trainer passes: every check in one go)
     if not isinstance(value, torch.Tensor):
         raise TypeError(f"learn(): {name} must be a tensor of shape ({B},), got {type(value)}")
     if value.dtype != dtype or not value.is_contiguous() or value.device.type != "cpu":
