@@ -175,8 +175,9 @@ void gate_learn(const void *args, const call_t *call, i64 b0, i64 b1)
     for (i64 b = b0; b < b1; b++) {
         const i64 s = g->selection_prev[b];
         uint8_t *restrict on = g->active + b * g->n;
-        if (g->grouped)
-            for (i64 u = 0; u < g->n; u++) on[u] = u / g->per_group == s;
+        if (g->grouped) /* group by group: units [k per_group, (k + 1) per_group) */
+            for (i64 u0 = 0, k = 0; u0 < g->n; u0 += g->per_group, k++)
+                memset(on + u0, k == s, g->per_group);
         else
             memset(on, g->index == s, g->n);
     }
