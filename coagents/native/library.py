@@ -52,6 +52,7 @@ SIGNATURES = {
     "stream_pass": ([_ptr, _i64, _i64, _int], None),
     "struct_size": ([ctypes.c_char_p], _i64),
     "pool_workers": ([], _i64),
+    "pool_backoff": ([_ptr], _i64),
 }
 #: the ops, by the symbol of their C function
 OPS = (

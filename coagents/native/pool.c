@@ -11,6 +11,15 @@
  * replica such a worker has claimed. That is what makes the default number
  * of threads safe on a busy machine (docs/native.md, "Threads").
  *
+ * A worker preempted in the middle of a replica still makes the caller wait
+ * for that replica, which on an oversubscribed machine can cost more than
+ * the workers save. So the pool keeps score: after each job it compares the
+ * replicas the workers did (at the caller's own pace per replica) with the
+ * time the caller then waited for them, and after two losses in a row it runs
+ * the next jobs on the calling thread alone, for a back-off that doubles
+ * while the losses go on (16 jobs to 4096: at most a few seconds), and then
+ * tries the workers again.
+ *
  * Idle workers spin for a short while (COAGENTS_SPIN_US microseconds,
  * default 20: the gap between a network's act and learn) and then sleep on
  * a condition variable; with OMP_WAIT_POLICY=passive they sleep at once.
@@ -113,21 +122,33 @@ static long spin_ns(void)
  * nothing with them: its compare-and-swap succeeds only while the state still
  * holds its job's number, and a slot is rewritten only two jobs later.
  */
-static void work_on(uint32_t number)
+static i64 work_on(uint32_t number)
 {
     job_t *job = &pool.jobs[number & 1];
     const range_fn fn = atomic_load(&job->fn);
     const void *args = atomic_load(&job->args);
     const i64 n = atomic_load(&job->n);
+    i64 done = 0;
     uint64_t s = atomic_load(&pool.state);
     while ((uint32_t)(s >> 32) == number && (i64)(s & 0xffffffffu) < n) {
         if (!atomic_compare_exchange_weak(&pool.state, &s, s + 1)) continue; /* s reloaded */
         const i64 b = (i64)(s & 0xffffffffu);
         fn(args, b, b + 1);
         atomic_fetch_add(&job->finished, 1);
+        done++;
         s = atomic_load(&pool.state);
     }
+    return done;
 }
+
+/* The score of the workers (pool_run): jobs to run alone, and the back-off. */
+#define BACKOFF_MIN 16
+#define BACKOFF_MAX 4096
+static struct {
+    long alone;   /* jobs left to run on the calling thread alone */
+    long backoff; /* the next back-off */
+    int losses;   /* jobs in a row where waiting for the workers cost more than they saved */
+} score = {0, BACKOFF_MIN, 0};
 
 static void *worker(void *arg)
 {
@@ -208,18 +229,33 @@ static void pool_run(i64 n, int helpers, range_fn fn, const void *args)
         pthread_mutex_unlock(&pool.lock);
     }
     const fp_mode saved = flush_subnormals();
-    work_on(number);
+    const long start = now_ns();
+    const i64 mine = work_on(number);
     restore_fp_mode(saved);
+    const long mine_done = now_ns();
     /* replicas claimed by workers may still be running: spin briefly, then
      * yield (a worker that holds a replica may be waiting for this core) */
     if (atomic_load(&job->finished) < n) {
-        const long until = now_ns() + 20000L;
+        const long until = mine_done + 20000L;
         for (int i = 0; atomic_load(&job->finished) < n; i++) {
             if ((i & 15) == 15 && now_ns() > until)
                 sched_yield();
             else
                 CPU_RELAX();
         }
+    }
+    /* keep score: the workers' replicas at this thread's pace, against the wait */
+    const long waited = now_ns() - mine_done;
+    const double saved_ns = mine > 0 ? (double)(n - mine) * (double)(mine_done - start) / mine : 0;
+    if (mine > 0 && (double)waited > saved_ns) {
+        if (++score.losses >= 2) {
+            score.alone = score.backoff;
+            score.backoff = score.backoff * 2 > BACKOFF_MAX ? BACKOFF_MAX : score.backoff * 2;
+            score.losses = 0;
+        }
+    } else if (mine > 0) {
+        score.losses = 0;
+        score.backoff = score.backoff / 2 < BACKOFF_MIN ? BACKOFF_MIN : score.backoff / 2;
     }
     pthread_mutex_unlock(&caller);
 }
@@ -230,6 +266,13 @@ void parallel(i64 n, i64 work, int threads, range_fn fn, const void *args)
     if (helpers > n - 1) helpers = n - 1;
     if (helpers > work / PARALLEL_MIN_WORK - 1) helpers = work / PARALLEL_MIN_WORK - 1;
     if (helpers > MAX_WORKERS) helpers = MAX_WORKERS;
+    if (helpers > 0 && score.alone > 0) { /* backing off: see pool_run */
+        pthread_mutex_lock(&caller);
+        const int alone = score.alone > 0;
+        if (alone) score.alone--;
+        pthread_mutex_unlock(&caller);
+        if (alone) helpers = 0;
+    }
     if (helpers <= 0 || n > 0xffffffffLL) {
         const fp_mode saved = flush_subnormals();
         fn(args, 0, n);
@@ -241,3 +284,10 @@ void parallel(i64 n, i64 work, int threads, range_fn fn, const void *args)
 
 /* The number of workers started so far (for tests and the benchmark). */
 i64 pool_workers(void) { return pool.workers; }
+
+/* Jobs left to run alone, and the next back-off (for tests and the benchmark). */
+i64 pool_backoff(i64 *next)
+{
+    if (next) *next = score.backoff;
+    return score.alone;
+}
