@@ -30,10 +30,12 @@ size's own):
   TensorBoard);
 - **busy** (the thread trap, issue 14): two other multi-threaded torch
   processes are started and kept busy, and whole short runs are timed
-  (sustained, not best of repeats) for 1 and 32 trials and for ``train.py``:
-  at the defaults (torch's default threads; ``threads=2`` for ``train.py``)
-  and with explicit ``threads=1`` and ``threads=2``. The defaults should stay
-  within 1.5x of the best explicit setting under the same load.
+  (sustained, not best of repeats) for 1 and 32 trials (each setting in
+  turn, ``--rounds`` times, medians) and for ``train.py`` (three runs each):
+  at the defaults (torch's default threads; ``threads=2`` for ``train.py``,
+  as the README's commands give it) and with explicit ``threads=1`` and
+  ``threads=2``. The defaults should stay within 1.5x of the best explicit
+  setting under the same load.
 
 ``--skip`` leaves parts out (``--skip busy,train,loop``). ``--experiment``
 adds the whole ``train.py +experiment=paper_fig2 threads=2`` run (its wall
@@ -354,8 +356,36 @@ def unit_loop_rate(steps: int) -> float:
 # -- the busy machine ------------------------------------------------------------------
 
 
-def busy_machine(train_steps: int, steps_1: int, steps_32: int, log=print) -> dict:
-    """Sustained rates at the defaults and explicit threads while two torch jobs compete."""
+def busy_rates(trials: int, device: str, steps: int, rounds: int) -> dict[str, list[float]]:
+    """Sustained trial-steps/s of whole runs of ``steps`` steps at each thread setting,
+    in ``rounds`` interleaved rounds (so that a change of load hits every setting):
+    ``default`` is torch's own setting (the process's, before anything sets it)."""
+    default = torch.get_num_threads()
+    env, net = paper_setup(trials, device)
+    action = run_steps(env, net, net.act(env.reset(seed=0)), 20)
+    rates: dict[str, list[float]] = {"default": [], "threads_1": [], "threads_2": []}
+    for _ in range(rounds):
+        for name, threads in (("default", default), ("threads_1", 1), ("threads_2", 2)):
+            torch.set_num_threads(threads)
+            start = time.perf_counter()
+            action = run_steps(env, net, action, steps)
+            rates[name].append(trials * steps / (time.perf_counter() - start))
+    return rates
+
+
+def _median(values: list[float]) -> float:
+    ordered = sorted(values)
+    middle = len(ordered) // 2
+    return ordered[middle] if len(ordered) % 2 else (ordered[middle - 1] + ordered[middle]) / 2
+
+
+def busy_machine(train_steps: int, steps_1: int, steps_32: int, rounds: int = 5, log=print):
+    """Sustained rates at the defaults and explicit threads while two torch jobs compete.
+
+    The network: one process per batch size runs every setting in turn,
+    ``rounds`` times (medians). ``train.py``: its README form (``threads=2``)
+    and ``threads=1``, alternately, three runs each (medians).
+    """
     competitors = [
         subprocess.Popen([sys.executable, "-c", COMPETITOR], stdout=subprocess.DEVNULL)
         for _ in range(2)
@@ -363,29 +393,35 @@ def busy_machine(train_steps: int, steps_1: int, steps_32: int, log=print) -> di
     results: dict = {}
     try:
         time.sleep(2.0)  # let them get going
-        settings = {"default": None, "threads_1": 1, "threads_2": 2}
         for trials, steps in ((1, steps_1), (32, steps_32)):
-            rates = {name: [] for name in settings}
-            for _ in range(2):  # interleaved, so that a change of load hits every setting
-                for name, threads in settings.items():
-                    child = _child(["--child", "sustained", str(trials), str(steps)], threads)
-                    rates[name].append(child["trial_steps_per_s"])
-            means = {name: sum(v) / len(v) for name, v in rates.items()}
-            best = max(means["threads_1"], means["threads_2"])
+            rates = _child(["--child", "busy", str(trials), str(steps), "--rounds", str(rounds)],
+                           None)  # fmt: skip
+            medians = {name: _median(v) for name, v in rates.items()}
+            best = max(medians["threads_1"], medians["threads_2"])
             results[f"busy_{trials}"] = {
-                **{name: round(v, 1) for name, v in means.items()},
-                "best_over_default": round(best / means["default"], 2),
+                **{name: round(v, 1) for name, v in medians.items()},
+                "best_over_default": round(best / medians["default"], 2),
+                "runs": {name: [round(x) for x in v] for name, v in rates.items()},
             }
-            log(f"  busy, {trials} trial(s): {results[f'busy_{trials}']}")
-        train = {}
-        for name, threads in (("default_threads_2", 2), ("threads_1", 1)):
-            train[name] = train_rate(threads, train_steps)["trial_steps_per_s"]
-        best = max(train.values())
+            ratio = results[f"busy_{trials}"]["best_over_default"]
+            figures = ", ".join(f"{k} {v:,.0f}" for k, v in medians.items())
+            log(f"  busy, {trials} trial(s): {figures} trial-steps/s; best / default {ratio}")
+        train = {"default_threads_2": [], "threads_1": []}
+        for _ in range(3):
+            for name, threads in (("default_threads_2", 2), ("threads_1", 1)):
+                train[name].append(train_rate(threads, train_steps)["trial_steps_per_s"])
+        medians = {name: _median(v) for name, v in train.items()}
         results["busy_train"] = {
-            **train,
-            "best_over_default": round(best / train["default_threads_2"], 2),
+            **medians,
+            "best_over_default": round(max(medians.values()) / medians["default_threads_2"], 2),
+            "runs": train,
         }
-        log(f"  busy, train.py: {results['busy_train']}")
+        ratio = results["busy_train"]["best_over_default"]
+        log(
+            f"  busy, train.py (30 trials, {train_steps} steps): threads=2 (README) "
+            f"{medians['default_threads_2']:,.0f}, threads=1 {medians['threads_1']:,.0f} "
+            f"trial-steps/s; best / default {ratio}"
+        )
     finally:
         for process in competitors:
             process.kill()
@@ -405,6 +441,8 @@ def _run_child(args) -> None:
         out = {"trial_steps_per_s": sustained_rate(trials, args.device, steps)}
     elif kind == "loop":
         out = {"unit_loop_steps_per_s": unit_loop_rate(steps)}
+    elif kind == "busy":
+        out = busy_rates(trials, args.device, steps, args.rounds)
     else:
         raise SystemExit(f"unknown --child {kind}")
     print(json.dumps(out))
@@ -439,6 +477,7 @@ def main(argv: list[str] | None = None) -> dict:
         "--breakdown", action="store_true", help="print where a step's time goes instead"
     )
     parser.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
+    parser.add_argument("--rounds", type=int, default=5, help="busy machine: rounds per setting")
     args = parser.parse_args(argv)
     trials = args.trials or ([1, 32] if args.breakdown else [1, 32, 128, 512])
     if any(b < 1 for b in trials):
@@ -549,7 +588,9 @@ def main(argv: list[str] | None = None) -> dict:
         )
     if "busy" not in skip and args.device == "cpu":
         log("  busy machine (two multi-threaded torch jobs running beside):")
-        results.update(busy_machine(min(args.train_steps, 1500), 3000, 300, log=log))
+        results.update(
+            busy_machine(min(args.train_steps, 1500), 3000, 300, rounds=args.rounds, log=log)
+        )
     if args.json:
         print(json.dumps(results))
     return results
