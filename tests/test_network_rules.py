@@ -171,14 +171,22 @@ def test_apca_clears_a_groups_traces_when_its_turn_begins():
     assert net.schedule.count == 4
 
 
-def test_one_network_step_is_every_nodes_own_rule_with_the_critics_error_and_the_gates():
+def test_one_network_step_is_every_nodes_own_rule_with_the_critics_error_and_the_gates(
+    both_kernels,
+):
     """``learn`` applies each node's rule to the transition, as the nodes do alone.
 
     The same network is stepped twice: by ``act``/``learn``, and node by node
     by hand (each node's ``act`` on its inputs, the critic's ``learn`` first,
     its TD error to the primitives, the selected primitive's gate). Both end
-    in the same state, and every learning node's weights moved.
+    in the same state, and every learning node's weights moved. On the eager
+    path the two are the same torch code, so they must agree exactly; on the
+    native path the network runs the fused C plan while the nodes alone run
+    their eager rules, and the compiler may contract a multiply-add where torch
+    rounds twice: a few float32 ulps (seen: 3e-8 on weights near 0.3), far
+    below any slip in a rule (the smallest update here is about 1e-2).
     """
+    tol = {"atol": 0, "rtol": 0} if both_kernels == "eager" else {"atol": 1e-6, "rtol": 1e-5}
 
     def build():
         nodes = {
@@ -222,15 +230,14 @@ def test_one_network_step_is_every_nodes_own_rule_with_the_critics_error_and_the
                 torch.testing.assert_close(
                     net.nodes[name].weight,
                     nodes[name].weight,
-                    atol=0,
-                    rtol=0,
+                    **tol,
                     msg=lambda m, name=name, step=step: f"step {step}, {name}.weight: {m}",
                 )
         selected_prev = k.view(-1)
     state, expected = net.state_dict(), by_hand.state_dict()
     for key, value in expected.items():
         if isinstance(value, torch.Tensor):
-            torch.testing.assert_close(state[key], value, atol=0, rtol=0, msg=key)
+            torch.testing.assert_close(state[key], value, **tol, msg=key)
     for key in ("features", "critic", "agent", "primitives"):
         weight = f"nodes.{key}.weight"
         assert not torch.equal(state[weight], before[weight]), f"{key} did not learn"
