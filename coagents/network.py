@@ -79,6 +79,35 @@ from coagents.noise import UniformNoise
 from coagents.spaces import check_action_space, spec_from_space
 
 INPUT = "obs"
+#: the eager step on the CPU uses at most one of torch's threads per this many float
+#: updates of its weights and traces, and at least one (for less, a thread costs more
+#: than it saves, and on a busy machine far more: it spin-waits for cores that other
+#: processes hold); the fused step chooses its own threads (docs/native.md)
+EAGER_WORK_PER_THREAD = 1_000_000
+
+
+class _Threads:
+    """torch's intra-op threads lowered to ``limit`` for a block (``None``: left alone)."""
+
+    __slots__ = ("limit", "saved")
+
+    def __init__(self, limit: int | None) -> None:
+        self.limit, self.saved = limit, None
+
+    def __enter__(self) -> None:
+        if self.limit is not None:
+            current = torch.get_num_threads()
+            if current > self.limit:
+                self.saved = current
+                torch.set_num_threads(self.limit)
+
+    def __exit__(self, *exc) -> None:
+        if self.saved is not None:
+            torch.set_num_threads(self.saved)
+            self.saved = None
+
+
+_ALL_THREADS = _Threads(None)  # (networks saved whole before threads were chosen)
 
 
 @dataclass
@@ -370,10 +399,50 @@ class CoagentNetwork(_Node):
         for name in self.multiplexers:
             sources = self.graph[name].inputs[1:]
             self._gated.append((self.graph[name].module, sources, [specs[s] for s in sources]))
+        self._bind_plan()  # (kernel='native' on a node that cannot be fused fails here)
+        # the eager step's threads, from its work (the nodes' weights and traces)
+        work = sum(
+            t.numel()
+            for m in self.nodes.values()
+            for k, t in [*m.named_parameters(recurse=False), *m.named_buffers(recurse=False)]
+            if t is not None and (k == "weight" or k.startswith("trace"))
+        )
+        limit = max(1, 2 * work // EAGER_WORK_PER_THREAD)  # (updated and read: twice)
+        self._threads = _Threads(limit if ctx.device.type == "cpu" else None)
         return self.output
 
+    # -- fused execution (coagents.native) ----------------------------------------------
+    def _bind_plan(self):
+        """The fused plan of this network's step, bound now (``None``: all eager)."""
+        from coagents.native.fused import Plan
+
+        plan = Plan.for_network(self)
+        self.__dict__["_plan"] = plan
+        return plan
+
+    def _fused(self):
+        """The plan to run this step on, rebound if a node's tensors moved (``None``: eager)."""
+        state = self.__dict__
+        if "_plan" not in state:  # after a move, a copy or unpickling
+            return self._bind_plan()
+        plan = state["_plan"]
+        if plan is not None and not plan.valid():
+            return self._bind_plan()
+        return plan
+
+    def kernels(self) -> dict[str, str]:
+        """How each node runs: ``{name: "native" | "eager"}`` (see :mod:`coagents.native`)."""
+        if self.output is None:
+            raise RuntimeError("the network is not set up; call setup(...) first")
+        plan = self._fused()
+        return plan.describe() if plan is not None else dict.fromkeys(self.order, "eager")
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_plan", None)  # ctypes structs: bound again where it is loaded
+        return state
+
     # -- the learner protocol ---------------------------------------------------------
-    @torch.no_grad()
     def act(
         self,
         obs: torch.Tensor,
@@ -401,19 +470,16 @@ class CoagentNetwork(_Node):
             raise RuntimeError("the network is not set up; call setup(...) first")
         if not self.training:
             return self._act_greedy(obs)
-        if final_obs is not None:  # a truncation: the final observations' pass first
-            if final_obs.shape != obs.shape:
-                raise ValueError(
-                    f"final_obs must have the shape of obs {tuple(obs.shape)}, "
-                    f"got {tuple(final_obs.shape)}"
-                )
-            self._act_final(final_obs, final_noise)
-        values: dict[str, torch.Tensor] = {INPUT: obs}
-        self.__dict__["_acts"] += 1  # (past nn.Module.__setattr__: this is the hot path)
-        draws = self._draws(noise)
-        for name, module, inputs in self._acting:
-            values[name] = module.act(*[values[i] for i in inputs], noise=draws.get(name))
-        return values[self.output_name]
+        self._act_prelude(obs, final_obs, final_noise)
+        plan = self._fused()
+        if plan is not None:
+            return plan.act(obs, noise)
+        with torch.no_grad(), self.__dict__.get("_threads", _ALL_THREADS):
+            values: dict[str, torch.Tensor] = {INPUT: obs}
+            draws = self._draws(noise)
+            for name, module, inputs in self._acting:
+                values[name] = module.act(*[values[i] for i in inputs], noise=draws.get(name))
+            return values[self.output_name]
 
     def _draws(self, noise: Mapping[str, torch.Tensor] | None) -> dict[str, torch.Tensor]:
         """This pass's uniform draws by node: ``noise``'s, the rest from the stream."""
@@ -442,6 +508,7 @@ class CoagentNetwork(_Node):
             return self._act_greedy(obs)
         return self._act_final(obs, None)
 
+    @torch.no_grad()
     def _act_greedy(self, obs: torch.Tensor) -> torch.Tensor:
         """Greedy mode: every node's greedy ``act``; no draws, no state changed."""
         values: dict[str, torch.Tensor] = {INPUT: obs}
@@ -459,7 +526,6 @@ class CoagentNetwork(_Node):
                     gates[source] = mask
         return gates
 
-    @torch.no_grad()
     def learn(
         self,
         reward: torch.Tensor,
@@ -480,6 +546,96 @@ class CoagentNetwork(_Node):
                 :meth:`act` ran); ``None`` when there are none.
             mask: ``[B]`` bool, replicas that learn (``None``: all).
         """
+        truncated, paused, final_pass = self._learn_prelude(truncated)
+        plan = self._fused()
+        if plan is not None:
+            signals = plan.learn(reward, terminated, truncated, mask, paused, final_pass)
+            self.schedule.advance()
+            return signals
+        with torch.no_grad(), self.__dict__.get("_threads", _ALL_THREADS):
+            gates = self._credit_gates()
+            signals: dict[str, torch.Tensor] = {}
+            for name in self.critics:
+                module = self.graph[name].module
+                signals[name] = module.learn(reward, terminated, truncated, mask=mask)
+            for name, module, critic in self._learning:
+                if name in paused:
+                    continue
+                out = module.learn(
+                    reward,
+                    terminated,
+                    truncated,
+                    td_error=signals[critic] if critic is not None else None,
+                    active=gates.get(name),
+                    mask=mask,
+                )
+                if isinstance(out, torch.Tensor):
+                    signals[name] = out
+                elif isinstance(out, Mapping):
+                    signals.update({f"{name}.{k}": v for k, v in out.items()})
+        self.schedule.advance()
+        return signals
+
+    def act_learn(
+        self,
+        obs: torch.Tensor,
+        reward: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor | None,
+        *,
+        mask: torch.Tensor | None = None,
+        final_obs: torch.Tensor | None = None,
+        noise: Mapping[str, torch.Tensor] | None = None,
+        final_noise: Mapping[str, torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """``act(obs, final_obs=...)`` then ``learn(reward, terminated, truncated, mask=...)``.
+
+        One step of Algorithm 1 after the environment's (lines 10-17): returns
+        ``(action, signals)``, exactly what the two calls return one after the
+        other. Where every node is fused, each trial goes through both in one
+        call into C (a trial's act and learn touch only its own tensors, so the
+        order of the work across trials does not matter), and the weights and
+        traces stream from memory once per step instead of twice: the act's
+        read of them leaves them in cache for the learn (docs/native.md).
+        """
+        plan = self._fused() if self.training and self.output is not None else None
+        if plan is None or plan.both is None or self._acts < 1 or not self._may_learn(truncated):
+            draws = {} if noise is None and final_noise is None else dict(noise=noise)
+            if final_noise is not None:
+                draws["final_noise"] = final_noise
+            action = self.act(obs, final_obs=final_obs, **draws)
+            return action, self.learn(reward, terminated, truncated, mask=mask)
+        self._act_prelude(obs, final_obs, final_noise)
+        truncated, paused, final_pass = self._learn_prelude(truncated)
+        if final_obs is not None:  # (the final pass ran torch code on the nodes: checked again)
+            plan = self._fused()
+        action, signals = plan.act_learn(
+            obs, noise, reward, terminated, truncated, mask, paused, final_pass
+        )
+        self.schedule.advance()
+        return action, signals
+
+    def _act_prelude(self, obs, final_obs, final_noise) -> None:
+        """act's part before the nodes act: the pass at final observations, the count."""
+        if final_obs is not None:  # a truncation: the final observations' pass first
+            if final_obs.shape != obs.shape:
+                raise ValueError(
+                    f"final_obs must have the shape of obs {tuple(obs.shape)}, "
+                    f"got {tuple(final_obs.shape)}"
+                )
+            with torch.no_grad():
+                self._act_final(final_obs, final_noise)
+        self.__dict__["_acts"] += 1  # (past nn.Module.__setattr__: this is the hot path)
+
+    def _may_learn(self, truncated) -> bool:
+        """Whether learn's checks pass after the act now due (act_learn: else the two calls,
+        so that learn raises its error after the act, as they would)."""
+        if self.__dict__["_final_pass"] or truncated is None:
+            return True
+        return not bool(truncated.any())  # (learn's error: truncated without a final pass)
+
+    def _learn_prelude(self, truncated):
+        """learn's checks and APCA bookkeeping: ``(truncated or None, paused, final pass)``."""
         if not self.training:
             raise RuntimeError(
                 "the network is in greedy (eval) mode, where it does not learn; call "
@@ -491,7 +647,8 @@ class CoagentNetwork(_Node):
                 "the next one before learning (Algorithm 1 samples a' before the update)"
             )
         state = self.__dict__
-        if state["_final_pass"]:
+        final_pass = state["_final_pass"]
+        if final_pass:
             state["_final_pass"] = False
         elif truncated is not None:
             if bool(truncated.any()):
@@ -513,28 +670,7 @@ class CoagentNetwork(_Node):
                 self._group_was_learning[index] = learning[index]
                 if not learning[index]:
                     paused.update(group)
-
-        gates = self._credit_gates()
-        signals: dict[str, torch.Tensor] = {}
-        for name in self.critics:
-            signals[name] = self.graph[name].module.learn(reward, terminated, truncated, mask=mask)
-        for name, module, critic in self._learning:
-            if name in paused:
-                continue
-            out = module.learn(
-                reward,
-                terminated,
-                truncated,
-                td_error=signals[critic] if critic is not None else None,
-                active=gates.get(name),
-                mask=mask,
-            )
-            if isinstance(out, torch.Tensor):
-                signals[name] = out
-            elif isinstance(out, Mapping):
-                signals.update({f"{name}.{k}": v for k, v in out.items()})
-        self.schedule.advance()
-        return signals
+        return truncated, paused, final_pass
 
     def reset(self, mask: torch.Tensor) -> None:
         for module in self.nodes.values():
@@ -654,6 +790,7 @@ class CoagentNetwork(_Node):
     def _apply(self, fn, recurse=True):
         # .to()/.double()/.cuda(): device and dtype follow the tensors, and so do the draws
         out = super()._apply(fn, recurse)
+        self.__dict__.pop("_plan", None)  # the tensors moved: bound again at the next act
         tensors = [*self.parameters(), *self.buffers()]
         floating = next((t for t in tensors if t.is_floating_point()), None)
         if floating is not None:
