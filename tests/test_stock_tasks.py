@@ -12,9 +12,9 @@ evaluation return (mean over 8 trials of 10 episodes each) against a
 threshold below what the reported run reached, and the random policy against
 a bound above what it reached. The margins are given per row in ``ROWS``; a
 fast test checks them against docs/results/stock/results.json.
-Run them with ``pytest -m slow tests/test_stock_tasks.py -n 0`` (about 15
+Run them with ``pytest -m slow tests/test_stock_tasks.py -n 0`` (15 to 20
 minutes for all five rows in one process, measured on a shared, busy 2-core
-machine; 1.5 to 4.5 minutes a row).
+machine; 2 to 8 minutes a row).
 """
 
 from __future__ import annotations
