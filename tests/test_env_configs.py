@@ -17,7 +17,6 @@ from tests.helpers import ROOT, train
 register_configs()
 ENVS = sorted(p.stem for p in (ROOT / "conf" / "env").glob("*.yaml") if p.stem != "gym")
 NETWORK = {"lidar_room": "paper_cn", "lidar_room_modified": "paper_cn"}  # else generic
-BOX_ACTIONS = {"pendulum", "mountain_car_continuous"}
 
 
 def composed(*overrides: str):
@@ -46,13 +45,7 @@ def test_each_env_config_selects_a_network_that_builds_and_steps(env):
     cfg = task(cfg)
     validate(cfg)
     vec = build_env(cfg)
-    try:
-        learner = build_learner(cfg, vec)
-    except ConfigError as error:
-        vec.close()
-        if env in BOX_ACTIONS and "Discrete and MultiBinary" in str(error):
-            pytest.skip("Box actions need the Gaussian actor of the generic network (H1)")
-        raise
+    learner = build_learner(cfg, vec)
     action = learner.act(vec.reset(seed=0))
     obs, reward, terminated, truncated = vec.step(action)[:4]
     learner.act(obs)
@@ -134,6 +127,4 @@ def test_a_users_module_id_trains_and_resumes_only_when_allowed(tmp_path):
 def test_python_train_py_env_x_runs_as_written(env, tmp_path):
     """``python train.py env=X`` with no other override (the default budget)."""
     result = train(f"env={env}", "logger.progress=false", cwd=tmp_path, check=False, timeout=3600)
-    if env in BOX_ACTIONS and "Discrete and MultiBinary" in result.stderr:
-        pytest.skip("Box actions need the Gaussian actor of the generic network (H1)")
     assert result.returncode == 0, result.stderr
