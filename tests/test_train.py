@@ -250,10 +250,12 @@ def test_a_sweep_whose_jobs_all_finish_exits_0(tmp_path):
 
 @pytest.mark.slow
 def test_generic_network_learns_cartpole(tmp_path):
-    """+experiment=cartpole: 4 trials x 200 episodes (about 3 minutes here).
+    """+experiment=cartpole: 4 trials x 200 episodes (76 s on the busy 2-core machine).
 
-    Measured (seed 0): mean steps per episode 442 over episodes 1-20, >= 497 over
-    every later block of 20 episodes; a random policy lasts ~22 steps.
+    Measured (seed 0, 2026-12-16): mean steps per episode 448 over episodes 1-20,
+    490 over 21-40, 498 over 41-60 and 500 (the time limit) in every episode from
+    61 on; a random policy lasts ~22 steps. The threshold (400 over episodes
+    150-199) leaves a margin of 100 steps below what was reached.
     """
     run = tmp_path / "cartpole"
     train("+experiment=cartpole", "logger.progress=false", f"hydra.run.dir={run}")
