@@ -40,7 +40,9 @@ Anything else (two unrelated leaves) is an error naming the job.
 
 **Figures of a setting** (as :mod:`coagents.report`, over the last
 ``--last`` = 100 episodes of each trial): the average movement speed
-(the step-weighted mean of each trial's ``speed``, then the mean over trials)
+(the step-weighted mean of each trial's commanded ``speed``, then the mean
+over trials; the table also gives the speed moved, ``moved_speed``, where the
+runs recorded it)
 and the steps to goal (each trial's mean episode length, then the mean over
 trials) over the mean straight-line steps. The episode a trial had in progress
 when it hit its step cap or failed is counted as a censored episode (its
@@ -390,9 +392,10 @@ def count_table(settings: list[Setting]) -> str:
 def setting_rows(settings: list[Setting], untuned: list[Job] = ()) -> str:
     """Every setting's figures (markdown)."""
     lines = [
-        "| task | parameter | value | multiplier | speed (± s.e.) | steps to goal (± s.e.) "
-        "| ratio | trials complete | censored ep. | speed target | steps target |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| task | parameter | value | multiplier | speed (± s.e.) | speed moved "
+        "| steps to goal (± s.e.) | ratio | trials complete | censored ep. | speed target "
+        "| steps target |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = [(s.task, s.parameter, s.value, s.multiplier, s.note, s.job) for s in settings]
     rows += [(j.task, "untuned starting point", "-", None, "", j) for j in untuned]
@@ -411,6 +414,7 @@ def setting_rows(settings: list[Setting], untuned: list[Job] = ()) -> str:
             value,
             mult_text,
             speed,
+            _fmt(job.moved_speed),
             steps,
             _fmt(job.ratio),
             complete,

@@ -181,8 +181,10 @@ def test_the_count_table_and_every_setting_by_hand(sweep, tmp_path):
     # modified task: primitives lambda 0.5 = x 1/2 on 1 - lambda; speed 3.1 >= 3.03
     assert "| modified | primitives lam | 1 | 1 | 1 | 1 | 0 |" in text
     assert "| modified | primitives lam | 0.5 | 0.5 |" in text
-    assert "| original | reference | - | 1 | 3.06 ± 0.05 | 13.0 ± 2.0 | 1.73 | 2 / 2 | 0 |" in text
-    assert "| original | agent epsilon | 0.04 | 4 | - | - | - | job failed |" in text
+    assert (
+        "| original | reference | - | 1 | 3.06 ± 0.05 | - | 13.0 ± 2.0 | 1.73 | 2 / 2 | 0 |" in text
+    )
+    assert "| original | agent epsilon | 0.04 | 4 | - | - | - | - | job failed |" in text
     assert (out / "sensitivity_original.png").stat().st_size > 0
     assert (out / "sensitivity_modified.png").stat().st_size > 0
     record = json.loads((out / "sensitivity.json").read_text())
@@ -196,7 +198,7 @@ def test_untuned_runs_are_reported_apart_from_the_sweep(sweep, tmp_path):
         [str(sweep), "--reference", str(sweep / "ref"), "--untuned", str(sweep / "untuned")]
         + ["--out", str(tmp_path / "out"), "--last", "2"]
     )
-    assert "| original | untuned starting point | - | - | 2.50 | 12.0 | 1.50 | 2 / 2 |" in text
+    assert "| original | untuned starting point | - | - | 2.50 | - | 12.0 | 1.50 | 2 / 2 |" in text
     assert "| original | **all** | 6 |" in text  # not counted as a setting
 
 
