@@ -92,9 +92,6 @@ EVAL_DIR = "eval"
 RUNNING, DONE, FAILED, STEP_CAP = "running", "done", "failed", "step_cap"
 #: the evaluation env is reset with ``seed + EVAL_SEED_OFFSET`` (never a training seed)
 EVAL_SEED_OFFSET = 1_000_003
-#: whether TorchVectorEnv.step returns Gymnasium's five values (the new learner
-#: protocol, issue 13.1); set to True when that lands (tests/test_trainer.py checks it)
-ENV_STEP_RETURNS_INFO = False
 #: state-dict keys of per-unit hyperparameters: constant, logged once
 HYPERPARAMETERS = ("alpha", "lam", "epsilon", "temperature", "gamma")
 
@@ -204,30 +201,19 @@ class Trainer:
 
     # -- the one place the env, act and learn are called (the learner protocol) -----------
     def _env_step(self, env: TorchVectorEnv, action: torch.Tensor):
-        """``env.step(action)`` as Gymnasium's five values, tensors on the device."""
-        if ENV_STEP_RETURNS_INFO:
-            return env.step(action)
-        # TRANSITIONAL (until TorchVectorEnv.step returns five values, issue 13.1): the
-        # four-value TorchVectorEnv drops info, so step the vector env it wraps directly,
-        # converting as TorchVectorEnv.step does (identical numbers).
-        inner = action.reshape(env.num_envs) if env.discrete_action else action
-        if not env.batched:
-            inner = inner.cpu().numpy()
-        obs, reward, terminated, truncated, info = env.env.step(inner)
-        t = env._tensor
-        return (
-            t(obs, torch.float32),
-            t(reward, torch.float32),
-            t(terminated, torch.bool),
-            t(truncated, torch.bool),
-            info,
-        )
+        """``env.step(action)``: Gymnasium's five values, tensors on the device."""
+        return env.step(action)
 
     def _act_learn(self, obs, reward, terminated, truncated, info, live):
-        """Algorithm 1, lines 10-17: ``a' ~ pi(s')``, then learn; returns ``(a', signals)``."""
-        done = terminated | truncated
-        next_action = self.learner.act(obs)
-        signals = self.learner.learn(reward, done, mask=live)
+        """Algorithm 1, lines 10-17: ``a' ~ pi(s')``, then learn; returns ``(a', signals)``.
+
+        Where a time limit cut an episode (``truncated``), the learner bootstraps
+        from the episode's final observation (``info["final_obs"]``); on steps
+        without a cut it gets ``final_obs=None`` and ``truncated=None`` (no work).
+        """
+        cut = truncated if "final_obs" in info and bool(truncated.any()) else None
+        next_action = self.learner.act(obs, final_obs=None if cut is None else info["final_obs"])
+        signals = self.learner.learn(reward, terminated, cut, mask=live)
         return next_action, signals
 
     # -- state ------------------------------------------------------------------------

@@ -60,12 +60,39 @@ def test_trainer_source_holds_no_task_knowledge():
         assert word not in source, word
 
 
-def test_env_step_protocol_flag_matches_the_vector_env():
-    """ENV_STEP_RETURNS_INFO must say what TorchVectorEnv.step returns (flip it at the merge)."""
-    env = make_vector_env("CartPole-v1", 1)
-    env.reset(seed=0)
-    returned = env.step(torch.zeros(1, dtype=torch.long))
-    assert (len(returned) == 5) == trainer_module.ENV_STEP_RETURNS_INFO
+def test_trainer_passes_final_obs_and_both_flags_at_a_cut(tmp_path):
+    """At a time-limit cut the learner gets final_obs and truncated; elsewhere neither."""
+    seen = []
+
+    class Spy:
+        batch_size = 1
+
+        def act(self, obs, final_obs=None):
+            seen.append(("act", None if final_obs is None else final_obs.clone()))
+            return torch.zeros(1, dtype=torch.long)
+
+        def learn(self, reward, terminated, truncated, mask=None):
+            seen.append(("learn", None if truncated is None else truncated.clone()))
+            return {}
+
+        def reset(self, mask):
+            pass
+
+        def state_dict(self):
+            return {}
+
+    env = make_vector_env("CartPole-v1", 1, max_episode_steps=3)
+    trainer = Trainer(
+        Spy(), env, tmp_path, TrainerSettings(episodes=1, progress=False), tensorboard=False
+    )
+    trainer.run()
+    learns = [value for kind, value in seen if kind == "learn"]
+    acts = [value for kind, value in seen[1:] if kind == "act"]
+    # CartPole pushed left three times does not fall: the episode is cut at step 3
+    assert [t is None for t in learns] == [True, True, False]
+    assert bool(learns[-1].all())
+    assert acts[0] is None and acts[1] is None and acts[2] is not None
+    assert acts[2].shape == (1, 4)
 
 
 def test_hook_metrics_sum_mean_and_start_by_hand(tmp_path):
@@ -148,7 +175,7 @@ def test_lidar_columns_by_hand(tmp_path):
     starts = probe.unwrapped.positions.double().numpy()
 
     class PlusX(FakeLearner):
-        def act(self, obs):
+        def act(self, obs, final_obs=None):
             a = torch.zeros(self.batch_size, 50)
             a[:, 0] = 1
             return a
@@ -399,11 +426,11 @@ def test_request_stop_mid_episode_then_resume_is_exact(tmp_path):
     trainer = Trainer(learner, env, tmp_path / "part", settings, tensorboard=False, seed=0)
     original = learner.act
 
-    def act(obs, _count=[0]):  # noqa: B006  (a call counter)
+    def act(obs, final_obs=None, _count=[0]):  # noqa: B006  (a call counter)
         _count[0] += 1
         if _count[0] == 37:
             trainer.request_stop("test")
-        return original(obs)
+        return original(obs, final_obs=final_obs)
 
     learner.act = act
     summary = trainer.run()

@@ -140,7 +140,7 @@ class FakeLearner:
         self.training = mode
         return self
 
-    def act(self, obs):
+    def act(self, obs, final_obs=None):
         self.acts += 1
         if self.acts in self.on_act:
             self.on_act[self.acts]()
@@ -150,7 +150,7 @@ class FakeLearner:
             return torch.ones(self.batch_size, dtype=torch.long)
         return (torch.rand(self.batch_size) < 0.5).long()
 
-    def learn(self, reward, done, *, mask=None):
+    def learn(self, reward, terminated, truncated=None, *, mask=None):
         if not self.training:
             raise RuntimeError("learn() in eval mode")
         self.learns += 1
