@@ -69,7 +69,13 @@ class RoomConfig:
         shaping_scale: ``c >= 0`` in the potential ``Phi(p) = -c * |p - q|^2``
             (``0`` turns shaping off).
         gamma: discount ``gamma`` in ``(0, 1]`` of the shaping reward
-            ``F = gamma * Phi(s') - Phi(s)``; use the learner's discount.
+            ``F = gamma * Phi(s') - Phi(s)``. The shaping leaves the optimal
+            policies unchanged (is potential-based) only for a learner that
+            discounts with this same ``gamma``. The paper's task as this
+            project runs it (``conf/env/lidar_room*.yaml``) uses ``1.0`` while
+            its learners discount with 0.97: a stated choice, with the run that
+            shows what changes at 0.97, in docs/paper_network.md ("The shaping
+            discount"). The Python default here, 0.99, is only the class's.
         shaping_point: ``q``, the point the (misleading) potential pulls
             towards; the paper's ``(3, 6)``. Must lie in the room.
         terminal_potential: ``"zero"`` (default): ``Phi(s') := 0`` when ``s'``

@@ -11,7 +11,7 @@ order: 1
 alpha: 0.1           # theta <- theta + alpha w
 beta: 0.9            # fraction of z, A, b kept after each policy update
 lam: 0.5
-gamma: 0.99          # matches env.kwargs.gamma of the LIDAR room's shaping
+gamma: 0.99          # NAC's own discount (Peters & Schaal's); the room shapes with env.kwargs.gamma = 1.0
 trace: gamma_lambda  # z <- gamma*lam*z + phi_hat (`lambda`: as Peters & Schaal print it)
 update: every        # every | angle
 update_every: 10000  # the paper's epsilon

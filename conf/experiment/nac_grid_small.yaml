@@ -1,7 +1,7 @@
 # @package _global_
 # A reduced NAC search (24 jobs of 5 trials x 500 episodes): forgetting off or
 # strong, three step sizes, little or much trace, the paper's shortest and a
-# middle update interval; gamma = 0.99 (the room's shaping discount).
+# middle update interval; NAC's gamma = 0.99 (the room shapes with 1.0).
 #   python train.py -m +experiment=nac_grid_small hydra/launcher=local
 defaults:
   - override /baseline: nac
