@@ -51,6 +51,15 @@ def test_the_readme_shows_train_commands_and_a_sweep():
     assert any(" -m " in c for c in COMMANDS) and any("trainer.resume=" in c for c in COMMANDS)
 
 
+def sweep_dirs(cwd: Path) -> list[Path]:
+    """The sweep directories under ``cwd``: where Hydra wrote a ``multirun.yaml``.
+
+    Found wherever the command's config puts them (``multirun/<date>/<time>-<name>``
+    by default, ``runs/sensitivity/<name>`` for the sensitivity presets).
+    """
+    return sorted({p.parent for p in cwd.rglob("multirun.yaml")})
+
+
 def run_as_written(command: str, cwd: Path, extra: list[str]) -> subprocess.CompletedProcess:
     words = shlex.split(command)
     assert words[:2] == ["python", "train.py"], command
@@ -89,7 +98,9 @@ def test_readme_command_runs_as_written(command, tmp_path, quick_run):
     assert "Traceback" not in result.stderr
     summaries = list(tmp_path.rglob("summary.json"))
     if " -m " in command:
-        (sweep,) = (tmp_path / "multirun").glob("*/*")
+        (sweep,) = sweep_dirs(tmp_path)
+        if "+experiment=" not in command:  # no preset: Hydra's default sweep directory
+            assert sweep.parent.parent == tmp_path / "multirun", sweep
         assert len(summaries) == len([p for p in sweep.iterdir() if p.is_dir()]) > 1
     else:
         assert len(summaries) == 1
@@ -103,12 +114,12 @@ def test_the_quick_start_command_runs_and_writes_a_named_run(quick_run):
 
 @pytest.mark.slow
 def test_the_readme_sweep_runs_with_the_local_launcher(tmp_path):
-    """The README names ``hydra/launcher=local`` for its sweep line (joblib processes).
+    """The README names ``hydra/launcher=local`` for its plain sweep line (joblib processes).
 
     Slow (six jobs in two new processes); the default suite runs the joblib
     launcher into its real sweep directory in test_train.py.
     """
-    (sweep_line,) = [c for c in COMMANDS if " -m " in c]
+    (sweep_line,) = [c for c in COMMANDS if " -m " in c and "+experiment=" not in c]
     result = run_as_written(sweep_line, tmp_path, [*BUDGET, "hydra/launcher=local"])
     assert result.returncode == 0, result.stderr
     (sweep,) = (tmp_path / "multirun").glob("*/*")

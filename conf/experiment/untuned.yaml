@@ -2,7 +2,7 @@
 # The untuned starting point of the tuning record (docs/paper_network.md, "How
 # the parameters were chosen", first row; conf/network/paper_cn.yaml as of
 # commit bfb5ffe), on both tasks, 8 trials x 2000 episodes, fresh seed 3,
-# 200,000 steps per trial at most (base: sensitivity.yaml):
+# 150,000 steps per trial at most (base: sensitivity.yaml):
 #   python train.py -m +experiment=untuned threads=1
 # Against the tuned network: features alpha ~ LogUniform(1e-3, 0.1) and
 # epsilon ~ LogUniform(1e-3, 0.1), critic alpha 0.1, agent alpha 0.1 and
