@@ -74,6 +74,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from coagents.checkpoint import write_text_atomic  # noqa: E402
@@ -426,6 +427,14 @@ def setting_rows(settings: list[Setting], untuned: list[Job] = ()) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _multiplier_label(value: float, _pos=None) -> str:
+    """``0.25`` -> ``1/4``, ``2`` -> ``2``: the multipliers as the configs name them."""
+    if value >= 1:
+        return f"{value:g}"
+    inverse = 1 / value
+    return f"1/{inverse:.0f}" if abs(inverse - round(inverse)) < 1e-6 else f"{value:.2g}"
+
+
 def plot_task(settings: list[Setting], task: str, out: Path, untuned: Job | None = None) -> Path:
     """The sensitivity figure of one task (see the module docstring)."""
     mine = [s for s in settings if s.task == task]
@@ -460,14 +469,28 @@ def plot_task(settings: list[Setting], task: str, out: Path, untuned: Job | None
             value = getattr(untuned, key)
             if value is not None:
                 ax.axhline(value, color="grey", ls=":", lw=1.5, label="untuned start")
+    multipliers = sorted({s.multiplier for s in mine if s.multiplier is not None})
     for ax in (ax_steps, ax_speed):
         ax.set_xscale("log")
         ax.set_xlabel("multiplier of the tuned value (log)")
-        ax.grid(True, which="both", alpha=0.3)
+        # ticks at the multipliers run, labelled 1/4, 1/2, 1, 2, ... (log minor labels overlap)
+        ax.xaxis.set_major_locator(FixedLocator(multipliers))
+        ax.xaxis.set_major_formatter(FuncFormatter(_multiplier_label))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.grid(True, which="major", alpha=0.3)
     ax_steps.set_yscale("log")
-    ax_steps.set_ylabel("steps to goal / straight-line steps, last 100 ep.")
-    ax_speed.set_ylabel("average movement speed, last 100 ep.")
+    ax_steps.set_ylabel(
+        "steps to goal / straight-line steps\n(last 100 episodes of each trial, mean over trials)"
+    )
+    ax_speed.set_ylabel(
+        "commanded speed (the paper's average movement speed)\n"
+        "(last 100 episodes of each trial, mean over trials)"
+    )
     ax_steps.legend(fontsize=7, loc="upper left")
+    # the parameters' lines are named once, on the left; here only the reference lines
+    handles, labels = ax_speed.get_legend_handles_labels()
+    keep = [i for i, label in enumerate(labels) if label in (f"paper: {target}", "untuned start")]
+    ax_speed.legend([handles[i] for i in keep], [labels[i] for i in keep], fontsize=7)
     trials = max((s.job.trials for s in mine), default=0)
     fig.suptitle(
         f"{task} task: one parameter at a time, {trials} trials each (mean over trials); "

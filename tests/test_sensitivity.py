@@ -230,3 +230,10 @@ def test_a_directory_without_runs_is_rejected_before_any_output(tmp_path, capsys
         main([str(tmp_path / "empty"), "--out", str(tmp_path / "out")])
     assert "no run directories" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_figures_multiplier_ticks_read_as_the_configs_name_them():
+    from coagents.sensitivity import _multiplier_label
+
+    labels = [_multiplier_label(m) for m in (0.25, 0.5, 1 / 3, 1.0, 2.0, 5.0, 100.0, 0.3)]
+    assert labels == ["1/4", "1/2", "1/3", "1", "2", "5", "100", "0.3"]
