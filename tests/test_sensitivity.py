@@ -7,7 +7,7 @@ import json
 import pytest
 import yaml
 
-from coagents.sensitivity import main, place_all, read_job, reference_leaves
+from coagents.sensitivity import _multiplier_label, main, place_all, read_job, reference_leaves
 
 LAST = 2  # episodes per trial averaged (the real analysis uses 100)
 
@@ -233,7 +233,5 @@ def test_a_directory_without_runs_is_rejected_before_any_output(tmp_path, capsys
 
 
 def test_the_figures_multiplier_ticks_read_as_the_configs_name_them():
-    from coagents.sensitivity import _multiplier_label
-
     labels = [_multiplier_label(m) for m in (0.25, 0.5, 1 / 3, 1.0, 2.0, 5.0, 100.0, 0.3)]
     assert labels == ["1/4", "1/2", "1/3", "1", "2", "5", "100", "0.3"]
