@@ -405,7 +405,10 @@ def setting_rows(settings: list[Setting], untuned: list[Job] = ()) -> str:
     for task, parameter, value, mult, note, job in rows:
         speed = _fmt(job.speed) + (f" ± {job.speed_sem:.2f}" if job.speed_sem else "")
         steps = _fmt(job.steps, 1) + (f" ± {job.steps_sem:.1f}" if job.steps_sem else "")
-        complete = f"{job.complete_trials} / {job.trials}" if job.error is None else "job failed"
+        if job.error is None:
+            complete = f"{job.complete_trials} / {job.trials}"
+        else:  # train.py's error.txt starts with "diverged:" when the divergence guard stopped it
+            complete = "diverged" if job.error.startswith("diverged") else "job failed"
         mult_text = "-" if mult is None else f"{mult:.3g}"
         if note and note != "x on 1 - value":
             mult_text += f" ({note})"

@@ -7,7 +7,14 @@ import json
 import pytest
 import yaml
 
-from coagents.sensitivity import _multiplier_label, main, place_all, read_job, reference_leaves
+from coagents.sensitivity import (
+    _multiplier_label,
+    main,
+    place_all,
+    read_job,
+    reference_leaves,
+    setting_rows,
+)
 
 LAST = 2  # episodes per trial averaged (the real analysis uses 100)
 
@@ -171,7 +178,7 @@ def test_the_count_table_and_every_setting_by_hand(sweep, tmp_path):
     #   features alpha range x2: speed 2.5 < 2.91, ratio 1.5       -> steps only
     #   critic alpha x4: a capped trial                            -> neither, incomplete
     #   shaping gamma 0.97: as gamma                               -> both
-    #   agent epsilon x4: the job failed                           -> neither, incomplete
+    #   agent epsilon x4: the job diverged                         -> neither, incomplete
     assert "| original | agent alpha | 1 | 1 | 0 | 0 | 0 |" in text
     assert "| original | gamma (agent, critic, features, primitives) | 1 | 1 | 1 | 1 | 0 |" in text
     assert "| original | features alpha range | 1 | 0 | 1 | 0 | 0 |" in text
@@ -184,7 +191,7 @@ def test_the_count_table_and_every_setting_by_hand(sweep, tmp_path):
     assert (
         "| original | reference | - | 1 | 3.06 ± 0.05 | - | 13.0 ± 2.0 | 1.73 | 2 / 2 | 0 |" in text
     )
-    assert "| original | agent epsilon | 0.04 | 4 | - | - | - | - | job failed |" in text
+    assert "| original | agent epsilon | 0.04 | 4 | - | - | - | - | diverged |" in text
     assert (out / "sensitivity_original.png").stat().st_size > 0
     assert (out / "sensitivity_modified.png").stat().st_size > 0
     record = json.loads((out / "sensitivity.json").read_text())
@@ -235,3 +242,11 @@ def test_a_directory_without_runs_is_rejected_before_any_output(tmp_path, capsys
 def test_the_figures_multiplier_ticks_read_as_the_configs_name_them():
     labels = [_multiplier_label(m) for m in (0.25, 0.5, 1 / 3, 1.0, 2.0, 5.0, 100.0, 0.3)]
     assert labels == ["1/4", "1/2", "1/3", "1", "2", "5", "100", "0.3"]
+
+
+def test_a_job_that_failed_otherwise_is_named_a_failed_job_not_a_divergence(tmp_path):
+    write_job(tmp_path / "ref", config(), REF)
+    write_job(tmp_path / "bad", config(agent__alpha=0.6), error="RuntimeError: out of memory")
+    jobs = [read_job(tmp_path / name) for name in ("ref", "bad")]
+    text = setting_rows(place_all(jobs, [jobs[0]]))
+    assert "| original | agent alpha | 0.6 | 2 | - | - | - | - | job failed |" in text
