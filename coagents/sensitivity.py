@@ -409,9 +409,10 @@ def setting_rows(settings: list[Setting], untuned: list[Job] = ()) -> str:
             complete = f"{job.complete_trials} / {job.trials}"
         else:  # train.py's error.txt starts with "diverged:" when the divergence guard stopped it
             complete = "diverged" if job.error.startswith("diverged") else "job failed"
-        mult_text = "-" if mult is None else f"{mult:.3g}"
-        if note and note != "x on 1 - value":
-            mult_text += f" ({note})"
+        if mult is None:
+            mult_text = note or "-"  # e.g. "no multiplier (reference 1)"
+        else:
+            mult_text = f"{mult:.3g}" + (f" ({note})" if note and note != "x on 1 - value" else "")
         cells = [
             task,
             parameter,

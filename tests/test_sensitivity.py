@@ -192,6 +192,7 @@ def test_the_count_table_and_every_setting_by_hand(sweep, tmp_path):
         "| original | reference | - | 1 | 3.06 ± 0.05 | - | 13.0 ± 2.0 | 1.73 | 2 / 2 | 0 |" in text
     )
     assert "| original | agent epsilon | 0.04 | 4 | - | - | - | - | diverged |" in text
+    assert "| original | shaping gamma | 0.97 | no multiplier (reference 1) | 3.10 ± 0.10 |" in text
     assert (out / "sensitivity_original.png").stat().st_size > 0
     assert (out / "sensitivity_modified.png").stat().st_size > 0
     record = json.loads((out / "sensitivity.json").read_text())
