@@ -473,7 +473,8 @@ def plot_task(settings: list[Setting], task: str, out: Path, untuned: Job | None
             value = getattr(untuned, key)
             if value is not None:
                 ax.axhline(value, color="grey", ls=":", lw=1.5, label="untuned start")
-    multipliers = sorted({s.multiplier for s in mine if s.multiplier is not None})
+    # rounded: 0.25 computed on 1 - gamma and 0.25 given are one tick, not two
+    multipliers = sorted({round(s.multiplier, 9) for s in mine if s.multiplier is not None})
     for ax in (ax_steps, ax_speed):
         ax.set_xscale("log")
         ax.set_xlabel("multiplier of the tuned value (log)")
@@ -490,8 +491,7 @@ def plot_task(settings: list[Setting], task: str, out: Path, untuned: Job | None
         "commanded speed (the paper's average movement speed)\n"
         "(last 100 episodes of each trial, mean over trials)"
     )
-    ax_steps.legend(fontsize=7, loc="upper left")
-    # the parameters' lines are named once, on the left; here only the reference lines
+    # the parameters' lines are named once, beside the panels; here only the reference lines
     handles, labels = ax_speed.get_legend_handles_labels()
     keep = [i for i, label in enumerate(labels) if label in (f"paper: {target}", "untuned start")]
     ax_speed.legend([handles[i] for i in keep], [labels[i] for i in keep], fontsize=7)
@@ -503,6 +503,13 @@ def plot_task(settings: list[Setting], task: str, out: Path, untuned: Job | None
         fontsize=8,
     )
     fig.tight_layout()
+    # the parameters' legend beside the panels, where it hides no point
+    fig.legend(
+        *ax_steps.get_legend_handles_labels(),
+        loc="center left",
+        bbox_to_anchor=(1.0, 0.5),
+        fontsize=8,
+    )
     from coagents.plot import save_figure
 
     return save_figure(fig, out)
