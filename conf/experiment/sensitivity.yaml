@@ -9,11 +9,12 @@
 # here, on both tasks, and python -m coagents.sensitivity reads the results.
 #
 # - trial_step_cap: a setting that does not learn would otherwise run for hours
-#   (an episode can last 10^5 steps); 150,000 steps per trial is 2.5 times
-#   the most any trial of the tuned network took for its 2000 episodes here
-#   (59,744 steps; seed 3, original task; the 30-trial means are 53,500 /
-#   61,700 steps on the original / modified task). A trial stopped by the cap
-#   (or by the failure rule) does not meet the paper's targets.
+#   (an episode can last 10^5 steps); 150,000 steps per trial is about twice
+#   the most any trial of the tuned network took for its 2000 episodes on the
+#   fresh seed (75,914 steps: the modified task's reference run here, 8
+#   trials; 60,303 / 69,350 in the 30-trial runs of the original / modified
+#   task, whose means are 51,900 / 60,200). A trial stopped by the cap (or by
+#   the failure rule) does not meet the paper's targets.
 # - the learners' discounts: the features', agent's and primitives' gamma
 #   follow the critic's, so that sweeping network.nodes.critic.module.gamma
 #   moves all four together (the tuning record's "all learners gamma"); in
