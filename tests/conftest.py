@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
 from coagents import native
 from tests import helpers
@@ -24,3 +25,14 @@ def both_kernels(request, monkeypatch):
     else:
         monkeypatch.setattr(helpers, "FUSE", True)
     return request.param
+
+
+@pytest.fixture(scope="module")
+def single_threaded_torch():
+    """Torch on one intra-op thread for a module of tiny-tensor tests (threads only add
+    overhead there, and stall under load). Modules opt in with
+    ``pytestmark = pytest.mark.usefixtures("single_threaded_torch")``."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

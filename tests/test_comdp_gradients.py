@@ -29,14 +29,7 @@ from coagents.comdp import (
     softmax_policy,
 )
 
-
-@pytest.fixture(autouse=True, scope="module")
-def single_threaded_torch():
-    """Tiny matrices: torch's intra-op threads only add overhead (and stall under load)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("single_threaded_torch")
 
 
 H = 1e-4

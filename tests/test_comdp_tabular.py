@@ -5,20 +5,11 @@ import sys
 
 import numpy as np
 import pytest
-import torch
 
 from coagents.comdp import TabularQ, best_deterministic_pair, random_mdp, run_apca
 from coagents.comdp.apca_demo import main
 
-
-@pytest.fixture(autouse=True, scope="module")
-def single_threaded_torch():
-    """These matrices are tiny: torch's intra-op threads only add overhead, and under CPU
-    contention they can make each call ~100x slower. Restored after the module."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("single_threaded_torch")
 
 
 def learner(rule, **kw):

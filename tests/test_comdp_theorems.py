@@ -36,15 +36,7 @@ from coagents.comdp import (
     value_iteration,
 )
 
-
-@pytest.fixture(autouse=True, scope="module")
-def single_threaded_torch():
-    """These matrices are tiny: torch's intra-op threads only add overhead, and under CPU
-    contention they can make each call ~100x slower. Restored after the module."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("single_threaded_torch")
 
 
 TOL = 1e-9
