@@ -111,3 +111,14 @@ class Learner(Protocol):
     def eval(self):
         """Greedy mode: ``train(False)``."""
         ...
+
+
+def check_batch_size(batch_size: object) -> int:
+    """``batch_size`` as every learner's ``setup`` takes it: an ``int >= 1`` (not a bool).
+
+    Raises:
+        ValueError: anything else, naming the value.
+    """
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
+    return batch_size

@@ -72,6 +72,7 @@ import torch
 from gymnasium import spaces
 
 from coagents.apca import APCASchedule
+from coagents.learner import check_batch_size
 from coagents.node import BuildContext, OutputSpec
 from coagents.node import Node as _Node  # (not exported: Node was the old name of Wire)
 from coagents.nodes.multiplexer import Multiplexer
@@ -341,8 +342,7 @@ class CoagentNetwork(_Node):
         :class:`~coagents.noise.UniformNoise` seeded with ``seed + 1``. Checks the output against
         ``action_space`` when given.
         """
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
+        check_batch_size(batch_size)
         device = torch.device(device)
         # what select_trials() needs to build the same network for other trials
         self.__dict__["_setup"] = dict(

@@ -101,3 +101,20 @@ def test_state_dict_before_setup_is_an_error():
         net.load_state_dict({})
     net.setup(OBS, batch_size=1)
     assert "nodes.agent.weight" in net.state_dict()
+
+
+def _learners():
+    """Every learner ``train.py`` can build, unbuilt: ``(name, learner)``."""
+    from coagents.baselines import KohlStone, NaturalActorCritic, RandomPolicy
+
+    net = CoagentNetwork({"q": Wire(QLambda(1, 2), ["obs"])}, "q")
+    return [("network", net), ("K&S", KohlStone()), ("NAC", NaturalActorCritic()),
+            ("random", RandomPolicy())]  # fmt: skip
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.0, True, "4"])
+def test_every_learner_refuses_a_bad_batch_size_naming_it(bad):
+    for name, learner in _learners():
+        with pytest.raises(ValueError, match=f"batch_size must be an int >= 1, got {bad!r}"):
+            learner.setup(OBS, spaces.Discrete(2), batch_size=bad)
+        assert learner.setup(OBS, spaces.Discrete(2), batch_size=3) is learner, name

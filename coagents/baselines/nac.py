@@ -59,6 +59,7 @@ from coagents.baselines.policy import (
     make_basis,
     parse_basis,
 )
+from coagents.learner import check_batch_size
 
 TRACES = ("gamma_lambda", "lambda")
 UPDATES = ("every", "angle")
@@ -200,8 +201,7 @@ class NaturalActorCritic(torch.nn.Module):
         dtype: torch.dtype = torch.float32,
     ) -> NaturalActorCritic:
         """Allocate everything for ``batch_size`` replicas; run-time draws use ``seed + 1``."""
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
+        check_batch_size(batch_size)
         _, n_units, self.discrete = check_spaces(observation_space, action_space, "NAC")
         device = torch.device(device)
         basis = make_basis(

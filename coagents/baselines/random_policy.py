@@ -36,6 +36,8 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from coagents.learner import check_batch_size
+
 __all__ = ["RandomPolicy"]
 
 #: the evaluation generator's seed is ``seed + EVAL_SEED_OFFSET`` (never the training one's)
@@ -78,8 +80,7 @@ class RandomPolicy(torch.nn.Module):
             ValueError: a Box with an infinite bound (no uniform distribution)
                 or a bad ``batch_size``.
         """
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size must be an int >= 1, got {batch_size!r}")
+        check_batch_size(batch_size)
         if isinstance(action_space, spaces.Box):
             if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
                 raise ValueError(
