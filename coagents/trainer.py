@@ -401,8 +401,9 @@ class Trainer:
         self._last_checkpoint = self._progress()
         live = self._live_mask()
         self._live_f = live.double()
+        any_live = bool(live.any())  # changes only when an episode ends: no per-step sync
         try:
-            while bool(live.any()):
+            while any_live:
                 if self._stop_reason is not None:
                     self.save_checkpoint(action)
                     return self._finish(start_step, start_time, stopped_by=self._stop_reason)
@@ -412,12 +413,13 @@ class Trainer:
                 if ended:
                     live = self._live_mask()
                     self._live_f = live.double()
+                    any_live = bool(live.any())
                     progress = self._progress()
                     every = self.settings.eval_every
-                    if every and progress // every > self._last_eval // every and bool(live.any()):
+                    if every and progress // every > self._last_eval // every and any_live:
                         self.evaluate()
                         self._last_eval = progress
-                    if stop_at is not None and progress >= stop_at and bool(live.any()):
+                    if stop_at is not None and progress >= stop_at and any_live:
                         self.save_checkpoint(action)
                         reason = "stop_after_episodes"
                         return self._finish(start_step, start_time, stopped_by=reason)
