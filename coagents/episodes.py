@@ -36,6 +36,7 @@ class EpisodeStats:
         self.sums = {m.key: torch.zeros(batch, **f64) for m in task.step_metrics}
         self.start = {m.key: torch.zeros(batch, **f64) for m in task.start_metrics}
         self.td: dict[str, torch.Tensor] = {}
+        self._scratch: dict[tuple, _SignalScratch] = {}  # add_signals' buffers, by names
         self._checked = not self.sums
         self._keys = [(key, "_" + key) for key in self.sums]
 
@@ -43,7 +44,7 @@ class EpisodeStats:
     def add(self, reward: torch.Tensor, info: dict, live: torch.Tensor, live_f: torch.Tensor):
         """Count one step of the live copies (``live`` bool ``[B]``; ``live_f`` it as float64)."""
         self.steps += live
-        self.returns += reward * live
+        self.returns.addcmul_(reward, live_f)  # (= reward * live, widened: exact)
         plain = "final_info" not in info
         for key, mask in self._keys:
             value = info.get(key)
@@ -60,16 +61,31 @@ class EpisodeStats:
             self.sums[key].addcmul_(value, live_f)
         self._checked = True
 
-    def add_signals(self, signals: dict[str, torch.Tensor], live: torch.Tensor):
-        """Add each signal's per-copy mean ``|delta|``; returns their sum over copies (a tensor)."""
-        total = 0.0
-        for name, delta in signals.items():
-            per_trial = delta.abs().reshape(delta.shape[0], -1).mean(-1).double()
-            if name not in self.td:
-                self.td[name] = torch.zeros_like(per_trial)
-            self.td[name] += per_trial * live
-            total = total + per_trial.sum()
-        return total
+    def add_signals(self, signals: dict[str, torch.Tensor], live_f: torch.Tensor):
+        """Add each signal's per-copy mean ``|delta|`` (``live_f``: the live copies as float64
+        ``[B]``); returns their sum over copies and signals (a float64 tensor, or 0.0).
+
+        The hot path: three tensor operations per signal, into buffers kept from
+        step to step (``|delta|`` and its mean per copy, in the signal's dtype),
+        and one sum. The arithmetic is that of ``delta.abs().mean(-1).double() *
+        live`` added to the float64 total: multiplying by 1.0 or 0.0 and widening
+        to float64 are exact.
+        """
+        if not signals:
+            return 0.0
+        scratch = self._scratch.get(tuple(signals))
+        if scratch is None or not scratch.fits(signals):
+            scratch = self._scratch[tuple(signals)] = _SignalScratch(signals)
+        for flat, mean, (name, delta) in zip(
+            scratch.flat, scratch.means, signals.items(), strict=True
+        ):
+            torch.abs(delta.reshape(delta.shape[0], -1), out=flat)
+            torch.mean(flat, -1, out=mean)
+            td = self.td.get(name)
+            if td is None:
+                td = self.td[name] = torch.zeros(len(mean), dtype=torch.float64, device=mean.device)
+            td.addcmul_(mean, live_f)
+        return scratch.total()
 
     # -- at episode ends -----------------------------------------------------------------
     def set_start(self, values: dict[str, torch.Tensor], mask: torch.Tensor) -> None:
@@ -149,6 +165,35 @@ class EpisodeStats:
             for key in mine:
                 mine[key] = saved[key].to(**to)
         self.td = {k: v.to(**to) for k, v in state["td"].items()}
+
+
+class _SignalScratch:
+    """:meth:`EpisodeStats.add_signals`' buffers for one set of signals: per signal
+    ``|delta|`` ``[B, numel]`` and its mean ``[B]``, in the signal's dtype; the means
+    are the rows of one ``[n_signals, B]`` tensor where the dtypes agree (one sum)."""
+
+    def __init__(self, signals: dict[str, torch.Tensor]) -> None:
+        deltas = list(signals.values())
+        B = deltas[0].shape[0]
+        self.shapes = [(d.shape, d.dtype, d.device) for d in deltas]
+        self.flat = [torch.empty((B, d[0].numel()), dtype=d.dtype, device=d.device) for d in deltas]
+        kinds = {(d.dtype, d.device) for d in deltas}
+        if len(kinds) == 1:
+            dtype, device = kinds.pop()
+            self.rows = torch.empty((len(deltas), B), dtype=dtype, device=device)
+            self.means = list(self.rows)
+        else:
+            self.rows = None
+            self.means = [torch.empty(B, dtype=d.dtype, device=d.device) for d in deltas]
+
+    def fits(self, signals: dict[str, torch.Tensor]) -> bool:
+        return self.shapes == [(d.shape, d.dtype, d.device) for d in signals.values()]
+
+    def total(self) -> torch.Tensor:
+        """The sum of every mean, in float64."""
+        if self.rows is not None:
+            return self.rows.sum(dtype=torch.float64)
+        return sum(m.sum(dtype=torch.float64).cpu() for m in self.means)
 
 
 def finite_sum(total) -> bool:

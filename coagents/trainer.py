@@ -457,7 +457,7 @@ class Trainer:
         self.stats.add(reward, info, live, self._live_f)
         self.trial_steps += live
         next_action, signals = self._act_learn(obs, reward, terminated, truncated, info, live)
-        total = self.stats.add_signals(signals, live)
+        total = self.stats.add_signals(signals, self._live_f)
         if self.divergence_check and signals and not finite_sum(total):
             self._raise_divergence(signals)
         ended = (terminated | truncated) & live

@@ -1,0 +1,89 @@
+"""EpisodeStats' per-step accumulators: the values, bit for bit, of the plain formulas.
+
+``add_signals`` and ``add`` run on every training step, into buffers kept
+from step to step; these tests hold them to the formulas they replace
+(``delta.abs().mean(-1).double() * live`` and ``reward * live``, added to
+float64 totals) exactly, and to hand-computed values.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from coagents.episodes import EpisodeStats, finite_sum
+from coagents.task import TaskSpec
+
+
+def _stats(batch: int) -> EpisodeStats:
+    return EpisodeStats(batch, torch.device("cpu"), TaskSpec(hook=None, name="plain", goal=False))
+
+
+def test_mean_abs_signals_by_hand():
+    stats = _stats(2)
+    live_f = torch.tensor([1.0, 0.0], dtype=torch.float64)
+    total = stats.add_signals(
+        {"features": torch.tensor([[1.0, -3.0], [2.0, 2.0]]), "critic": torch.tensor([-0.5, 4.0])},
+        live_f,
+    )
+    assert stats.td["features"].tolist() == [2.0, 0.0]  # the frozen copy adds nothing
+    assert stats.td["critic"].tolist() == [0.5, 0.0]
+    assert stats.td["features"].dtype == torch.float64
+    assert float(total) == 2.0 + 2.0 + 0.5 + 4.0  # every copy: the divergence guard's input
+
+
+def test_signals_match_the_plain_formula_bit_for_bit():
+    """Several steps, a changing live mask, mixed dtypes and a set of signals that
+    changes (an APCA-paused node returns none): the float64 totals are those of
+    ``td += delta.abs().mean(-1).double() * live``, exactly."""
+    B = 7
+    gen = torch.Generator().manual_seed(5)
+    stats, reference = _stats(B), {}
+    for step in range(6):
+        live = torch.rand(B, generator=gen) > 0.3
+        signals = {
+            "features": torch.randn(B, 1000, generator=gen) * 10.0 ** (step - 3),
+            "agent": torch.randn(B, generator=gen),
+            "primitives": torch.randn(B, 10, 50, generator=gen),
+        }
+        if step % 3 == 2:
+            del signals["agent"]  # paused this step
+        if step >= 4:
+            signals["nac"] = torch.randn(B, 3, generator=gen, dtype=torch.float64)
+        total = stats.add_signals(signals, live.double())
+        expected_total = 0.0
+        for name, delta in signals.items():
+            per_trial = delta.abs().reshape(B, -1).mean(-1).double()
+            reference[name] = reference.get(name, torch.zeros(B, dtype=torch.float64))
+            reference[name] += per_trial * live
+            expected_total += float(per_trial.sum())
+        assert math.isclose(float(total), expected_total, rel_tol=1e-12)
+    assert set(stats.td) == set(reference)
+    for name in reference:
+        assert torch.equal(stats.td[name], reference[name]), name
+
+
+def test_a_non_finite_signal_makes_the_total_non_finite():
+    stats = _stats(3)
+    live_f = torch.tensor([1.0, 1.0, 0.0], dtype=torch.float64)
+    delta = torch.zeros(3, 4)
+    assert finite_sum(stats.add_signals({"x": delta}, live_f))
+    delta[2, 1] = float("nan")  # (in a frozen copy too: the learner itself diverged)
+    assert not finite_sum(stats.add_signals({"x": delta}, live_f))
+    delta[2, 1] = float("inf")
+    assert not finite_sum(stats.add_signals({"x": delta}, live_f))
+    assert finite_sum(stats.add_signals({}, live_f))
+
+
+def test_returns_match_the_plain_formula_bit_for_bit():
+    B = 5
+    gen = torch.Generator().manual_seed(2)
+    stats, reference = _stats(B), torch.zeros(B, dtype=torch.float64)
+    for _ in range(20):
+        live = torch.rand(B, generator=gen) > 0.4
+        reward = torch.randn(B, generator=gen) * 1e3
+        stats.add(reward, {}, live, live.double())
+        reference += reward * live
+    assert torch.equal(stats.returns, reference)
+    assert stats.returns.dtype == torch.float64
