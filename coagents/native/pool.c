@@ -20,9 +20,13 @@
  * while the losses go on (16 jobs to 4096: at most a few seconds), and then
  * tries the workers again.
  *
- * Idle workers spin for a short while (COAGENTS_SPIN_US microseconds,
- * default 20: the gap between a network's act and learn) and then sleep on
- * a condition variable; with OMP_WAIT_POLICY=passive they sleep at once.
+ * Idle workers spin for a while (COAGENTS_SPIN_US microseconds, default
+ * 1000: longer than the rest of a training step, the environment's step and
+ * the trainer's bookkeeping between two calls, 0.1-0.3 ms for the paper
+ * network at 32 trials) and then sleep on a condition variable; with
+ * OMP_WAIT_POLICY=passive they sleep at once. A sleeping worker takes tens of
+ * microseconds to wake (more on a virtual machine), and a call that starts
+ * without it does its trials on fewer threads.
  * Each replica is handled whole by one thread, so the number of threads
  * never changes a result.
  */
@@ -113,7 +117,7 @@ static long spin_ns(void)
     const char *policy = getenv("OMP_WAIT_POLICY");
     if (policy && (!strcmp(policy, "passive") || !strcmp(policy, "PASSIVE"))) return 0;
     const char *us = getenv("COAGENTS_SPIN_US");
-    return us ? atol(us) * 1000L : 20000L;
+    return us ? atol(us) * 1000L : 1000000L;
 }
 
 /*
