@@ -321,21 +321,26 @@ static void update(i64 D, i64 n, i64 A, const float *x, const i64 *a, const uint
 {
     const i64 C = n * A;
     if (n == 1) {
-        /* one unit (an agent): the trace increment touches one column and
-         * the step and decay are scalars, so the update is one flat loop */
+        /* one unit (an agent): the trace increment touches one column and the
+         * step and decay are scalars; rows in blocks that stay in L1 between
+         * the increment and the update, so the traces stream from memory once */
         const float on = active ? (float)active[0] : 1.0f;
-        for (i64 d = 0; d < D; d++) {
-            float *zd = z + d * C;
-            if (!replacing)
-                zd[a[0]] += x[d] * on;
-            else if (x[d] != 0.0f && on != 0.0f)
-                for (i64 c = 0; c < C; c++) zd[c] = (c == a[0] ? on : 0.0f) * x[d];
-        }
         const float s = step_u[0], dc = decay_u[0];
-        float *restrict wf = w, *restrict zf = z;
-        for (i64 j = 0; j < D * C; j++) {
-            wf[j] += zf[j] * s;
-            zf[j] *= dc;
+        const i64 rows = 64;
+        for (i64 d0 = 0; d0 < D; d0 += rows) {
+            const i64 d1 = d0 + rows < D ? d0 + rows : D;
+            for (i64 d = d0; d < d1; d++) {
+                float *zd = z + d * C;
+                if (!replacing)
+                    zd[a[0]] += x[d] * on;
+                else if (x[d] != 0.0f && on != 0.0f)
+                    for (i64 c = 0; c < C; c++) zd[c] = (c == a[0] ? on : 0.0f) * x[d];
+            }
+            float *restrict wf = w + d0 * C, *restrict zf = z + d0 * C;
+            for (i64 j = 0; j < (d1 - d0) * C; j++) {
+                wf[j] += zf[j] * s;
+                zf[j] *= dc;
+            }
         }
         return;
     }
