@@ -78,6 +78,7 @@ from coagents.node import Node as _Node  # (not exported: Node was the old name 
 from coagents.nodes.multiplexer import Multiplexer
 from coagents.noise import UniformNoise
 from coagents.spaces import check_action_space, spec_from_space
+from coagents.threads import TorchThreads as _Threads
 
 INPUT = "obs"
 #: the eager step on the CPU uses at most one of torch's threads per this many float
@@ -85,27 +86,6 @@ INPUT = "obs"
 #: than it saves, and on a busy machine far more: it spin-waits for cores that other
 #: processes hold); the fused step chooses its own threads (docs/native.md)
 EAGER_WORK_PER_THREAD = 1_000_000
-
-
-class _Threads:
-    """torch's intra-op threads lowered to ``limit`` for a block (``None``: left alone)."""
-
-    __slots__ = ("limit", "saved")
-
-    def __init__(self, limit: int | None) -> None:
-        self.limit, self.saved = limit, None
-
-    def __enter__(self) -> None:
-        if self.limit is not None:
-            current = torch.get_num_threads()
-            if current > self.limit:
-                self.saved = current
-                torch.set_num_threads(self.limit)
-
-    def __exit__(self, *exc) -> None:
-        if self.saved is not None:
-            torch.set_num_threads(self.saved)
-            self.saved = None
 
 
 _ALL_THREADS = _Threads(None)  # (networks saved whole before threads were chosen)

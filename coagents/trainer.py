@@ -84,6 +84,7 @@ from coagents.episodes import EpisodeStats, finite_sum
 from coagents.logger import RunLogger, padded
 from coagents.metrics import MetricsTable
 from coagents.task import TaskContext, find_hook, resolve_task
+from coagents.threads import TorchThreads
 from coagents.vector_env import TorchVectorEnv
 
 SUMMARY_NAME = "summary.json"
@@ -457,7 +458,8 @@ class Trainer:
         self.stats.add(reward, info, live, self._live_f)
         self.trial_steps += live
         next_action, signals = self._act_learn(obs, reward, terminated, truncated, info, live)
-        total = self.stats.add_signals(signals, self._live_f)
+        with TorchThreads(1):  # (bookkeeping: see coagents.threads)
+            total = self.stats.add_signals(signals, self._live_f)
         if self.divergence_check and signals and not finite_sum(total):
             self._raise_divergence(signals)
         ended = (terminated | truncated) & live
@@ -513,13 +515,9 @@ class Trainer:
         # a tensor is finite iff its min and max are (both propagate NaN): one pass
         # each, no temporary (isfinite().all() was 15x slower), on one thread
         # (milliseconds of work: more threads only wait for busy cores)
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
+        with TorchThreads(1):
             ends = torch.stack([torch.stack(torch.aminmax(v)).double() for _, v in tensors])
             flags = torch.isfinite(ends).all(1)
-        finally:
-            torch.set_num_threads(threads)
         if bool(flags.all()):
             return
         name, value = tensors[int((~flags).nonzero()[0])]

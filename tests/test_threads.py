@@ -83,3 +83,50 @@ def test_one_trial_never_wakes_a_kernel_thread():
     one, twelve = map(int, out.stdout.split())
     assert one == 0  # one trial: the calling thread alone
     assert twelve >= 1  # twelve trials: the pool's workers take part
+
+
+def test_torch_threads_only_lowers_and_always_restores():
+    from coagents.threads import TorchThreads
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with TorchThreads(1):
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 2
+        with TorchThreads(None), TorchThreads(4):  # left alone; never raised
+            assert torch.get_num_threads() == 2
+        with pytest.raises(KeyError), TorchThreads(1):
+            raise KeyError
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(previous)
+
+
+@pytest.mark.skipif(native.library() is None, reason="no C compiler")
+def test_the_fused_step_copies_its_outputs_on_one_torch_thread(monkeypatch):
+    """The copies act_learn hands back are made on one of torch's threads (a parallel
+    copy wakes torch's OpenMP threads onto the cores of the kernels' pool:
+    coagents.threads), and the user's setting is back after the call."""
+    from coagents.bench import paper_setup, run_steps
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        env, net = paper_setup(3, "cpu")
+        action = run_steps(env, net, net.act(env.reset(seed=0)), 2)
+        assert net._fused() is not None and net._fused().both is not None
+        seen, clone = [], torch.Tensor.clone
+
+        def recording_clone(tensor, *args, **kwargs):
+            seen.append(torch.get_num_threads())
+            return clone(tensor, *args, **kwargs)
+
+        monkeypatch.setattr(torch.Tensor, "clone", recording_clone)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        action, signals = net.act_learn(obs, reward, terminated, truncated)
+        monkeypatch.undo()
+        assert len(seen) == 1 + len(signals) and set(seen) == {1}
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(previous)

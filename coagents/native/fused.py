@@ -40,6 +40,7 @@ from coagents.native.bindings import (
     binding_for,
 )
 from coagents.node import OutputSpec
+from coagents.threads import TorchThreads
 from coagents.units.base import Population
 
 _i64, _ptr, _u64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_uint64
@@ -462,7 +463,8 @@ class Plan(_Owner):
             else:  # a node without a kernel, on its torch code
                 values = self._eager_act(step, values)
         if self.output is not None:
-            return self.output.clone()
+            with TorchThreads(1):
+                return self.output.clone()
         return values[self.net.output_name]
 
     def _given_noise(self, noise) -> None:
@@ -519,8 +521,9 @@ class Plan(_Owner):
             for _, bound in self.finals:
                 bound.args.final = None
         del finals
-        signals = {name: delta.clone() for name, delta in self.fused_signals if name not in paused}
-        return self.output.clone(), signals
+        with TorchThreads(1):  # (the copies on this thread: see coagents.threads)
+            signals = {n: delta.clone() for n, delta in self.fused_signals if n not in paused}
+            return self.output.clone(), signals
 
     def _point_obs(self, obs) -> None:
         """Point the plan's input at ``obs`` (checked: every call)."""
@@ -576,7 +579,8 @@ class Plan(_Owner):
         if self.all_fused and not paused and not finals and not self.python_gates:
             for step in self.learn_steps:  # (the whole step in C: the common case)
                 self._run(step, self.learn_work)
-            return {name: delta.clone() for name, delta in self.fused_signals}
+            with TorchThreads(1):
+                return {name: delta.clone() for name, delta in self.fused_signals}
         for source, mux_name, index in self.python_gates:
             masks = net.graph[mux_name].module.source_masks(
                 [net.specs[s] for s in net.graph[mux_name].inputs[1:]]

@@ -1,0 +1,37 @@
+"""torch's intra-op threads, lowered for a block of work.
+
+Small tensor operations (the copies a fused step hands back, the trainer's
+per-step bookkeeping) gain nothing from more than one of torch's threads and
+lose much: each parallel region wakes torch's OpenMP threads, which then
+spin-wait for milliseconds on the very cores that the native kernels' pool
+(:mod:`coagents.native`) runs on, and on a busy machine on cores that other
+processes hold. At 128 trials of the paper network on 2 cores, copying the
+features' TD errors [128, 1000] with torch's 2 threads right after the fused
+step took 0.8 ms and slowed the next step's kernels; on one thread, 0.05 ms.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+class TorchThreads:
+    """``with TorchThreads(limit):`` torch's intra-op threads at most ``limit`` for the
+    block (``None``: left alone); restored after it. Costs about 0.2 us."""
+
+    __slots__ = ("limit", "saved")
+
+    def __init__(self, limit: int | None) -> None:
+        self.limit, self.saved = limit, None
+
+    def __enter__(self) -> None:
+        if self.limit is not None:
+            current = torch.get_num_threads()
+            if current > self.limit:
+                self.saved = current
+                torch.set_num_threads(self.limit)
+
+    def __exit__(self, *exc) -> None:
+        if self.saved is not None:
+            torch.set_num_threads(self.saved)
+            self.saved = None
