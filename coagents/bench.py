@@ -2,7 +2,7 @@
 
     python -m coagents.bench [--json] [--threads T] [--trials 1 32 128 512] [--skip PARTS]
     python -m coagents.bench --breakdown [--trials B ...]
-    python -m coagents.bench --experiment          # also the whole paper_fig2 run (~1.5 min)
+    python -m coagents.bench --experiment          # also the whole paper_fig2 run (~75 s)
 
 Builds the network of ``conf/network/paper_cn.yaml`` (1000 Q(lambda) binary
 feature units over the 20 LIDAR inputs plus a bias, an agent over 10 motor
