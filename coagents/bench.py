@@ -1,6 +1,7 @@
 """Benchmark: learning steps per second of the paper-sized coagent network, and what bounds them.
 
     python -m coagents.bench [--json] [--threads T] [--trials 1 32 128 512] [--skip PARTS]
+    python -m coagents.bench --trials 1 --skip loop,train,busy --processes 20
     python -m coagents.bench --breakdown [--trials B ...]
     python -m coagents.bench --experiment          # also the whole paper_fig2 run (~75 s)
 
@@ -20,7 +21,10 @@ size's own):
   time of one pass over the weights and traces of every population (each
   float read and written once, the trials split between the same threads,
   :func:`coagents.native.fused.stream_seconds`) divided by the time per step:
-  the fraction of the step a learning step cannot do without;
+  the fraction of the step a learning step cannot do without; with
+  ``--processes N``, each size in N fresh processes, the median one
+  reported and every process's rate listed (fresh processes on a shared
+  machine can differ for their whole life);
 - **loop**: the same network built from 1500 single-unit modules stepped one
   by one (the reference the batched populations are measured against);
 - **train** (30 trials, the paper's): ``train.py +experiment=paper_fig2`` as
@@ -184,6 +188,16 @@ def _child(args: list[str], threads: int | None, env: dict | None = None) -> dic
     if result.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-3000:]}")
     return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def _median_process(args: list[str], threads: int | None, processes: int) -> dict:
+    """One size measured in ``processes`` fresh processes: the run with the median rate
+    (the lower of the two middle ones for an even count), with every run's rate in
+    ``process_rates``. Fresh processes differ: on a shared virtual machine a process
+    may run a whole measurement slower than the next (README "Benchmarks")."""
+    runs = [_child(args, threads) for _ in range(processes)]
+    median = sorted(runs, key=lambda run: run["trial_steps_per_s"])[(processes - 1) // 2]
+    return {**median, "process_rates": [run["trial_steps_per_s"] for run in runs]}
 
 
 def train_rate(threads: int | None, steps: int, extra: list[str] = ()) -> dict:
@@ -478,12 +492,20 @@ def main(argv: list[str] | None = None) -> dict:
     )
     parser.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     parser.add_argument("--rounds", type=int, default=5, help="busy machine: rounds per setting")
+    parser.add_argument(
+        "--processes",
+        type=int,
+        default=1,
+        help="sizes: measure each in this many fresh processes and report the median one",
+    )
     args = parser.parse_args(argv)
     trials = args.trials or ([1, 32] if args.breakdown else [1, 32, 128, 512])
     if any(b < 1 for b in trials):
         parser.error(f"--trials must be positive batch sizes, got {trials}")
     if args.threads is not None and args.threads < 1:
         parser.error(f"--threads must be >= 1, got {args.threads}")
+    if args.processes < 1:
+        parser.error(f"--processes must be >= 1, got {args.processes}")
     if args.steps < 1 or args.repeats < 1:
         parser.error(f"--steps and --repeats must be >= 1, got {args.steps} and {args.repeats}")
     skip = {p for p in args.skip.split(",") if p}
@@ -521,7 +543,9 @@ def main(argv: list[str] | None = None) -> dict:
     common += ["--budget", str(args.budget)]
     if "sizes" not in skip:
         for b in trials:
-            size = _child([*common, "--child", "size", str(b), str(args.steps)], args.threads)
+            size = _median_process(
+                [*common, "--child", "size", str(b), str(args.steps)], args.threads, args.processes
+            )
             results[f"size_{b}"] = size
             results[f"trial_steps_per_s_{b}"] = size["trial_steps_per_s"]
             results[f"bound_fraction_{b}"] = size["bound_fraction"]
@@ -535,6 +559,9 @@ def main(argv: list[str] | None = None) -> dict:
                 f"{size['us_per_step']:,.0f} us/step{bound}, "
                 f"peak RSS {size['peak_rss_mib']:,.0f} MiB"
             )
+            if args.processes > 1:
+                rates = ", ".join(f"{r:,.0f}" for r in sorted(size["process_rates"]))
+                log(f"        the median of {args.processes} fresh processes: {rates}")
         results["kernels"] = results[f"size_{trials[0]}"]["kernels"]
         if 1 in trials:
             results["steps_per_s_1"] = results["trial_steps_per_s_1"]

@@ -59,9 +59,39 @@ def test_network_benchmark_prints_json_with_the_documented_keys():
 def test_the_benchmark_refuses_bad_arguments():
     from coagents.bench import main
 
-    for args in (["--trials", "0"], ["--threads", "0"], ["--skip", "nothing"], ["--steps", "0"]):
+    for args in (
+        ["--trials", "0"],
+        ["--threads", "0"],
+        ["--skip", "nothing"],
+        ["--steps", "0"],
+        ["--processes", "0"],
+    ):
         with pytest.raises(SystemExit):
             main(args)
+
+
+def test_processes_report_the_median_process_and_every_rate(monkeypatch):
+    """``--processes 3``: each size in three fresh processes, the median one reported
+    whole (its own fields, not a mix), every process's rate listed."""
+    from coagents import bench
+
+    rates = iter([30.0, 10.0, 20.0])
+    calls = []
+
+    def fake_child(args, threads, env=None):
+        calls.append(args)
+        rate = next(rates)
+        return {"trials": 2, "trial_steps_per_s": rate, "sustained_trial_steps_per_s": rate / 2,
+                "us_per_step": 2e6 / rate, "bound_us": None, "bound_fraction": None,
+                "peak_rss_mib": rate, "kernels": "eager", "threads": 1}  # fmt: skip
+
+    monkeypatch.setattr(bench, "_child", fake_child)
+    out = bench.main(["--json", "--trials", "2", "--skip", "loop,train,busy", "--processes", "3"])
+    assert len(calls) == 3 and all("size" in c for c in calls)
+    size = out["size_2"]
+    assert size["trial_steps_per_s"] == 20.0 == out["trial_steps_per_s_2"]
+    assert size["peak_rss_mib"] == 20.0  # the median run's own figures
+    assert size["process_rates"] == [30.0, 10.0, 20.0]
 
 
 def test_breakdown_names_every_part_and_fused_op():
