@@ -1,15 +1,16 @@
 """torch's intra-op threads, lowered for a block of work.
 
-Small tensor operations (the copies a fused step hands back, the trainer's
-per-step bookkeeping) gain nothing from more than one of torch's threads and
-can lose much: a parallel region wakes torch's OpenMP threads, which then
-spin-wait on the very cores that the native kernels' pool
-(:mod:`coagents.native`) runs on, and on a busy machine on cores that other
-processes hold. At 128 trials of the paper network on 2 cores, copying the
-features' TD errors ``[128, 1000]`` on torch's 2 threads after each fused
-step held the whole step to 32,860 trial-steps/s; on one thread it ran at
-58,871 (``python -m coagents.bench --trials 128 --skip busy,train,loop
---threads 2``; docs/native.md, "Threads").
+Small tensor operations (the copies a fused ``act`` or ``learn`` hands back,
+the trainer's per-step bookkeeping; ``act_learn`` makes its copies in C)
+gain nothing from more than one of torch's threads and can lose much: a
+parallel region wakes torch's OpenMP threads, which then spin-wait on the
+very cores that the native kernels' pool (:mod:`coagents.native`) runs on,
+and on a busy machine on cores that other processes hold. At 128 trials of
+the paper network on 2 cores, copying the features' TD errors
+``[128, 1000]`` on torch's 2 threads after each fused step held the whole
+step to 32,860 trial-steps/s; on one thread it ran at 58,871 (``python -m
+coagents.bench --trials 128 --skip busy,train,loop --threads 2``;
+docs/native.md, "Threads").
 """
 
 from __future__ import annotations

@@ -104,10 +104,11 @@ def test_torch_threads_only_lowers_and_always_restores():
 
 
 @pytest.mark.skipif(native.library() is None, reason="no C compiler")
-def test_the_fused_step_copies_its_outputs_on_one_torch_thread(monkeypatch):
-    """The copies act_learn hands back are made on one of torch's threads (a parallel
-    copy wakes torch's OpenMP threads onto the cores of the kernels' pool:
-    coagents.threads), and the user's setting is back after the call."""
+def test_the_fused_step_hands_back_its_own_copies_made_in_c(monkeypatch):
+    """act_learn's action and TD errors are copied by the plan's last op, in C on the
+    kernels' threads (no torch copy, which would wake torch's OpenMP threads onto the
+    pool's cores: coagents.threads), into new tensors every call: the caller may keep
+    them (their values stay), and they hold the plan's values of that call."""
     from coagents.bench import paper_setup, run_steps
 
     previous = torch.get_num_threads()
@@ -115,18 +116,31 @@ def test_the_fused_step_copies_its_outputs_on_one_torch_thread(monkeypatch):
     try:
         env, net = paper_setup(3, "cpu")
         action = run_steps(env, net, net.act(env.reset(seed=0)), 2)
-        assert net._fused() is not None and net._fused().both is not None
-        seen, clone = [], torch.Tensor.clone
+        plan = net._fused()
+        assert plan is not None and plan.both is not None
+        clone, kept = torch.Tensor.clone, []
 
-        def recording_clone(tensor, *args, **kwargs):
-            seen.append(torch.get_num_threads())
-            return clone(tensor, *args, **kwargs)
+        def no_clone(tensor, *args, **kwargs):
+            raise AssertionError("act_learn copied with torch")
 
-        monkeypatch.setattr(torch.Tensor, "clone", recording_clone)
-        obs, reward, terminated, truncated, _ = env.step(action)
-        action, signals = net.act_learn(obs, reward, terminated, truncated)
-        monkeypatch.undo()
-        assert len(seen) == 1 + len(signals) and set(seen) == {1}
+        for _ in range(2):
+            obs, reward, terminated, truncated, _ = env.step(action)
+            monkeypatch.setattr(torch.Tensor, "clone", no_clone)
+            action, signals = net.act_learn(obs, reward, terminated, truncated)
+            monkeypatch.undo()
+            assert torch.equal(action, plan.output)  # this call's values
+            for name, delta in plan.fused_signals:
+                assert torch.equal(signals[name], delta), name
+            kept.append((action, signals, clone(action), {k: clone(v) for k, v in signals.items()}))
+        buffers = {plan.output.data_ptr(), *(d.data_ptr() for _, d in plan.fused_signals)}
+        first, second = kept
+        for action, signals, action_then, signals_then in kept:
+            assert torch.equal(action, action_then)  # kept: not overwritten by the next call
+            for name, delta in signals.items():
+                assert torch.equal(delta, signals_then[name]), name
+            pointers = [action.data_ptr(), *(v.data_ptr() for v in signals.values())]
+            assert not buffers & set(pointers)
+        assert first[0].data_ptr() != second[0].data_ptr()
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(previous)

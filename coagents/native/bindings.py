@@ -331,6 +331,10 @@ class GateArgs(ctypes.Structure):
     ]
 
 
+class CopyOutArgs(ctypes.Structure):
+    _fields_ = [("n", _i64), ("src", _ptr), ("dst", _ptr), ("row", _ptr)]
+
+
 class StreamArgs(ctypes.Structure):
     _fields_ = [("n_arrays", _i64), ("w", _ptr), ("z", _ptr), ("per", _ptr)] + [
         ("c", ctypes.c_float),
@@ -349,4 +353,5 @@ STRUCTS = {
     "noise": NoiseArgs,
     "gate": GateArgs,
     "stream": StreamArgs,
+    "copy_out": CopyOutArgs,
 }

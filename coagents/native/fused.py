@@ -33,6 +33,7 @@ from coagents import native
 from coagents.native.bindings import (
     STRUCTS,
     Bound,
+    CopyOutArgs,
     GateArgs,
     Inputs,
     NoiseArgs,
@@ -400,9 +401,7 @@ class Plan(_Owner):
         self.act_steps = self._segments(act)
         self.learn_steps = self._segments(learn)
         # act then learn for each trial in one call (act_learn): where every node is fused
-        self.both = None
-        if all(e[1] is not None for e in [*act, *learn]):
-            self.both = _Segment(self.lib, [e[:3] for e in [*act, *learn]], 0)
+        every_node_fused = all(e[1] is not None for e in [*act, *learn])
         self.learn_work = self.batch * sum(b.work for b in self.bound.values())  # all replicas
         copied = getattr(self, "copied", set())
         self.copy_after = {n for n in copied}  # eager nodes whose outputs fused ops read
@@ -417,6 +416,20 @@ class Plan(_Owner):
         name = net.output_name  # the network's output, when a fused node writes it
         self.output = self.slots[name].value() if name in self.bound else None
         self.finals = [(n, b) for n, b in self.bound.items() if b.final is not None]
+        # act then learn for each trial in one call (act_learn), where every node is
+        # fused; last, each trial's action and TD errors copied into the caller's tensors
+        self.both = None
+        if every_node_fused:
+            copies = [self.output, *(delta for _, delta in self.fused_signals)]
+            src = (_ptr * len(copies))(*(t.data_ptr() for t in copies))
+            rows = (_i64 * len(copies))(*(t[0].numel() * t.element_size() for t in copies))
+            self.copy_dst = (_ptr * len(copies))()
+            self.copy_args = CopyOutArgs(n=len(copies), src=ctypes.addressof(src))
+            self.copy_args.dst, self.copy_args.row = map(ctypes.addressof, (self.copy_dst, rows))
+            for kept in (src, rows, self.copy_dst, self.copy_args):
+                self.keep(kept)
+            entries = [e[:3] for e in [*act, *learn]] + [("copy", "copy_out", self.copy_args)]
+            self.both = _Segment(self.lib, entries, 0)
 
     def _segments(self, entries) -> list:
         steps, run = [], []
@@ -508,6 +521,7 @@ class Plan(_Owner):
         drawn = noise is None
         self._noise(noise)
         finals = self._learn_inputs(reward, terminated, truncated, mask, final_pass)
+        action, signals = self._fresh_outputs(paused)
         both = self.both
         try:
             if paused:
@@ -521,9 +535,23 @@ class Plan(_Owner):
             for _, bound in self.finals:
                 bound.args.final = None
         del finals
-        with TorchThreads(1):  # (the copies on this thread: see coagents.threads)
-            signals = {n: delta.clone() for n, delta in self.fused_signals if n not in paused}
-            return self.output.clone(), signals
+        return action, signals
+
+    def _fresh_outputs(self, paused) -> tuple:
+        """The tensors act_learn hands back, new for every call (callers may keep them):
+        the action and the TD errors of the nodes not paused, filled by the plan's
+        copy-out op; the copy-out's destinations pointed at them."""
+        dst = self.copy_dst
+        action = torch.empty_like(self.output)
+        dst[0] = action.data_ptr()
+        signals = {}
+        for i, (name, delta) in enumerate(self.fused_signals, start=1):
+            if name in paused:
+                dst[i] = None
+                continue
+            signals[name] = torch.empty_like(delta)
+            dst[i] = signals[name].data_ptr()
+        return action, signals
 
     def _point_obs(self, obs) -> None:
         """Point the plan's input at ``obs`` (checked: every call)."""

@@ -60,6 +60,7 @@ OPS = (
     "basis_act",
     "mux_act",
     "gate_learn",
+    "copy_out",
     "qlambda_act",
     "qlambda_learn",
     "critic_act",

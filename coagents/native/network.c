@@ -183,6 +183,33 @@ void gate_learn(const void *args, const call_t *call, i64 b0, i64 b1)
     }
 }
 
+/* ------------------------------------------------------------ copy-out */
+
+/*
+ * The copies a call hands back (fused.py, Plan.act_learn: the action and the
+ * TD errors, in tensors of the caller's): array i's row of replica b, row[i]
+ * bytes, from src[i] to dst[i] (NULL: not this call). The last op of a plan,
+ * so each replica's rows are copied on the thread that has just computed
+ * them, from its cache.
+ */
+typedef struct copy_out {
+    i64 n;
+    const char *const *src; /* [n] */
+    char *const *dst;       /* [n], set per call */
+    const i64 *row;         /* [n] bytes per replica */
+} copy_out_t;
+
+void copy_out(const void *args, const call_t *call, i64 b0, i64 b1)
+{
+    (void)call;
+    const copy_out_t *g = args;
+    for (i64 i = 0; i < g->n; i++) {
+        if (!g->dst[i]) continue;
+        const i64 row = g->row[i];
+        memcpy(g->dst[i] + b0 * row, g->src[i] + b0 * row, (b1 - b0) * row);
+    }
+}
+
 /* ----------------------------------------------------------- reference */
 
 /*
@@ -235,6 +262,7 @@ i64 struct_size(const char *name)
     if (!strcmp(name, "mux")) return sizeof(mux_t);
     if (!strcmp(name, "gate")) return sizeof(gate_t);
     if (!strcmp(name, "stream")) return sizeof(stream_t);
+    if (!strcmp(name, "copy_out")) return sizeof(copy_out_t);
     if (!strcmp(name, "qlambda")) return QLAMBDA_SIZE;
     if (!strcmp(name, "critic")) return CRITIC_SIZE;
     if (!strcmp(name, "bernoulli")) return BERNOULLI_SIZE;
