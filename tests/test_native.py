@@ -117,6 +117,19 @@ def test_q_lambda_native_matches_eager(algorithm, traces, n_units):
     _drive(eager, fast, _real(5), gates=gates, masks=True)
 
 
+@pytest.mark.parametrize("traces", ["accumulating", "replacing"])
+def test_q_lambda_native_one_unit_over_many_inputs_matches_eager(traces):
+    # one unit's update runs in blocks of 64 input rows (the agent: 1001 inputs):
+    # 150 inputs and the bias span two whole blocks and a part
+    def make(kernel):
+        return QLambda(1, 4, alpha=0.2, lam=0.8, epsilon=0.3, traces=traces,
+                       normalize_step=True, init_std=0.5, kernel=kernel)  # fmt: skip
+
+    eager, fast = _pair(make, 150)
+    _drive(eager, fast, _real(150), gates=lambda g: torch.rand(B, 1, generator=g) < 0.6,
+           masks=True)  # fmt: skip
+
+
 @pytest.mark.parametrize("n_units", [40, 16, 7])
 def test_q_lambda_native_binary_units_explore_and_exploit_as_eager(n_units):
     # the paper's features: two actions, one draw, first-maximum ties (a vectorised path,

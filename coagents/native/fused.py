@@ -400,7 +400,6 @@ class Plan(_Owner):
             learn.append((name, bound.learn, bound.args, 0) if bound else (name, None))
         self.act_steps = self._segments(act)
         self.learn_steps = self._segments(learn)
-        # act then learn for each trial in one call (act_learn): where every node is fused
         every_node_fused = all(e[1] is not None for e in [*act, *learn])
         self.learn_work = self.batch * sum(b.work for b in self.bound.values())  # all replicas
         copied = getattr(self, "copied", set())
