@@ -28,7 +28,15 @@
  * microseconds to wake (more on a virtual machine), and a call that starts
  * without it does its trials on fewer threads.
  * Each replica is handled whole by one thread, so the number of threads
- * never changes a result.
+ * never changes a result, nor does the order in which they are claimed.
+ *
+ * The order (a call's trials touch megabytes, more than a core's L2 cache):
+ * the calling thread claims from one end of a circle of the replicas and the
+ * workers from the other, and each call starts where the last one ended,
+ * with both directions reversed, so that every thread begins with the
+ * replicas it finished the last call with, whose data its cache still holds
+ * (an idle worker only spins in between). One thread alone goes forward and
+ * back. See claim_order.
  */
 #define _GNU_SOURCE
 #include <pthread.h>
@@ -86,6 +94,7 @@ typedef struct job {
     _Atomic(range_fn) fn;
     _Atomic(const void *) args;
     _Atomic i64 n;
+    _Atomic i64 start, dir; /* the claim order (claim_order) */
     _Atomic int helpers;   /* workers with a lower index take part */
     _Atomic i64 finished;  /* replicas done */
 } job_t;
@@ -95,8 +104,9 @@ static struct pool {
     pthread_cond_t wake;
     int workers;           /* started */
     _Atomic int sleeping;  /* workers waiting on `wake` */
-    /* (job number << 32) | next replica: claimed by compare-and-swap, so that a
-     * worker holding an old job number can never claim from a newer job */
+    /* (job number << 32) | (replicas the caller claimed << 16) | replicas the
+     * workers claimed: claimed by compare-and-swap, so that a worker holding an
+     * old job number can never claim from a newer job */
     _Atomic uint64_t state;
     job_t jobs[2];
     long spin_ns;
@@ -121,22 +131,68 @@ static long spin_ns(void)
 }
 
 /*
- * Claim and run replicas of job `number` until none is left. A worker late
+ * The claim order. The replicas [0, n) lie on a circle; a call has a start s
+ * and a direction d (+1 or -1): the calling thread's k-th claim is replica
+ * s + d k, the workers' k-th claim s - d (k + 1) (mod n), until the two meet.
+ * The next call starts at the caller's last replica and the workers' last
+ * (its neighbour), with d reversed, so each side first revisits, latest
+ * first, the replicas it has just done. The order is kept from call to call
+ * in one word, (n << 33) | (s << 1) | (d < 0), written whole and checked
+ * against n when read, so calls from other threads or of other sizes only
+ * ever restart it at (0, +1).
+ */
+#define TWO_ENDED_MAX 0xffffLL /* the claim counts are 16 bits each */
+static _Atomic uint64_t order_state;
+
+static void claim_order(i64 n, i64 *start, i64 *dir)
+{
+    const uint64_t o = atomic_load_explicit(&order_state, memory_order_relaxed);
+    const i64 s = (i64)((o >> 1) & 0xffffffffu);
+    const int same = (i64)(o >> 33) == n && s < n;
+    *start = same ? s : 0;
+    *dir = same && (o & 1) ? -1 : 1;
+}
+
+/* After a call of n replicas whose caller claimed `mine` of them. */
+static void next_order(i64 n, i64 start, i64 dir, i64 mine)
+{
+    if (n > TWO_ENDED_MAX) return; /* (one shared counter: claimed in index order) */
+    const i64 last = ((start + dir * (mine - 1)) % n + n) % n; /* (mine = 0: the workers' first) */
+    const uint64_t o = ((uint64_t)n << 33) | ((uint64_t)last << 1) | (uint64_t)(dir > 0);
+    atomic_store_explicit(&order_state, o, memory_order_relaxed);
+}
+
+static i64 replica_at(i64 n, i64 start, i64 dir, i64 k)
+{
+    return ((start + dir * k) % n + n) % n;
+}
+
+/*
+ * Claim and run replicas of job `number` until none is left, from the
+ * caller's end (caller = 1) or the workers' (claim_order). A worker late
  * for a job may read the fields of a newer one in the same slot, but it runs
  * nothing with them: its compare-and-swap succeeds only while the state still
  * holds its job's number, and a slot is rewritten only two jobs later.
  */
-static i64 work_on(uint32_t number)
+static i64 work_on(uint32_t number, int caller)
 {
     job_t *job = &pool.jobs[number & 1];
     const range_fn fn = atomic_load(&job->fn);
     const void *args = atomic_load(&job->args);
     const i64 n = atomic_load(&job->n);
+    const i64 start = atomic_load(&job->start), dir = atomic_load(&job->dir);
+    const int two_ended = n <= TWO_ENDED_MAX;
     i64 done = 0;
     uint64_t s = atomic_load(&pool.state);
-    while ((uint32_t)(s >> 32) == number && (i64)(s & 0xffffffffu) < n) {
-        if (!atomic_compare_exchange_weak(&pool.state, &s, s + 1)) continue; /* s reloaded */
-        const i64 b = (i64)(s & 0xffffffffu);
+    while ((uint32_t)(s >> 32) == number) {
+        const i64 mine = two_ended ? (i64)((s >> 16) & 0xffffu) : 0;
+        const i64 theirs = two_ended ? (i64)(s & 0xffffu) : (i64)(s & 0xffffffffu);
+        if (mine + theirs >= n) break;
+        const uint64_t claimed = s + (two_ended && caller ? (uint64_t)1 << 16 : 1);
+        if (!atomic_compare_exchange_weak(&pool.state, &s, claimed)) continue; /* s reloaded */
+        const i64 b = !two_ended ? theirs
+                      : caller   ? replica_at(n, start, dir, mine)
+                                 : replica_at(n, start, -dir, theirs + 1);
         fn(args, b, b + 1);
         atomic_fetch_add(&job->finished, 1);
         done++;
@@ -179,7 +235,7 @@ static void *worker(void *arg)
         }
         seen = number;
         if (index < atomic_load(&pool.jobs[number & 1].helpers))
-            work_on(number); /* claims nothing if the job is already over or replaced */
+            work_on(number, 0); /* claims nothing if the job is already over or replaced */
     }
     return NULL;
 }
@@ -224,6 +280,10 @@ static void pool_run(i64 n, int helpers, range_fn fn, const void *args)
     atomic_store(&job->fn, fn);
     atomic_store(&job->args, args);
     atomic_store(&job->n, n);
+    i64 first, dir;
+    claim_order(n, &first, &dir);
+    atomic_store(&job->start, first);
+    atomic_store(&job->dir, dir);
     atomic_store(&job->helpers, helpers);
     atomic_store(&job->finished, 0);
     atomic_store(&pool.state, (uint64_t)number << 32);
@@ -234,8 +294,9 @@ static void pool_run(i64 n, int helpers, range_fn fn, const void *args)
     }
     const fp_mode saved = flush_subnormals();
     const long start = now_ns();
-    const i64 mine = work_on(number);
+    const i64 mine = work_on(number, 1);
     restore_fp_mode(saved);
+    next_order(n, first, dir, mine);
     const long mine_done = now_ns();
     /* replicas claimed by workers may still be running: spin briefly, then
      * yield (a worker that holds a replica may be waiting for this core) */
@@ -279,7 +340,17 @@ void parallel(i64 n, i64 work, int threads, range_fn fn, const void *args)
     }
     if (helpers <= 0 || n > 0xffffffffLL) {
         const fp_mode saved = flush_subnormals();
-        fn(args, 0, n);
+        if (n == 1 || n > TWO_ENDED_MAX) {
+            fn(args, 0, n);
+        } else { /* forward, then back: each call begins where the last one ended */
+            i64 start, dir;
+            claim_order(n, &start, &dir);
+            for (i64 k = 0; k < n; k++) {
+                const i64 b = replica_at(n, start, dir, k);
+                fn(args, b, b + 1);
+            }
+            next_order(n, start, dir, n);
+        }
         restore_fp_mode(saved);
         return;
     }

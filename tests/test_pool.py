@@ -1,0 +1,117 @@
+"""The kernels' thread pool (coagents/native/pool.c): the order in which trials are claimed.
+
+Each trial is done whole by one thread, so the order never changes a result
+(tests/test_native.py holds 1, 2 and 3 threads to each other); it is chosen
+for the caches: the calling thread claims from one end of a circle of the
+trials and the workers from the other, and each call starts where the last
+one ended with both directions reversed, so every thread first revisits the
+trials it did last (one thread alone goes forward and back). These tests
+drive ``parallel`` with a Python callback that records who did which trial.
+The first checks that the kernels build wherever a compiler is found (the
+native tests skip where they do not).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib
+import threading
+import time
+
+import pytest
+
+from coagents import native
+
+native_library = importlib.import_module("coagents.native.library")
+
+RANGE_FN = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64)
+BIG_WORK = 1 << 30  # enough float updates per call for the pool's workers to take part
+
+
+def test_the_kernels_build_wherever_a_compiler_is_found():
+    # (else every native test would skip as "no C compiler" and a broken build pass unseen)
+    if native_library.disabled() or native_library._compiler() is None:
+        pytest.skip("native kernels disabled, or no C compiler here")
+    assert native.library() is not None, native_library.unavailable_reason()
+
+
+needs_kernels = pytest.mark.skipif(native.library() is None, reason="no C compiler")
+
+
+def _calls(n: int, threads: int, count: int) -> list[list[tuple[bool, int]]]:
+    """``count`` calls of ``parallel`` over ``n`` trials: per call, in claim order,
+    (done by the calling thread, trial)."""
+    lib = native.library()
+    parallel = lib.parallel
+    parallel.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int, RANGE_FN, ctypes.c_void_p]
+    parallel.restype = None
+    caller = threading.get_ident()
+    lock = threading.Lock()
+    calls: list[list[tuple[bool, int]]] = []
+
+    def record(args, b0, b1):
+        with lock:
+            calls[-1].extend((threading.get_ident() == caller, b) for b in range(b0, b1))
+        time.sleep(0.001)  # (a trial's work, without the GIL: the workers get their share)
+
+    callback = RANGE_FN(record)
+    for _ in range(count):
+        calls.append([])
+        parallel(n, BIG_WORK, threads, callback, None)
+    return calls
+
+
+def _arc(trials: list[int], n: int) -> int | None:
+    """The direction (+1 or -1) in which ``trials`` step around the circle of ``n``,
+    or None if they do not (0 or 1 trial: +1)."""
+    if len(trials) < 2:
+        return 1
+    step = (trials[1] - trials[0]) % n
+    direction = 1 if step == 1 else -1 if step == n - 1 else None
+    if direction is None:
+        return None
+    ok = all((b - a) % n == direction % n for a, b in zip(trials, trials[1:], strict=False))
+    return direction if ok else None
+
+
+@needs_kernels
+def test_one_thread_goes_forward_and_back():
+    n = 13
+    calls = _calls(n, 1, 4)
+    orders = [[b for _, b in call] for call in calls]
+    assert all(by_caller for call in calls for by_caller, _ in call)
+    forward, backward = list(range(n)), list(range(n - 1, -1, -1))
+    # each call begins with the trial the last one ended with, the other way round
+    assert orders[1:] in ([backward, forward, backward], [forward, backward, forward])
+    assert orders[0] == orders[2]
+
+
+@needs_kernels
+def test_the_caller_and_the_workers_claim_from_the_two_ends_and_start_where_they_ended():
+    n = 11
+    calls = _calls(n, 2, 12)
+    shared, previous_last, previous_direction = 0, None, None
+    for call in calls:
+        assert sorted(b for _, b in call) == list(range(n))  # every trial once
+        mine = [b for by_caller, b in call if by_caller]
+        theirs = [b for by_caller, b in call if not by_caller]
+        # the caller goes one way round from the start, the workers the other way
+        direction = _arc(mine, n) if len(mine) > 1 else None
+        if len(theirs) > 1:
+            assert _arc(theirs, n) is not None, theirs
+            direction = direction or -_arc(theirs, n)
+            assert _arc(theirs, n) == -direction, (mine, theirs)
+        if mine and theirs:
+            shared += 1
+            assert theirs[0] == (mine[0] - (direction or 1)) % n or direction is None, (
+                mine,
+                theirs,
+            )
+        # each call starts with the caller's last trial, the other way round
+        if mine and previous_last is not None:
+            assert mine[0] == previous_last, (previous_last, mine)
+            if direction is not None and previous_direction is not None:
+                assert direction == -previous_direction
+        previous_last = mine[-1] if mine else None
+        previous_direction = direction
+    assert shared >= 1  # the workers took part in some calls
