@@ -65,26 +65,26 @@ class EpisodeStats:
         """Add each signal's per-copy mean ``|delta|`` (``live_f``: the live copies as float64
         ``[B]``); returns their sum over copies and signals (a float64 tensor, or 0.0).
 
-        The hot path: three tensor operations per signal, into buffers kept from
-        step to step (``|delta|`` and its mean per copy, in the signal's dtype),
-        and one sum. The arithmetic is that of ``delta.abs().mean(-1).double() *
-        live`` added to the float64 total: multiplying by 1.0 or 0.0 and widening
-        to float64 are exact.
+        The hot path, into buffers kept from step to step (``|delta|`` and its
+        mean per copy, in the signal's dtype): per signal ``|delta|`` and its
+        mean (for one value per copy, ``|delta|`` alone: a mean of one value is
+        that value), then one update of every total and one sum. The
+        arithmetic is that of ``delta.abs().mean(-1).double() * live`` added
+        to the float64 total: multiplying by 1.0 or 0.0 and widening to
+        float64 are exact.
         """
         if not signals:
             return 0.0
         scratch = self._scratch.get(tuple(signals))
         if scratch is None or not scratch.fits(signals):
             scratch = self._scratch[tuple(signals)] = _SignalScratch(signals)
-        for flat, mean, (name, delta) in zip(
-            scratch.flat, scratch.means, signals.items(), strict=True
-        ):
-            torch.abs(delta.reshape(delta.shape[0], -1), out=flat)
-            torch.mean(flat, -1, out=mean)
-            td = self.td.get(name)
-            if td is None:
-                td = self.td[name] = torch.zeros(len(mean), dtype=torch.float64, device=mean.device)
-            td.addcmul_(mean, live_f)
+        for delta, out, mean, reduce in zip(signals.values(), *scratch.buffers, strict=True):
+            if not reduce:  # one value per copy: |delta| is its mean
+                torch.abs(delta, out=out)
+                continue
+            torch.abs(delta if delta.dim() == 2 else delta.reshape(out.shape), out=out)
+            torch.mean(out, -1, out=mean)
+        scratch.accumulate(self.td, live_f)
         return scratch.total()
 
     # -- at episode ends -----------------------------------------------------------------
@@ -168,26 +168,61 @@ class EpisodeStats:
 
 
 class _SignalScratch:
-    """:meth:`EpisodeStats.add_signals`' buffers for one set of signals: per signal
-    ``|delta|`` ``[B, numel]`` and its mean ``[B]``, in the signal's dtype; the means
-    are the rows of one ``[n_signals, B]`` tensor where the dtypes agree (one sum)."""
+    """:meth:`EpisodeStats.add_signals`' buffers for one set of signals, in the signals'
+    dtype: per signal its mean ``|delta|`` ``[B]`` and the buffer ``|delta|`` is
+    written to, ``[B, numel]`` (the mean itself for one value per copy). Where the
+    dtypes and devices agree, the means are the rows of one ``[n_signals, B]``
+    tensor and the float64 totals the rows of another, so that one operation
+    updates every total and one sums the means."""
 
     def __init__(self, signals: dict[str, torch.Tensor]) -> None:
         deltas = list(signals.values())
         B = deltas[0].shape[0]
+        self.names = list(signals)
         self.shapes = [(d.shape, d.dtype, d.device) for d in deltas]
-        self.flat = [torch.empty((B, d[0].numel()), dtype=d.dtype, device=d.device) for d in deltas]
         kinds = {(d.dtype, d.device) for d in deltas}
+        self.rows = self.totals = None
         if len(kinds) == 1:
             dtype, device = kinds.pop()
             self.rows = torch.empty((len(deltas), B), dtype=dtype, device=device)
             self.means = list(self.rows)
+            self.totals = torch.zeros((len(deltas), B), dtype=torch.float64, device=device)
+            self.total_rows = list(self.totals)
         else:
-            self.rows = None
             self.means = [torch.empty(B, dtype=d.dtype, device=d.device) for d in deltas]
+        # |delta| goes to a [B, numel] buffer, or for one value per copy to the mean
+        # itself, seen in the signal's shape
+        self.abs_out = [
+            m.view(d.shape)
+            if d[0].numel() == 1
+            else torch.empty((B, d[0].numel()), dtype=d.dtype, device=d.device)
+            for d, m in zip(deltas, self.means, strict=True)
+        ]
+        reduce = [d[0].numel() > 1 for d in deltas]
+        self.buffers = (self.abs_out, self.means, reduce)
 
     def fits(self, signals: dict[str, torch.Tensor]) -> bool:
         return self.shapes == [(d.shape, d.dtype, d.device) for d in signals.values()]
+
+    def accumulate(self, td: dict[str, torch.Tensor], live_f: torch.Tensor) -> None:
+        """``td[name] += mean * live_f`` for every signal. The totals ``td`` holds are the
+        rows of this scratch's ``[n_signals, B]`` tensor; any other (a loaded state, or
+        another signal set's) is first copied into its row and replaced by it."""
+        if self.totals is None:
+            for name, mean in zip(self.names, self.means, strict=True):
+                if name not in td:
+                    td[name] = torch.zeros(len(mean), dtype=torch.float64, device=mean.device)
+                td[name].addcmul_(mean, live_f)
+            return
+        for name, row in zip(self.names, self.total_rows, strict=True):
+            total = td.get(name)
+            if total is not row:
+                if total is None:
+                    row.zero_()
+                else:
+                    row.copy_(total)
+                td[name] = row
+        self.totals.addcmul_(self.rows, live_f)
 
     def total(self) -> torch.Tensor:
         """The sum of every mean, in float64."""

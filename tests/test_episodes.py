@@ -45,6 +45,7 @@ def test_signals_match_the_plain_formula_bit_for_bit():
         signals = {
             "features": torch.randn(B, 1000, generator=gen) * 10.0 ** (step - 3),
             "agent": torch.randn(B, generator=gen),
+            "critic": torch.randn(B, 1, generator=gen),  # (one value per copy, as [B, 1])
             "primitives": torch.randn(B, 10, 50, generator=gen),
         }
         if step % 3 == 2:
@@ -87,3 +88,31 @@ def test_returns_match_the_plain_formula_bit_for_bit():
         reference += reward * live
     assert torch.equal(stats.returns, reference)
     assert stats.returns.dtype == torch.float64
+
+
+def test_signal_totals_survive_a_saved_state_and_cleared_copies():
+    """The totals are rows of one tensor kept by add_signals; a loaded state (new
+    tensors) and cleared copies (in place) carry on exactly."""
+    B = 4
+    gen = torch.Generator().manual_seed(9)
+    stats, reference = _stats(B), {}
+    live_f = torch.ones(B, dtype=torch.float64)
+    for step in range(5):
+        signals = {"features": torch.randn(B, 30, generator=gen), "critic": torch.randn(B)}
+        stats.add_signals(signals, live_f)
+        for name, delta in signals.items():
+            per_trial = delta.abs().reshape(B, -1).mean(-1).double()
+            reference[name] = reference.get(name, torch.zeros(B, dtype=torch.float64)) + per_trial
+        if step == 1:
+            saved = {k: v.clone() for k, v in stats.state_dict()["td"].items()}
+            restored = _stats(B)
+            restored.load_state_dict({**stats.state_dict(), "td": saved})
+            stats = restored
+        if step == 3:
+            ended = torch.tensor([True, False, True, False])
+            stats.clear(ended)
+            for name in reference:
+                reference[name] = reference[name] * ~ended
+    for name in reference:
+        assert torch.equal(stats.td[name], reference[name]), name
+    assert stats.td["critic"].tolist() != [0.0] * B
