@@ -579,14 +579,22 @@ class CoagentNetwork(_Node):
         read of them leaves them in cache for the learn (docs/native.md).
         """
         plan = self._fused() if self.training and self.output is not None else None
-        if plan is None or plan.both is None or self._acts < 1 or not self._may_learn(truncated):
+        # learn's check of a truncation without a final pass, made here once: where it
+        # fails, the two calls, so that learn raises its error after the act, as they would
+        checked = truncated is not None and not self.__dict__["_final_pass"]
+        if (
+            plan is None
+            or plan.both is None
+            or self._acts < 1
+            or (checked and bool(truncated.any()))
+        ):
             draws = {} if noise is None and final_noise is None else dict(noise=noise)
             if final_noise is not None:
                 draws["final_noise"] = final_noise
             action = self.act(obs, final_obs=final_obs, **draws)
             return action, self.learn(reward, terminated, truncated, mask=mask)
         self._act_prelude(obs, final_obs, final_noise)
-        truncated, paused, final_pass = self._learn_prelude(truncated)
+        truncated, paused, final_pass = self._learn_prelude(truncated, checked=checked)
         if final_obs is not None:  # (the final pass ran torch code on the nodes: checked again)
             plan = self._fused()
         action, signals = plan.act_learn(
@@ -607,15 +615,9 @@ class CoagentNetwork(_Node):
                 self._act_final(final_obs, final_noise)
         self.__dict__["_acts"] += 1  # (past nn.Module.__setattr__: this is the hot path)
 
-    def _may_learn(self, truncated) -> bool:
-        """Whether learn's checks pass after the act now due (act_learn: else the two calls,
-        so that learn raises its error after the act, as they would)."""
-        if self.__dict__["_final_pass"] or truncated is None:
-            return True
-        return not bool(truncated.any())  # (learn's error: truncated without a final pass)
-
-    def _learn_prelude(self, truncated):
-        """learn's checks and APCA bookkeeping: ``(truncated or None, paused, final pass)``."""
+    def _learn_prelude(self, truncated, checked: bool = False):
+        """learn's checks and APCA bookkeeping: ``(truncated or None, paused, final pass)``
+        (``checked``: the caller has found no replica truncated)."""
         if not self.training:
             raise RuntimeError(
                 "the network is in greedy (eval) mode, where it does not learn; call "
@@ -631,7 +633,7 @@ class CoagentNetwork(_Node):
         if final_pass:
             state["_final_pass"] = False
         elif truncated is not None:
-            if bool(truncated.any()):
+            if not checked and bool(truncated.any()):
                 rows = truncated.nonzero().flatten().tolist()
                 raise RuntimeError(
                     f"learn(): replicas {rows} were truncated, but the latest act() got no "

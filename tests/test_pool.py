@@ -38,9 +38,9 @@ def test_the_kernels_build_wherever_a_compiler_is_found():
 needs_kernels = pytest.mark.skipif(native.library() is None, reason="no C compiler")
 
 
-def _calls(n: int, threads: int, count: int) -> list[list[tuple[bool, int]]]:
+def _calls(n: int, threads: int, count: int, pause: float = 0.001) -> list[list[tuple[bool, int]]]:
     """``count`` calls of ``parallel`` over ``n`` trials: per call, in claim order,
-    (done by the calling thread, trial)."""
+    (done by the calling thread, trial); each trial takes ``pause`` seconds."""
     lib = native.library()
     parallel = lib.parallel
     parallel.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int, RANGE_FN, ctypes.c_void_p]
@@ -52,7 +52,8 @@ def _calls(n: int, threads: int, count: int) -> list[list[tuple[bool, int]]]:
     def record(args, b0, b1):
         with lock:
             calls[-1].extend((threading.get_ident() == caller, b) for b in range(b0, b1))
-        time.sleep(0.001)  # (a trial's work, without the GIL: the workers get their share)
+        if pause:
+            time.sleep(pause)  # (a trial's work, without the GIL: the workers get their share)
 
     callback = RANGE_FN(record)
     for _ in range(count):
@@ -115,3 +116,10 @@ def test_the_caller_and_the_workers_claim_from_the_two_ends_and_start_where_they
         previous_last = mine[-1] if mine else None
         previous_direction = direction
     assert shared >= 1  # the workers took part in some calls
+
+
+@needs_kernels
+def test_more_trials_than_the_two_ended_counts_hold_are_each_done_once():
+    n = 70_000  # (beyond 65,535 the pool claims from one shared counter, in index order)
+    for call in _calls(n, 2, 2, pause=0.0):
+        assert sorted(b for _, b in call) == list(range(n))

@@ -274,6 +274,22 @@ def test_network_truncation_without_final_obs_is_an_error():
         net.act(torch.zeros(2, 1), final_obs=torch.zeros(1, 1))
 
 
+def test_act_learn_truncation_without_final_obs_is_the_same_error_after_the_act():
+    net = CoagentNetwork(
+        {"q": Wire(QLambda(1, 2), ["obs"])},
+        output="q",
+        observation_space=spaces.Box(-1.0, 1.0, (1,)),
+        batch_size=2,
+    )
+    net.act(torch.zeros(2, 1))
+    reward, terminated = torch.zeros(2), F([False, False])
+    net.act_learn(torch.zeros(2, 1), reward, terminated, F([False, False]))  # nothing cut
+    acts = net._acts
+    with pytest.raises(RuntimeError, match=r"replicas \[1\] were truncated.*final_obs"):
+        net.act_learn(torch.zeros(2, 1), reward, terminated, F([False, True]))
+    assert net._acts == acts + 1  # the act was made, as act() then learn() would make it
+
+
 def test_multiplexed_network_runs_a_final_pass_without_disturbing_credit():
     net = CoagentNetwork(
         {
