@@ -35,6 +35,55 @@ def padded(index: int, count: int) -> str:
     return f"{index:0{max(2, len(str(max(count - 1, 0))))}d}"
 
 
+def masked_crc32c(data: bytes) -> int:
+    """The masked CRC-32C a TFRecord (a TensorBoard event file record) carries, from
+    the ``crc32c`` package: the value of TensorBoard's own pure-Python function."""
+    import crc32c
+
+    x = crc32c.crc32c(data)
+    return ((((x >> 15) | (x << 17)) & 0xFFFFFFFF) + 0xA282EAD8) & 0xFFFFFFFF
+
+
+def use_fast_checksums() -> bool:
+    """Make TensorBoard's event writer checksum its records with :func:`masked_crc32c`.
+
+    TensorBoard's writer computes each record's CRC-32C in pure Python: about
+    50 us for a step's 400-byte event of scalars, on its writer thread, which
+    holds the interpreter's lock meanwhile, so the training loop waits; the
+    ``crc32c`` package computes the same value in under a microsecond. Returns
+    whether it is in use (not where the package or TensorBoard's writer module
+    is missing: their checksums are the same, only slower).
+    """
+    try:
+        import crc32c  # noqa: F401
+        from tensorboard.summary.writer import record_writer
+    except ImportError:
+        return False
+    if not callable(getattr(record_writer, "masked_crc32c", None)):
+        return False
+    record_writer.masked_crc32c = masked_crc32c
+    return True
+
+
+_PLAIN_NUMBERS = (float, int, bool)
+
+
+def scalar_values(tag: str, value) -> list:
+    """The ``Summary.Value`` protos of ``torch.utils.tensorboard.summary.scalar(tag, value)``.
+
+    For a Python number that is ``float(value)`` in ``simple_value``, made here
+    directly (``scalar`` goes through a numpy array: about 8 us a value, a dozen
+    values per step late in a run); anything else goes to ``scalar`` itself.
+    """
+    from tensorboard.compat.proto.summary_pb2 import Summary
+
+    if type(value) in _PLAIN_NUMBERS:
+        return [Summary.Value(tag=tag, simple_value=float(value))]
+    from torch.utils.tensorboard.summary import scalar
+
+    return list(scalar(tag, value).value)
+
+
 class RunLogger:
     """Routes scalars, histograms, images and text to one event file.
 
@@ -63,6 +112,8 @@ class RunLogger:
         self._failed_tags: set[str] = set()
         if enabled:
             from torch.utils.tensorboard import SummaryWriter
+
+            use_fast_checksums()
 
             self.log_dir = Path(run_dir) / TB_DIR
             self.writer = SummaryWriter(

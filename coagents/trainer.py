@@ -81,7 +81,7 @@ from tqdm.auto import tqdm
 
 from coagents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_atomic, write_text_atomic
 from coagents.episodes import EpisodeStats, finite_sum
-from coagents.logger import RunLogger, padded
+from coagents.logger import RunLogger, padded, scalar_values
 from coagents.metrics import MetricsTable
 from coagents.task import TaskContext, find_hook, resolve_task
 from coagents.threads import TorchThreads
@@ -654,12 +654,11 @@ class Trainer:
         if log.writer is None:
             return
         from tensorboard.compat.proto.summary_pb2 import Summary
-        from torch.utils.tensorboard.summary import scalar
 
         values = []
         for tag, value in scalars:
             try:
-                values.extend(scalar(tag, value).value)
+                values.extend(scalar_values(tag, value))
             except Exception as error:  # noqa: BLE001  (logging never stops a run)
                 log._failed(tag, error)
         if values:
