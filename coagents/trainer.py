@@ -71,6 +71,7 @@ from __future__ import annotations
 import copy
 import json
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -395,7 +396,11 @@ class Trainer:
             dynamic_ncols=True,
             leave=True,
         )
-        self._bar, self._recent, self._recent_rows = bar, [], []
+        self._bar, self._postfix_at = bar, -float("inf")
+        # the last 10 episode lengths per trial (the bar's figure) and the rows of the
+        # last 10% of episodes (the final metrics)
+        self._recent = deque(maxlen=10 * self.trials)
+        self._recent_rows = deque(maxlen=self.trials * max(self.settings.episodes // 10, 1))
         start_step, start_time = self.step, time.monotonic()
         stop_at = self.settings.stop_after_episodes
         check_every = self.settings.param_check_every
@@ -581,7 +586,8 @@ class Trainer:
                 "wall_time": wall,
             }
         rows = self.stats.rows(finished, fields)
-        rows += self.stats.rows(censored, fields)
+        if censored:
+            rows += self.stats.rows(censored, fields)
         self.censored += len(censored)
         for trial in finished:
             episodes[trial] += 1
@@ -592,8 +598,9 @@ class Trainer:
         for trial, status in stopped.items():
             if self.status[trial] == RUNNING:
                 self.status[trial] = status
-        reset = ended.clone()
+        reset = ended
         if censored:
+            reset = ended.clone()
             reset[censored] = True
         self.stats.clear(reset)
         if finished:
@@ -609,14 +616,12 @@ class Trainer:
         if total is None:
             total = int(self.episode.sum())
         self._recent_rows.extend(rows)
-        self._recent_rows = self._recent_rows[-self.trials * max(self.settings.episodes // 10, 1) :]
         scalars = []
         for row in rows:
             trial = padded(row["trial"], self.trials)
             scalars.append((f"trials/episode_steps/{trial}", row["steps"]))
             scalars.append((f"trials/episode_return/{trial}", row["return"]))
             self._recent.append(row["steps"])
-        self._recent = self._recent[-10 * self.trials :]
         n = len(rows)
         scalars.append(("charts/episode_steps", sum(r["steps"] for r in rows) / n))
         scalars.append(("charts/episode_return", sum(r["return"] for r in rows) / n))
@@ -630,12 +635,14 @@ class Trainer:
         sps = self.trials * self.step / max(wall + self.elapsed - self.eval_seconds, 1e-9)
         scalars.append(("charts/steps_per_second", sps))
         self._scalars(scalars, step)
+        if not self._bar.disable and wall - self._postfix_at >= self._bar.mininterval:
+            self._postfix_at = wall  # (as often as the bar is drawn, not at every episode end)
+            recent = sum(self._recent) / len(self._recent)
+            length = "steps_to_goal" if self.task.goal else "episode_length"
+            self._bar.set_postfix(
+                {length: f"{recent:.1f}", "trial_steps_s": f"{sps:.0f}"}, refresh=False
+            )
         self._bar.update(finished)
-        recent = sum(self._recent) / len(self._recent)
-        length = "steps_to_goal" if self.task.goal else "episode_length"
-        self._bar.set_postfix(
-            {length: f"{recent:.1f}", "trial_steps_s": f"{sps:.0f}"}, refresh=False
-        )
         self._maybe_log_model(before=total - finished, total=total)
         self.logger.flush()
 

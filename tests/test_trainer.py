@@ -481,3 +481,15 @@ def test_lidar_hook_is_found_on_both_implementations():
     assert type(find_hook(make_vector_env("LidarRoom-v0", 2))).__name__ == "LidarRoomTask"
     assert type(find_hook(make_vector_env("CartPole-v1", 2))) is Task
     assert CounterEnv([1]).num_envs == 1
+
+
+def test_the_progress_bar_shows_the_recent_episode_length(tmp_path):
+    """Episodes of 3 and 2 steps: the bar counts every episode and, refreshed at most
+    as often as it is drawn, shows the mean length of the recent ones."""
+    settings = TrainerSettings(episodes=4, progress=True, failure_steps=None)
+    trainer, _, _ = counter_trainer(tmp_path, [3, 2], settings)
+    trainer.run()
+    bar = trainer._bar
+    assert bar.n == 8
+    assert bar.postfix.startswith("episode_length=")
+    assert 2.0 <= float(bar.postfix.split(",")[0].split("=")[1]) <= 3.0
