@@ -376,16 +376,11 @@ class BatchedLidarRoom(VectorEnv):
         if self._pending_any:  # NEXT_STEP: restart the rooms that ended last step
             frozen = self._pending
             self._native.restart(self, frozen, int(frozen.sum()), None)
-        n = self.num_envs
-        # new tensors every step (callers may keep them): the observations, and
-        # two more allocations whose rows are the other outputs
-        obs, reals, flags = (
-            torch.empty(n, N_RAYS),
-            torch.empty(3, n),
-            torch.empty(3, n, dtype=torch.bool),
-        )
-        reward, speed, moved = reals.unbind()
-        terminated, truncated, done = flags.unbind()
+        n, empty, flag = self.num_envs, torch.empty, torch.bool
+        # new tensors every step (callers may keep them), one allocation each: fewer
+        # calls into torch than views of shared ones
+        obs, reward, speed, moved = empty(n, N_RAYS), empty(n), empty(n), empty(n)
+        terminated, truncated, done = (empty(n, dtype=flag) for _ in range(3))
         ended = self._native.step(
             acts,
             self.validate,
@@ -395,8 +390,8 @@ class BatchedLidarRoom(VectorEnv):
             self._d2s,
             self._steps,
             obs,
-            reals,
-            flags,
+            (reward, speed, moved),
+            (terminated, truncated, done),
         )
         if ended < 0:  # a value other than 0/1: the torch check says which
             active_from_torch(acts, n, self.device, validate=True)

@@ -107,15 +107,17 @@ class NativeStep:
         self.address = ctypes.addressof(room)
 
     def step(self, actions, validate, scale, frozen, pos, d2s, steps, obs, reals, flags) -> int:
-        """One step; ``reals`` [3, N] float32 (reward, speed, moved), ``flags`` [3, N]
-        bool (terminated, truncated, done), both contiguous; returns room_step's count."""
-        n, r, f = self.room.n, reals.data_ptr(), flags.data_ptr()
+        """One step; ``reals`` (reward, speed, moved): float32 ``[N]`` tensors, ``flags``
+        (terminated, truncated, done): bool ``[N]`` tensors, all contiguous, written by
+        the step; returns room_step's count."""
+        (reward, speed, moved), (terminated, truncated, done) = reals, flags
         return self.lib.room_step(
             self.address, actions.data_ptr(), ACTION_CODES[actions.dtype], int(validate),
             None if scale is None else scale.data_ptr(),
             None if frozen is None else frozen.data_ptr(),
-            pos.data_ptr(), d2s.data_ptr(), steps.data_ptr(), obs.data_ptr(), r,
-            f, f + n, r + 4 * n, r + 8 * n, f + 2 * n,
+            pos.data_ptr(), d2s.data_ptr(), steps.data_ptr(), obs.data_ptr(), reward.data_ptr(),
+            terminated.data_ptr(), truncated.data_ptr(), speed.data_ptr(), moved.data_ptr(),
+            done.data_ptr(),
         )  # fmt: skip
 
     def restart(self, env, mask: torch.Tensor, count: int, obs: torch.Tensor | None) -> None:
