@@ -47,10 +47,10 @@ def masked_crc32c(data: bytes) -> int:
 def use_fast_checksums() -> bool:
     """Make TensorBoard's event writer checksum its records with :func:`masked_crc32c`.
 
-    TensorBoard's writer computes each record's CRC-32C in pure Python: about
-    50 us for a step's 400-byte event of scalars, on its writer thread, which
-    holds the interpreter's lock meanwhile, so the training loop waits; the
-    ``crc32c`` package computes the same value in under a microsecond. Returns
+    TensorBoard's writer computes each record's CRC-32C in pure Python, byte by
+    byte: tens of microseconds for a step's event of scalars, on its writer
+    thread, which holds the interpreter's lock meanwhile, so the training loop
+    waits; the ``crc32c`` package computes the same value in C. Returns
     whether it is in use (not where the package or TensorBoard's writer module
     is missing: their checksums are the same, only slower).
     """
@@ -72,8 +72,8 @@ def scalar_values(tag: str, value) -> list:
     """The ``Summary.Value`` protos of ``torch.utils.tensorboard.summary.scalar(tag, value)``.
 
     For a Python number that is ``float(value)`` in ``simple_value``, made here
-    directly (``scalar`` goes through a numpy array: about 8 us a value, a dozen
-    values per step late in a run); anything else goes to ``scalar`` itself.
+    directly (``scalar`` goes through a numpy array, microseconds a value, a
+    dozen values per step late in a run); anything else goes to ``scalar`` itself.
     """
     from tensorboard.compat.proto.summary_pb2 import Summary
 

@@ -157,7 +157,8 @@ static void claim_order(i64 n, i64 *start, i64 *dir)
 static void next_order(i64 n, i64 start, i64 dir, i64 mine)
 {
     if (n > TWO_ENDED_MAX) return; /* (one shared counter: claimed in index order) */
-    const i64 last = ((start + dir * (mine - 1)) % n + n) % n; /* (mine = 0: the workers' first) */
+    /* the caller's last replica (mine = 0: the one before the start, the workers' first) */
+    const i64 last = ((start + dir * (mine - 1)) % n + n) % n;
     const uint64_t o = ((uint64_t)n << 33) | ((uint64_t)last << 1) | (uint64_t)(dir > 0);
     atomic_store_explicit(&order_state, o, memory_order_relaxed);
 }
