@@ -258,13 +258,18 @@ def test_a_nested_network_bootstraps_as_the_same_network_flat():
         torch.testing.assert_close(signals[1]["inner.f"], signals[0]["f"])
 
 
-def test_network_truncation_without_final_obs_is_an_error():
-    net = CoagentNetwork(
+def _one_q_network() -> CoagentNetwork:
+    """One Q(lambda) unit on a 1-D observation, two replicas."""
+    return CoagentNetwork(
         {"q": Wire(QLambda(1, 2), ["obs"])},
         output="q",
         observation_space=spaces.Box(-1.0, 1.0, (1,)),
         batch_size=2,
     )
+
+
+def test_network_truncation_without_final_obs_is_an_error():
+    net = _one_q_network()
     net.act(torch.zeros(2, 1))
     net.act(torch.zeros(2, 1))
     with pytest.raises(RuntimeError, match=r"replicas \[1\] were truncated.*final_obs"):
@@ -275,12 +280,7 @@ def test_network_truncation_without_final_obs_is_an_error():
 
 
 def test_act_learn_truncation_without_final_obs_is_the_same_error_after_the_act():
-    net = CoagentNetwork(
-        {"q": Wire(QLambda(1, 2), ["obs"])},
-        output="q",
-        observation_space=spaces.Box(-1.0, 1.0, (1,)),
-        batch_size=2,
-    )
+    net = _one_q_network()
     net.act(torch.zeros(2, 1))
     reward, terminated = torch.zeros(2), F([False, False])
     net.act_learn(torch.zeros(2, 1), reward, terminated, F([False, False]))  # nothing cut
