@@ -90,7 +90,7 @@ def test_one_thread_goes_forward_and_back():
 @needs_kernels
 def test_the_caller_and_the_workers_claim_from_the_two_ends_and_start_where_they_ended():
     n = 11
-    calls = _calls(n, 2, 12)
+    calls = _calls(n, 2, 60)  # (enough calls for some to be shared on a busy machine too)
     shared, previous_last, previous_direction = 0, None, None
     for call in calls:
         assert sorted(b for _, b in call) == list(range(n))  # every trial once
