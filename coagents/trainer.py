@@ -652,10 +652,10 @@ class Trainer:
         TensorBoard shows exactly what one event per scalar shows (the same
         tags, values and steps); one event instead of a dozen per step keeps
         the dashboard cheap: each event costs a protobuf, a hand-off to the
-        writer thread and a checksum computed in Python there, and the writer
-        thread shares the interpreter with the training loop (measured: about
-        25 us per event, a dozen per step late in a run). A scalar that cannot
-        be logged is recorded as the logger records a failed call.
+        writer thread and the work there (its record's checksum too, unless
+        :func:`coagents.logger.use_fast_checksums` is in use), and the writer
+        thread shares the interpreter with the training loop. A scalar that
+        cannot be logged is recorded as the logger records a failed call.
         """
         log = self.logger
         if log.writer is None:
