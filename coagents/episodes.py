@@ -192,14 +192,14 @@ class _SignalScratch:
             self.means = [torch.empty(B, dtype=d.dtype, device=d.device) for d in deltas]
         # |delta| goes to a [B, numel] buffer, or for one value per copy to the mean
         # itself, seen in the signal's shape
-        self.abs_out = [
+        abs_out = [
             m.view(d.shape)
             if d[0].numel() == 1
             else torch.empty((B, d[0].numel()), dtype=d.dtype, device=d.device)
             for d, m in zip(deltas, self.means, strict=True)
         ]
         reduce = [d[0].numel() > 1 for d in deltas]
-        self.buffers = (self.abs_out, self.means, reduce)
+        self.buffers = (abs_out, self.means, reduce)
 
     def fits(self, signals: dict[str, torch.Tensor]) -> bool:
         return self.shapes == [(d.shape, d.dtype, d.device) for d in signals.values()]

@@ -27,6 +27,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+try:  # (a dependency; without it TensorBoard's own, slower, checksum is used)
+    import crc32c
+except ImportError:  # pragma: no cover
+    crc32c = None
+
 TB_DIR = "tb"
 
 
@@ -38,8 +43,6 @@ def padded(index: int, count: int) -> str:
 def masked_crc32c(data: bytes) -> int:
     """The masked CRC-32C a TFRecord (a TensorBoard event file record) carries, from
     the ``crc32c`` package: the value of TensorBoard's own pure-Python function."""
-    import crc32c
-
     x = crc32c.crc32c(data)
     return ((((x >> 15) | (x << 17)) & 0xFFFFFFFF) + 0xA282EAD8) & 0xFFFFFFFF
 
@@ -54,8 +57,9 @@ def use_fast_checksums() -> bool:
     whether it is in use (not where the package or TensorBoard's writer module
     is missing: their checksums are the same, only slower).
     """
+    if crc32c is None:
+        return False
     try:
-        import crc32c  # noqa: F401
         from tensorboard.summary.writer import record_writer
     except ImportError:
         return False

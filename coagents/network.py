@@ -78,7 +78,7 @@ from coagents.node import Node as _Node  # (not exported: Node was the old name 
 from coagents.nodes.multiplexer import Multiplexer
 from coagents.noise import UniformNoise
 from coagents.spaces import check_action_space, spec_from_space
-from coagents.threads import TorchThreads as _Threads
+from coagents.threads import TorchThreads
 
 INPUT = "obs"
 #: the eager step on the CPU uses at most one of torch's threads per this many float
@@ -88,7 +88,8 @@ INPUT = "obs"
 EAGER_WORK_PER_THREAD = 1_000_000
 
 
-_ALL_THREADS = _Threads(None)  # (networks saved whole before threads were chosen)
+_Threads = TorchThreads  # (its old name here: networks pickled whole by earlier versions use it)
+_ALL_THREADS = TorchThreads(None)  # (networks saved whole before threads were chosen)
 
 
 @dataclass
@@ -388,7 +389,7 @@ class CoagentNetwork(_Node):
             if t is not None and (k == "weight" or k.startswith("trace"))
         )
         limit = max(1, 2 * work // EAGER_WORK_PER_THREAD)  # (updated and read: twice)
-        self._threads = _Threads(limit if ctx.device.type == "cpu" else None)
+        self._threads = TorchThreads(limit if ctx.device.type == "cpu" else None)
         return self.output
 
     # -- fused execution (coagents.native) ----------------------------------------------

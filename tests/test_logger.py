@@ -34,6 +34,8 @@ def test_scalar_values_are_the_protos_of_torch_scalar(value):
 def test_a_value_scalar_cannot_take_fails_as_in_scalar():
     for bad in ("fast", 10**400):
         with pytest.raises(Exception):  # noqa: B017  (whatever scalar raises, the caller records)
+            scalar("charts/x", bad)
+        with pytest.raises(Exception):  # noqa: B017
             scalar_values("charts/x", bad)
 
 

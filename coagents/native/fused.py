@@ -533,6 +533,8 @@ class Plan(_Owner):
                 both.resume()
             for _, bound in self.finals:
                 bound.args.final = None
+            for i in range(len(self.copy_dst)):  # (no stale destination for a later run)
+                self.copy_dst[i] = None
         del finals
         return action, signals
 
