@@ -123,6 +123,30 @@ def _parse_device(device: object) -> torch.device:
     return parsed
 
 
+#: the actuators' terms padded to a power of two for :func:`pairwise_sum`
+_TREE = 64
+
+
+def pairwise_sum(terms: torch.Tensor) -> torch.Tensor:
+    """``terms`` ``[M, 50, 2]`` summed over the actuators in a fixed pairwise order: ``[M, 2]``.
+
+    Zero-padded to 64 terms, then halves added elementwise (term ``j`` plus
+    term ``j + 32``, and so on down to one): every addition is one float
+    rounding that no library may reorder, so the sum is the same on every
+    CPU, BLAS and GPU, and ``envs/room.c`` makes the same additions. (A
+    matrix product sums in its library's order: MKL's kernels for AVX-512
+    chain fused multiply-adds, its AVX2 ones multiply and add apart, so the
+    noisy displacement, whose products are not exact, differed between
+    machines.)
+    """
+    x = torch.nn.functional.pad(terms, (0, 0, 0, _TREE - terms.shape[1]))
+    width = _TREE // 2
+    while width:
+        x = x[:, :width] + x[:, width : 2 * width]
+        width //= 2
+    return x[:, 0]
+
+
 class BatchedLidarRoom(VectorEnv):
     """``num_envs`` independent LIDAR rooms of Thomas & Barto (2011), batched in torch.
 
@@ -539,8 +563,9 @@ class BatchedLidarRoom(VectorEnv):
         if speed:  # the same product as action_velocity, so the same numbers
             commanded = (acting @ self._velocity).norm(dim=-1)
         if scale is not None and scale.shape[1] != 1:
-            acting = acting * scale
-        disp = acting @ self._displacement  # [M, 2]
+            disp = pairwise_sum((acting * scale).unsqueeze(2) * self._displacement)
+        else:
+            disp = acting @ self._displacement  # [M, 2]
         if scale is not None and scale.shape[1] == 1:
             disp.mul_(scale)
         if frozen is not None:

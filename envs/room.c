@@ -6,10 +6,15 @@
  * bit-identical (tests/test_envs_native.py). Where torch's operations round
  * in a particular way, the same rounding is spelled out here:
  *
- *   - the products of the 0/1 actuator pattern (or, with per-actuator noise,
- *     the scaled pattern) with the [50, 2] displacement and velocity tables
- *     are torch matrix products, which sum the 50 terms in index order as a
- *     chain of fused multiply-adds from 0: fmaf(a_j, t_j, acc);
+ *   - the products of the 0/1 actuator pattern with the [50, 2] displacement
+ *     and velocity tables are torch matrix products; their terms are exact
+ *     (0 or t_j), and they are summed in index order from 0, which is what
+ *     torch's CPU kernels do (written fmaf(a_j, t_j, acc): with exact
+ *     products, a fused and a separate multiply-add give the same sum);
+ *   - with per-actuator noise, the terms (a_j s_j) t_j are not exact, and
+ *     matrix products sum them differently on different CPUs, so the torch
+ *     step sums them in a fixed pairwise order (pairwise_sum in
+ *     batched_room.py), which pairwise_sum below repeats;
  *   - torch.sub(a, b, alpha=gamma) is fmaf(b, -gamma, a);
  *   - the speeds' vector norms are sqrtf(fmaf(y, y, x * x)).
  *
@@ -103,6 +108,16 @@ static void lidar(const room_t *r, float x, float y, float *obs)
     }
 }
 
+/* terms [TREE] (zero beyond the actuators) summed as pairwise_sum in batched_room.py
+ * sums them: t[j] + t[j + 32], then halves again down to one; changes terms */
+#define TREE 64
+static float pairwise_sum(float *terms)
+{
+    for (int width = TREE / 2; width; width /= 2)
+        for (int j = 0; j < width; j++) terms[j] = terms[j] + terms[j + width];
+    return terms[0];
+}
+
 static float squared(float dx, float dy) { return dx * dx + dy * dy; }
 
 /*
@@ -146,11 +161,14 @@ i64 room_step(const room_t *r, const void *actions, i64 dtype, i64 validate, con
         float dx = 0.0f, dy = 0.0f;
         if (scale && r->per_actuator) {
             const float *s = scale + i * N_ACT;
+            float tx[TREE] = {0.0f}, ty[TREE] = {0.0f};
             for (int j = 0; j < N_ACT; j++) {
                 const float e = acting[j] * s[j];
-                dx = fmaf(e, r->disp[j][0], dx);
-                dy = fmaf(e, r->disp[j][1], dy);
+                tx[j] = e * r->disp[j][0];
+                ty[j] = e * r->disp[j][1];
             }
+            dx = pairwise_sum(tx);
+            dy = pairwise_sum(ty);
         } else {
             for (int j = 0; j < N_ACT; j++) {
                 dx = fmaf(acting[j], r->disp[j][0], dx);

@@ -18,6 +18,7 @@ from gymnasium.vector import AutoresetMode
 
 import envs  # noqa: F401  (registers the ids)
 from envs import BatchedLidarRoom, LidarRoomEnv
+from envs.batched_room import pairwise_sum
 from envs.dynamics import in_goal, lidar
 
 SAME, NEXT = AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP
@@ -149,6 +150,24 @@ def test_step_agrees_with_single_env_step_by_step(modified, mode):
         ended += int(terminated.sum())
         frozen = terminated.numpy() if mode is NEXT else frozen
     assert ended > n // 2
+
+
+def test_noisy_displacement_sums_its_terms_in_a_fixed_pairwise_order():
+    # one float32 rounding per addition, term j + term j + 32, then halves again;
+    # a sum in index order (what a matrix product may do) rounds differently
+    g = torch.Generator().manual_seed(0)
+    terms = torch.randn(200, 50, 2, generator=g) * torch.logspace(-4, 4, 50).view(1, 50, 1)
+    expected = np.zeros((200, 64, 2), dtype=np.float32)
+    expected[:, :50] = terms.numpy()
+    for width in (32, 16, 8, 4, 2, 1):
+        expected = expected[:, :width] + expected[:, width : 2 * width]
+    got = pairwise_sum(terms)
+    assert got.dtype == torch.float32 and got.shape == (200, 2)
+    assert np.array_equal(got.numpy(), expected[:, 0])
+    in_order = np.zeros((200, 2), dtype=np.float32)
+    for j in range(50):
+        in_order = in_order + terms[:, j].numpy()
+    assert not np.array_equal(got.numpy(), in_order)  # the order is the tree's
 
 
 @pytest.mark.parametrize("noise_mode", ["global", "actuator"])
