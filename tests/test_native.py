@@ -13,7 +13,9 @@ the wrong action) is off by far more.
 
 from __future__ import annotations
 
+import importlib
 import os
+import platform
 import subprocess
 import sys
 
@@ -28,7 +30,10 @@ from coagents.node import OutputSpec
 from coagents.nodes import BasisNode, Multiplexer
 from coagents.noise import UniformNoise
 from coagents.units import BernoulliActor, QLambda, SoftmaxActor, TDCritic
-from tests.helpers import build_node
+from tests.helpers import ROOT, build_node
+
+# the module (coagents.native.library is also the name of its function library())
+native_library = importlib.import_module("coagents.native.library")
 
 pytestmark = pytest.mark.skipif(native.library() is None, reason="no C compiler")
 
@@ -416,6 +421,42 @@ def test_the_number_of_threads_never_changes_a_result():
             if isinstance(value, torch.Tensor):
                 assert torch.equal(value, results[0][2][key]), key
     assert native.kernels().pool_workers() >= 1  # the 2- and 3-thread runs used the pool
+
+
+def _march_accepted(march: str) -> bool:
+    compiler = native_library._compiler()
+    probe = [compiler, f"-march={march}", "-x", "c", "-E", "-"]
+    return subprocess.run(probe, input="", capture_output=True).returncode == 0
+
+
+def test_every_instruction_set_build_computes_the_same_bits():
+    # the kernels' AVX-512 and AVX2 paths must compute exactly what their plain
+    # loops compute: whole runs (tests/native_digest.py) built for the machine,
+    # for AVX2 where the CPU has it, and for the plain x86-64 baseline
+    if platform.machine() not in ("x86_64", "AMD64"):
+        pytest.skip("the instruction-set builds are named for x86-64")
+    with open("/proc/cpuinfo") as f:
+        flags = next((line for line in f if line.startswith("flags")), "").split()
+    marches = ["native", "x86-64"] + (["x86-64-v3"] if "avx2" in flags else [])
+    marches = [m for m in marches if _march_accepted(m)]
+    runs = {
+        march: subprocess.Popen(
+            [sys.executable, "-m", "tests.native_digest"],
+            cwd=ROOT,
+            env=dict(os.environ, COAGENTS_NATIVE_MARCH=march),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for march in marches
+    }
+    digests = {}
+    for march, run in runs.items():
+        out, err = run.communicate(timeout=300)
+        assert run.returncode == 0, err
+        kernels, digests[march] = out.split()
+        assert kernels == "native", f"{march}: the kernels were not built\n{err}"
+    assert len(set(digests.values())) == 1, digests
 
 
 def test_a_tensor_replaced_or_moved_is_never_handed_to_the_kernels():

@@ -39,13 +39,11 @@ void bernoulli_act(const void *args, const call_t *call, i64 b0, i64 b1)
             pp[u] = pc[u];
             ap[u] = ac[u];
         }
-        if (D == 1) { /* state-independent units: one flat loop over them, vectorised */
+        if (D == 1) { /* state-independent units: flat loops over them, vectorised (two:
+                         mixing float and int64 elements in one defeats the vectoriser) */
             const float x0 = x[0];
-            for (i64 u = 0; u < n; u++) {
-                const float pu = sigmoid(w[u] * x0);
-                pc[u] = pu;
-                ac[u] = z[u] < pu;
-            }
+            for (i64 u = 0; u < n; u++) pc[u] = sigmoid(w[u] * x0);
+            for (i64 u = 0; u < n; u++) ac[u] = z[u] < pc[u];
         } else {
             for (i64 u = 0; u < n; u++) {
                 pc[u] = sigmoid(dot(w + u * D, x, D));
@@ -74,17 +72,18 @@ void bernoulli_learn(const void *args, const call_t *call, i64 b0, i64 b1)
             const float *restrict ga = g->gamma + o, *restrict la = g->lam + o;
             /* (two loops, so that neither has a branch and both vectorise; the
              * gates are converted to floats first, as mixing byte, float and
-             * int64 elements in one loop defeats the vectoriser) */
+             * int64 elements in one loop defeats the vectoriser; the actions,
+             * 0 or 1, through int32, as AVX2 converts no int64 to float) */
             if (g->active) {
                 for (i64 u = 0; u < n; u++) on[u] = (float)g->active[o + u];
                 for (i64 u = 0; u < n; u++) {
-                    const float e = z[u] + ((float)a[u] - pp[u]) * on[u] * x0;
+                    const float e = z[u] + ((float)(int32_t)a[u] - pp[u]) * on[u] * x0;
                     w[u] += e * (al[u] * learn * td);
                     z[u] = e * (ga[u] * la[u] * not_done);
                 }
             } else {
                 for (i64 u = 0; u < n; u++) {
-                    const float e = z[u] + ((float)a[u] - pp[u]) * x0;
+                    const float e = z[u] + ((float)(int32_t)a[u] - pp[u]) * x0;
                     w[u] += e * (al[u] * learn * td);
                     z[u] = e * (ga[u] * la[u] * not_done);
                 }

@@ -18,6 +18,8 @@ Environment:
     their eager torch code, the rooms to their torch step).
     ``COAGENTS_NATIVE_CACHE``: the cache directory (default
     ``$XDG_CACHE_HOME/coagents`` or ``~/.cache/coagents``).
+    ``COAGENTS_NATIVE_MARCH``: build for this ``-march`` target instead of
+    the machine's own (``native``); see :func:`_variants`.
 """
 
 from __future__ import annotations
@@ -37,11 +39,43 @@ HERE = Path(__file__).resolve().parent
 SOURCES = tuple(sorted(HERE.glob("*.c")))
 HEADERS = tuple(sorted(HERE.glob("*.h")))
 # -ffp-contract=off: no fused multiply-adds, so that each elementwise update
-# rounds exactly as the eager torch operations it replaces.
-FLAGS = ["-O3", "-std=gnu11", "-ffp-contract=off", "-fPIC", "-shared", "-pthread"]
+# rounds exactly as the eager torch operations it replaces. -fno-trapping-math:
+# nothing here reads the floating-point exception flags, and without it GCC
+# keeps a comparison-and-select (the sigmoid's clamp) as a branch, so the loop
+# around it is not vectorised; it changes no value (rounding, signed zeros,
+# NaNs and infinities keep their IEEE rules).
+FLAGS = [
+    "-O3",
+    "-std=gnu11",
+    "-ffp-contract=off",
+    "-fno-trapping-math",
+    "-fPIC",
+    "-shared",
+    "-pthread",
+]
 # tried in order: the best build the compiler accepts (not every compiler
 # knows -march=native)
 VARIANTS = (["-march=native", "-mprefer-vector-width=512"], ["-march=native"], [])
+
+
+def _variants() -> tuple[list[str], ...]:
+    """The builds to try: ``VARIANTS``, or only ``-march=$COAGENTS_NATIVE_MARCH`` when set.
+
+    An explicit target (``x86-64`` for the plain loops, ``x86-64-v3`` for
+    AVX2) is for comparing the kernels' vector paths, which must all give the
+    same bits (tests/test_native.py), or for a cluster whose nodes must run
+    the same instructions; it is built as asked or not at all.
+    """
+    march = os.environ.get("COAGENTS_NATIVE_MARCH", "").strip()
+    if not march:
+        return VARIANTS
+    if not all(c.isalnum() or c in "-_.+" for c in march):
+        raise RuntimeError(
+            f"COAGENTS_NATIVE_MARCH={march!r}: expected a -march target such as native, "
+            "x86-64 or x86-64-v3"
+        )
+    return ([f"-march={march}"],)
+
 
 _i64, _ptr, _int = ctypes.c_int64, ctypes.c_void_p, ctypes.c_int
 # argument types of the functions called from Python (the ops of a plan are
@@ -105,7 +139,7 @@ def _compile(compiler: str, name: str, sources: Sequence[Path], headers: Sequenc
     ).stdout
     text = b"".join(p.name.encode() + p.read_bytes() for p in (*sources, *headers))
     error = ""
-    for variant in VARIANTS:
+    for variant in _variants():
         flags = FLAGS + variant
         key = hashlib.sha256(
             text + version.encode() + " ".join(flags).encode() + _cpu_fingerprint().encode()

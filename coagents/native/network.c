@@ -35,6 +35,22 @@ void run_plan(const op_t *ops, i64 n_ops, const call_t *call, i64 B, i64 work, i
 
 /* ---------------------------------------------------------------- inputs */
 
+/*
+ * out = (float)src for int64 src [n]. An int64 within the int32 range
+ * converts to the same float through int32, and that loop vectorises (AVX2
+ * has no int64-to-float instruction, so the direct loop is scalar); actions
+ * and indices always are that small, the direct loop takes any others.
+ */
+static void long_to_float(const i64 *restrict src, float *restrict out, i64 n)
+{
+    int small = 1;
+    for (i64 j = 0; j < n; j++) small &= (src[j] >= INT32_MIN) & (src[j] <= INT32_MAX);
+    if (small)
+        for (i64 j = 0; j < n; j++) out[j] = (float)(int32_t)src[j];
+    else
+        for (i64 j = 0; j < n; j++) out[j] = (float)src[j];
+}
+
 void read_inputs(const inputs_t *in, float *x_prev, float *x_cur, i64 D, i64 b)
 {
     memcpy(x_prev, x_cur, sizeof(float) * D);
@@ -43,8 +59,7 @@ void read_inputs(const inputs_t *in, float *x_prev, float *x_cur, i64 D, i64 b)
         const i64 w = in->width[i];
         float *restrict out = x_cur + start;
         if (in->is_long[i]) {
-            const i64 *restrict src = (const i64 *)*in->src[i] + b * w;
-            for (i64 j = 0; j < w; j++) out[j] = (float)src[j];
+            long_to_float((const i64 *)*in->src[i] + b * w, out, w);
         } else {
             const float *restrict src = (const float *)*in->src[i] + b * w;
             for (i64 j = 0; j < w; j++) out[j] = src[j];

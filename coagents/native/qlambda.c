@@ -33,11 +33,57 @@ typedef struct qlambda {
     float *delta;          /* [B, n] out: the TD errors */
 } qlambda_t;
 
-#ifdef __AVX512F__
+/*
+ * Vector paths: AVX-512 where the CPU has it, else AVX2, else the plain
+ * loops. Each computes exactly what the plain loop beside it does (the same
+ * operations in the same order, lane by lane), so every build gives the same
+ * bits: tests/test_native.py builds the library for each instruction set the
+ * CPU has and compares whole runs.
+ */
+#if defined(__AVX512F__) || defined(__AVX2__)
 #include <immintrin.h>
 #endif
 
-/* The indices of the nonzero entries of x [D] (binary feature inputs are half zero). */
+#if !defined(__AVX512F__) && defined(__AVX2__)
+/* lanes [0, count) of 8 (count clamped to 0..8) as a maskload/maskstore mask */
+static inline __m256i first_lanes(i64 count)
+{
+    const __m256i index = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    return _mm256_cmpgt_epi32(_mm256_set1_epi32((int)(count < 0 ? 0 : count > 8 ? 8 : count)),
+                              index);
+}
+
+/* the even and odd entries of v[0..16): (v0, v2, ..., v14) and (v1, v3, ..., v15) */
+static inline void deinterleave(const float *v, __m256 *even, __m256 *odd)
+{
+    const __m256 lo = _mm256_loadu_ps(v), hi = _mm256_loadu_ps(v + 8);
+    /* per 128-bit half: (lo0 lo2 hi0 hi2 | lo4 lo6 hi4 hi6); then the halves' middles swapped */
+    const __m256 e = _mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(2, 0, 2, 0));
+    const __m256 o = _mm256_shuffle_ps(lo, hi, _MM_SHUFFLE(3, 1, 3, 1));
+    *even = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(e), _MM_SHUFFLE(3, 1, 2, 0)));
+    *odd = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(o), _MM_SHUFFLE(3, 1, 2, 0)));
+}
+#endif
+
+#if !defined(__AVX512F__) && defined(__AVX2__)
+/* byte k of left_pack[m]: the index of the k-th set bit of m (for nonzero_rows) */
+static uint64_t left_pack[256];
+
+__attribute__((constructor)) static void fill_left_pack(void)
+{
+    for (int m = 0; m < 256; m++) {
+        uint64_t entry = 0;
+        for (int i = 0, k = 0; i < 8; i++)
+            if (m >> i & 1) entry |= (uint64_t)i << (8 * k++);
+        left_pack[m] = entry;
+    }
+}
+#endif
+
+/*
+ * The indices of the nonzero entries of x [D] (binary feature inputs are half
+ * zero). rows must have room for D + 8 (the AVX2 path stores 8 at a time).
+ */
 static i64 nonzero_rows(const float *x, i64 D, int32_t *rows)
 {
     i64 m = 0, d = 0;
@@ -50,6 +96,17 @@ static i64 nonzero_rows(const float *x, i64 D, int32_t *rows)
         _mm512_mask_compressstoreu_epi32(rows + m, on, index);
         m += __builtin_popcount(on);
         index = _mm512_add_epi32(index, step);
+    }
+#elif defined(__AVX2__)
+    const __m256i step = _mm256_set1_epi32(8);
+    __m256i index = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    for (; d + 8 <= D; d += 8) { /* 8 at a time: compare, then move the indices left */
+        const int on = _mm256_movemask_ps(
+            _mm256_cmp_ps(_mm256_loadu_ps(x + d), _mm256_setzero_ps(), _CMP_NEQ_UQ));
+        const __m256i order = _mm256_cvtepu8_epi32(_mm_cvtsi64_si128((long long)left_pack[on]));
+        _mm256_storeu_si256((__m256i *)(rows + m), _mm256_permutevar8x32_epi32(index, order));
+        m += __builtin_popcount(on);
+        index = _mm256_add_epi32(index, step);
     }
 #endif
     for (; d < D; d++) {
@@ -66,19 +123,6 @@ static i64 nonzero_rows(const float *x, i64 D, int32_t *rows)
 static void input_major_product(const float *x, const int32_t *rows, i64 m, const float *w,
                                 i64 C, float *restrict out)
 {
-#ifdef __AVX512F__
-    if (C <= 16) { /* a short row (an agent's actions) is one masked vector: the same
-                      sums in the same order, without a loop over the columns */
-        const __mmask16 lanes = (__mmask16)((1u << C) - 1u);
-        __m512 acc = _mm512_setzero_ps();
-        for (i64 r = 0; r < m; r++) {
-            const __m512 row = _mm512_maskz_loadu_ps(lanes, w + rows[r] * C);
-            acc = _mm512_add_ps(acc, _mm512_mul_ps(_mm512_set1_ps(x[rows[r]]), row));
-        }
-        _mm512_mask_storeu_ps(out, lanes, acc);
-        return;
-    }
-#endif
     for (i64 c = 0; c < C; c++) out[c] = 0.0f;
     for (i64 r = 0; r < m; r++) {
         const float xd = x[rows[r]];
@@ -119,6 +163,38 @@ static void two_sparse_products(const float *xa, const int32_t *ra, i64 ma, cons
         _mm512_mask_storeu_ps(qb, lanes, acc_b);
         return;
     }
+#elif defined(__AVX2__)
+    if (C <= 16) {
+        const __m256i lo = first_lanes(C), hi = first_lanes(C - 8);
+        __m256 a_lo = _mm256_setzero_ps(), a_hi = _mm256_setzero_ps();
+        __m256 b_lo = _mm256_setzero_ps(), b_hi = _mm256_setzero_ps();
+        const i64 m = ma < mb ? ma : mb;
+        for (i64 r = 0; r < m; r++) {
+            const float *row_a = w + ra[r] * C, *row_b = w + rb[r] * C;
+            const __m256 xa_r = _mm256_set1_ps(xa[ra[r]]), xb_r = _mm256_set1_ps(xb[rb[r]]);
+            a_lo = _mm256_add_ps(a_lo, _mm256_mul_ps(xa_r, _mm256_maskload_ps(row_a, lo)));
+            a_hi = _mm256_add_ps(a_hi, _mm256_mul_ps(xa_r, _mm256_maskload_ps(row_a + 8, hi)));
+            b_lo = _mm256_add_ps(b_lo, _mm256_mul_ps(xb_r, _mm256_maskload_ps(row_b, lo)));
+            b_hi = _mm256_add_ps(b_hi, _mm256_mul_ps(xb_r, _mm256_maskload_ps(row_b + 8, hi)));
+        }
+        for (i64 r = m; r < ma; r++) {
+            const float *row = w + ra[r] * C;
+            const __m256 xd = _mm256_set1_ps(xa[ra[r]]);
+            a_lo = _mm256_add_ps(a_lo, _mm256_mul_ps(xd, _mm256_maskload_ps(row, lo)));
+            a_hi = _mm256_add_ps(a_hi, _mm256_mul_ps(xd, _mm256_maskload_ps(row + 8, hi)));
+        }
+        for (i64 r = m; r < mb; r++) {
+            const float *row = w + rb[r] * C;
+            const __m256 xd = _mm256_set1_ps(xb[rb[r]]);
+            b_lo = _mm256_add_ps(b_lo, _mm256_mul_ps(xd, _mm256_maskload_ps(row, lo)));
+            b_hi = _mm256_add_ps(b_hi, _mm256_mul_ps(xd, _mm256_maskload_ps(row + 8, hi)));
+        }
+        _mm256_maskstore_ps(qa, lo, a_lo);
+        _mm256_maskstore_ps(qa + 8, hi, a_hi);
+        _mm256_maskstore_ps(qb, lo, b_lo);
+        _mm256_maskstore_ps(qb + 8, hi, b_hi);
+        return;
+    }
 #endif
     input_major_product(xa, ra, ma, w, C, qa);
     input_major_product(xb, rb, mb, w, C, qb);
@@ -155,10 +231,11 @@ static void two_products(const float *x_cur, const float *x_prev, const float *w
 
 /*
  * The loop below (qlambda_act) for binary units with one draw each, 16 units
- * at a time in AVX-512 registers: the same comparisons and the same
- * arithmetic, lane by lane (strict > for the first maximum; exploring where
- * z < eps, then action 1 iff z / max(eps, 1e-30) * 2 >= 1). Returns how many
- * units it did (a multiple of 16; the loop does the rest).
+ * at a time in AVX-512 registers, 8 in AVX2 ones: the same comparisons and
+ * the same arithmetic, lane by lane (strict > for the first maximum;
+ * exploring where z < eps, then action 1 iff z / max(eps, 1e-30) * 2 >= 1).
+ * Returns how many units it did (a multiple of the width; the loop does the
+ * rest).
  */
 static i64 select_binary(i64 n, const float *q, const float *qp, const float *noise,
                          const float *eps, i64 *a_prev, i64 *action, float *q_max,
@@ -202,6 +279,53 @@ static i64 select_binary(i64 n, const float *q, const float *qp, const float *no
         _mm512_storeu_ps(q_sa_prev + u, _mm512_mask_blend_ps(before, p_0, p_1));
     }
     return u;
+#elif defined(__AVX2__)
+    /* 8 units at a time; a comparison's result is a lane of all ones or zeros */
+    const __m256 tiny = _mm256_set1_ps(1e-30f), two = _mm256_set1_ps(2.0f);
+    const __m256 one = _mm256_set1_ps(1.0f);
+    const __m256i low_dwords = _mm256_setr_epi32(0, 2, 4, 6, 0, 2, 4, 6);
+    const __m256i bit = _mm256_set1_epi32(1);
+    i64 u = 0;
+    for (; u + 8 <= n; u += 8) {
+        __m256 q0, q1;
+        deinterleave(q + 2 * u, &q0, &q1);
+        const __m256 better = _mm256_cmp_ps(q1, q0, _CMP_GT_OQ);
+        const __m256 best = _mm256_blendv_ps(q0, q1, better);
+        const __m256 e = _mm256_loadu_ps(eps + u), z = _mm256_loadu_ps(noise + u);
+        const __m256 explore = _mm256_cmp_ps(z, e, _CMP_LT_OQ);
+        const __m256 floor_e = _mm256_blendv_ps(e, tiny, _mm256_cmp_ps(e, tiny, _CMP_LT_OQ));
+        const __m256 r = _mm256_mul_ps(_mm256_div_ps(z, floor_e), two);
+        const __m256 random1 = _mm256_cmp_ps(r, one, _CMP_NLT_UQ); /* !(r < 1) */
+        const __m256 chosen = _mm256_or_ps(_mm256_and_ps(explore, random1),
+                                           _mm256_andnot_ps(explore, better));
+        /* the previous actions (int64), moved to a_prev, as a lane mask "was 1" */
+        const __m256i p0 = _mm256_loadu_si256((const __m256i *)(action + u));
+        const __m256i p1 = _mm256_loadu_si256((const __m256i *)(action + u + 4));
+        _mm256_storeu_si256((__m256i *)(a_prev + u), p0);
+        _mm256_storeu_si256((__m256i *)(a_prev + u + 4), p1);
+        const __m256i zero = _mm256_setzero_si256();
+        const __m256i nz0 = _mm256_permutevar8x32_epi32(_mm256_cmpeq_epi64(p0, zero), low_dwords);
+        const __m256i nz1 = _mm256_permutevar8x32_epi32(_mm256_cmpeq_epi64(p1, zero), low_dwords);
+        const __m256 before = _mm256_castsi256_ps(  /* lanes 0-3 from p0, 4-7 from p1, negated */
+            _mm256_xor_si256(_mm256_blend_epi32(nz0, nz1, 0xF0), _mm256_set1_epi32(-1)));
+        /* the new actions: 0 or 1 as int64 */
+        const __m256i chosen01 = _mm256_and_si256(_mm256_castps_si256(chosen), bit);
+        _mm256_storeu_si256((__m256i *)(action + u),
+                            _mm256_cvtepi32_epi64(_mm256_castsi256_si128(chosen01)));
+        _mm256_storeu_si256((__m256i *)(action + u + 4),
+                            _mm256_cvtepi32_epi64(_mm256_extracti128_si256(chosen01, 1)));
+        _mm256_storeu_ps(q_max + u, best);
+        const __m256 taken = _mm256_blendv_ps(q0, q1, chosen);
+        const __m256i greedy = _mm256_and_si256(
+            _mm256_castps_si256(_mm256_cmp_ps(taken, best, _CMP_GE_OQ)), bit);
+        const __m128i greedy16 = _mm_packs_epi32(_mm256_castsi256_si128(greedy),
+                                                 _mm256_extracti128_si256(greedy, 1));
+        _mm_storel_epi64((__m128i *)(greedy_cur + u), _mm_packs_epi16(greedy16, greedy16));
+        __m256 p_0, p_1;
+        deinterleave(qp + 2 * u, &p_0, &p_1);
+        _mm256_storeu_ps(q_sa_prev + u, _mm256_blendv_ps(p_0, p_1, before));
+    }
+    return u;
 #else
     (void)n, (void)q, (void)qp, (void)noise, (void)eps, (void)a_prev, (void)action;
     (void)q_max, (void)greedy_cur, (void)q_sa_prev;
@@ -215,7 +339,7 @@ void qlambda_act(const void *args, const call_t *call, i64 b0, i64 b1)
     const qlambda_t *g = args;
     const i64 D = g->D, n = g->n, A = g->A, C = n * A, k = g->k;
     float *qp = malloc(sizeof(float) * C);
-    int32_t *rows = malloc(sizeof(int32_t) * 2 * D);
+    int32_t *rows = malloc(sizeof(int32_t) * (2 * D + 8));
     for (i64 b = b0; b < b1; b++) {
         float *xp = g->x_prev + b * D, *xc = g->x_cur + b * D;
         read_inputs(&g->in, xp, xc, D, b);
@@ -290,21 +414,68 @@ static void unit_factors(i64 n, float r, float not_done, float keep, float norm,
 }
 
 /*
- * One input row of the update of n binary units (columns 2u, 2u + 1), for
- * the taken-action indicators t0, t1 and the per-unit step and decay: the
- * operations of the general loop below, entry by entry.
+ * One input row of the update, entry by entry (taken-action indicators t,
+ * step sizes s and trace decays dc per column): trace += xd t (accumulating);
+ * weight += s trace; trace *= dc. (A function of its own, as the two below:
+ * GCC trusts `restrict` on parameters, so the loop vectorises without
+ * run-time checks of overlap.)
  */
-static void update_pairs(i64 n, float xd, const float *restrict t0, const float *restrict t1,
-                         const float *restrict step, const float *restrict decay,
-                         float *restrict w, float *restrict z)
+static void update_row(i64 C, float xd, const float *restrict t, const float *restrict s,
+                       const float *restrict dc, float *restrict w, float *restrict z)
 {
-    for (i64 u = 0; u < n; u++) {
-        const float e0 = z[2 * u] + xd * t0[u], e1 = z[2 * u + 1] + xd * t1[u];
-        w[2 * u] += e0 * step[u];
-        w[2 * u + 1] += e1 * step[u];
-        z[2 * u] = e0 * decay[u];
-        z[2 * u + 1] = e1 * decay[u];
+    for (i64 c = 0; c < C; c++) {
+        const float e = z[c] + xd * t[c];
+        w[c] += e * s[c];
+        z[c] = e * dc[c];
     }
+}
+
+/* The row update after a replacing trace's reset: weight += s trace; trace *= dc. */
+static void decay_row(i64 C, const float *restrict s, const float *restrict dc, float *restrict w,
+                      float *restrict z)
+{
+    for (i64 c = 0; c < C; c++) {
+        w[c] += z[c] * s[c];
+        z[c] *= dc[c];
+    }
+}
+
+/* decay_row for one step size and decay (a lone unit): weight += s trace; trace *= dc. */
+static void decay_all(i64 count, float s, float dc, float *restrict w, float *restrict z)
+{
+    for (i64 j = 0; j < count; j++) {
+        w[j] += z[j] * s;
+        z[j] *= dc;
+    }
+}
+
+/*
+ * The per-unit factors of the update spread over the columns [n * A]: the
+ * taken-action indicator (times the credit gate), the step size, the decay.
+ * Without a branch or a float conversion per column: which action a unit
+ * took is a coin flip for the branch predictor, and a conversion per column
+ * makes one long chain of dependent instructions; either costs as much as
+ * the whole update of the paper's features.
+ */
+static void per_column(i64 n, i64 A, const i64 *restrict a, const uint8_t *restrict active,
+                       const float *restrict step_u, const float *restrict decay_u,
+                       float *restrict taken, float *restrict step, float *restrict decay)
+{
+    for (i64 c = 0; c < n * A; c++) taken[c] = 0.0f;
+    for (i64 u = 0; u < n; u++) /* (an action out of range, which act never makes, takes none) */
+        if ((uint64_t)a[u] < (uint64_t)A) taken[u * A + a[u]] = active ? (float)active[u] : 1.0f;
+    if (A == 2) { /* (pairs: a loop the compiler vectorises) */
+        for (i64 u = 0; u < n; u++) {
+            step[2 * u] = step[2 * u + 1] = step_u[u];
+            decay[2 * u] = decay[2 * u + 1] = decay_u[u];
+        }
+        return;
+    }
+    for (i64 u = 0; u < n; u++)
+        for (i64 k = 0; k < A; k++) {
+            step[u * A + k] = step_u[u];
+            decay[u * A + k] = decay_u[u];
+        }
 }
 
 /*
@@ -336,44 +507,17 @@ static void update(i64 D, i64 n, i64 A, const float *x, const i64 *a, const uint
                 else if (x[d] != 0.0f && on != 0.0f)
                     for (i64 c = 0; c < C; c++) zd[c] = (c == a[0] ? on : 0.0f) * x[d];
             }
-            float *restrict wf = w + d0 * C, *restrict zf = z + d0 * C;
-            for (i64 j = 0; j < (d1 - d0) * C; j++) {
-                wf[j] += zf[j] * s;
-                zf[j] *= dc;
-            }
+            decay_all((d1 - d0) * C, s, dc, w + d0 * C, z + d0 * C);
         }
         return;
     }
-    if (A == 2 && !replacing) { /* binary units (the paper's features): per unit, no expansion */
-        float *restrict t0 = scratch, *restrict t1 = scratch + n;
-        for (i64 u = 0; u < n; u++) {
-            const float on = active ? (float)active[u] : 1.0f;
-            t0[u] = (a[u] == 0 ? 1.0f : 0.0f) * on;
-            t1[u] = (a[u] == 1 ? 1.0f : 0.0f) * on;
-        }
-        for (i64 d = 0; d < D; d++)
-            update_pairs(n, x[d], t0, t1, step_u, decay_u, w + d * C, z + d * C);
-        return;
-    }
-    float *restrict taken = scratch, *restrict step = scratch + C, *restrict decay = scratch + 2 * C;
-    for (i64 u = 0; u < n; u++) {
-        const float on = active ? (float)active[u] : 1.0f;
-        for (i64 k = 0; k < A; k++) {
-            taken[u * A + k] = (k == a[u]) ? on : 0.0f;
-            step[u * A + k] = step_u[u];
-            decay[u * A + k] = decay_u[u];
-        }
-    }
+    float *taken = scratch, *step = scratch + C, *decay = scratch + 2 * C;
+    per_column(n, A, a, active, step_u, decay_u, taken, step, decay);
     for (i64 d = 0; d < D; d++) {
         const float xd = x[d];
-        float *restrict wr = w + d * C;
-        float *restrict zr = z + d * C;
+        float *wr = w + d * C, *zr = z + d * C;
         if (!replacing) { /* one pass: the trace's increment, then its use, per entry */
-            for (i64 c = 0; c < C; c++) {
-                const float e = zr[c] + xd * taken[c];
-                wr[c] += e * step[c];
-                zr[c] = e * decay[c];
-            }
+            update_row(C, xd, taken, step, decay, wr, zr);
             continue;
         }
         if (xd != 0.0f) {
@@ -382,10 +526,7 @@ static void update(i64 D, i64 n, i64 A, const float *x, const i64 *a, const uint
                 for (i64 k = 0; k < A; k++) zr[u * A + k] = taken[u * A + k] * xd;
             }
         }
-        for (i64 c = 0; c < C; c++) {
-            wr[c] += zr[c] * step[c];
-            zr[c] *= decay[c];
-        }
+        decay_row(C, step, decay, wr, zr);
     }
 }
 
