@@ -41,6 +41,11 @@ size's own):
   ``threads=2``. The defaults should stay within 1.5x of the best explicit
   setting under the same load.
 
+The report names the machine: the CPU's model, the number of CPUs and the
+vector paths the kernels were built with (``--json`` keys ``cpu``, ``cpus``,
+``vector_paths``: ``avx512``, ``avx2`` or ``plain``). Figures from different
+machines differ by far more than their run-to-run noise.
+
 ``--skip`` leaves parts out (``--skip busy,train,loop``). ``--experiment``
 adds the whole ``train.py +experiment=paper_fig2 threads=2`` run (its wall
 time). Which code runs is the populations' ``kernel`` setting (``auto``: the
@@ -62,6 +67,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import resource
 import subprocess
 import sys
@@ -299,6 +305,27 @@ def breakdown(trials: int, device: str, steps: int) -> dict[str, float]:
     return out
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else the platform's processor string."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def vector_paths() -> str | None:
+    """The vector paths the kernels were built with (``avx512``, ``avx2``, ``plain``), or
+    ``None`` where there are no kernels."""
+    from coagents import native
+
+    handle = native.kernels()
+    return None if handle is None else handle.vector_paths().decode()
+
+
 def _best_seconds(fn, calls: int = 200, repeats: int = 5) -> float:
     fn()
     best = float("inf")
@@ -533,11 +560,14 @@ def main(argv: list[str] | None = None) -> dict:
         "threads": threads,
         "torch": torch.__version__,
         "cpus": os.cpu_count(),
+        "cpu": cpu_model(),
+        "vector_paths": vector_paths(),
         "date": time.strftime("%Y-%m-%d"),
     }
     log(
         f"paper network (1000 features, 10 x 50 primitives) on the batched LIDAR room, "
-        f"{args.device}, {threads} thread(s):"
+        f"{args.device}, {threads} thread(s); {results['cpu']}, {results['cpus']} CPUs, "
+        f"kernels' vector paths: {results['vector_paths'] or 'none (no kernels)'}:"
     )
     common = ["--steps", str(args.steps), "--repeats", str(args.repeats), "--device", args.device]
     common += ["--budget", str(args.budget)]

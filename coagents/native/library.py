@@ -87,6 +87,7 @@ SIGNATURES = {
     "struct_size": ([ctypes.c_char_p], _i64),
     "pool_workers": ([], _i64),
     "pool_backoff": ([_ptr], _i64),
+    "vector_paths": ([], ctypes.c_char_p),
 }
 #: the ops, by the symbol of their C function
 OPS = (

@@ -266,6 +266,18 @@ typedef struct critic critic_t;
 typedef struct bernoulli bernoulli_t;
 extern const i64 QLAMBDA_SIZE, CRITIC_SIZE, BERNOULLI_SIZE;
 
+/* The vector paths this build of the kernels runs (qlambda.c), for the benchmark's report. */
+const char *vector_paths(void)
+{
+#if defined(__AVX512F__)
+    return "avx512";
+#elif defined(__AVX2__)
+    return "avx2";
+#else
+    return "plain";
+#endif
+}
+
 /* sizeof of each argument struct, checked against the ctypes mirrors at load */
 i64 struct_size(const char *name)
 {
