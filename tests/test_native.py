@@ -502,6 +502,28 @@ def test_moving_to_float64_falls_back_to_eager():
 # -- the noise stream ----------------------------------------------------------------
 
 
+def _splitmix_reference(key: int, position: int, count: int) -> torch.Tensor:
+    """The stream's definition (network.c's uniform_fill) in Python integers."""
+    mask, out = 2**64 - 1, []
+    for i in range(count):
+        z = (key + (position + i + 1) * 0x9E3779B97F4A7C15) & mask
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & mask
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & mask
+        z ^= z >> 31
+        out.append((z >> 40) / 2**24)  # 24 random bits, exact in float32
+    return torch.tensor(out, dtype=torch.float32)
+
+
+def test_native_noise_is_splitmix64_draw_for_draw():
+    # every stretch (vector blocks and tails, positions across 2^64) as the definition
+    fill = native.kernels().uniform_fill
+    for count in (1, 7, 8, 9, 31, 200):
+        for key, position in ((0, 0), (123456789, 5), (2**64 - 1, 2**64 - 3)):
+            out = torch.empty(count)
+            fill(key, position, count, out.data_ptr())
+            assert torch.equal(out, _splitmix_reference(key, position, count)), (count, key)
+
+
 def test_native_noise_is_uniform_and_resumes_exactly():
     noise = UniformNoise(7, torch.device("cpu"), torch.float32)
     assert noise.source == "splitmix64"

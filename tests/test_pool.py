@@ -38,9 +38,13 @@ def test_the_kernels_build_wherever_a_compiler_is_found():
 needs_kernels = pytest.mark.skipif(native.library() is None, reason="no C compiler")
 
 
-def _calls(n: int, threads: int, count: int, pause: float = 0.001) -> list[list[tuple[bool, int]]]:
+def _calls(
+    n: int, threads: int, count: int, pause: float = 0.001, wait_for_workers: float = 0.0
+) -> list[list[tuple[bool, int]]]:
     """``count`` calls of ``parallel`` over ``n`` trials: per call, in claim order,
-    (done by the calling thread, trial); each trial takes ``pause`` seconds."""
+    (done by the calling thread, trial); each trial takes ``pause`` seconds, and the
+    caller's first trial of a call up to ``wait_for_workers`` more, until a worker has
+    claimed one (on a busy machine a worker may otherwise not run for many calls)."""
     lib = native.library()
     parallel = lib.parallel
     parallel.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int, RANGE_FN, ctypes.c_void_p]
@@ -50,10 +54,18 @@ def _calls(n: int, threads: int, count: int, pause: float = 0.001) -> list[list[
     calls: list[list[tuple[bool, int]]] = []
 
     def record(args, b0, b1):
+        mine = threading.get_ident() == caller
         with lock:
-            calls[-1].extend((threading.get_ident() == caller, b) for b in range(b0, b1))
+            first = mine and not any(by_caller for by_caller, _ in calls[-1])
+            calls[-1].extend((mine, b) for b in range(b0, b1))
         if pause:
             time.sleep(pause)  # (a trial's work, without the GIL: the workers get their share)
+        deadline = time.monotonic() + wait_for_workers
+        while first and time.monotonic() < deadline:
+            with lock:
+                if not all(by_caller for by_caller, _ in calls[-1]):
+                    break
+            time.sleep(0.0005)
 
     callback = RANGE_FN(record)
     for _ in range(count):
@@ -90,7 +102,7 @@ def test_one_thread_goes_forward_and_back():
 @needs_kernels
 def test_the_caller_and_the_workers_claim_from_the_two_ends_and_start_where_they_ended():
     n = 11
-    calls = _calls(n, 2, 60)  # (enough calls for some to be shared on a busy machine too)
+    calls = _calls(n, 2, 60, wait_for_workers=0.05)  # (so that calls are shared when busy)
     shared, previous_last, previous_direction = 0, None, None
     for call in calls:
         assert sorted(b for _, b in call) == list(range(n))  # every trial once

@@ -8,6 +8,10 @@
 
 #include "kernels.h"
 
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
+
 /* ------------------------------------------------------------------ plan */
 
 typedef struct plan_job {
@@ -77,10 +81,54 @@ void read_inputs(const inputs_t *in, float *x_prev, float *x_cur, i64 D, i64 b)
  * position, so a network's draws depend only on (seed, position), not on how
  * they are split into calls or threads; saving the position resumes it.
  */
+#if defined(__AVX2__) && !defined(__AVX512DQ__)
+/* a * b mod 2^64 in each 64-bit lane (AVX2 multiplies only 32-bit halves) */
+static inline __m256i mul64(__m256i a, uint64_t b)
+{
+    const __m256i b_lo = _mm256_set1_epi64x((long long)(b & 0xffffffffULL));
+    const __m256i b_hi = _mm256_set1_epi64x((long long)(b >> 32));
+    const __m256i cross = _mm256_add_epi64(_mm256_mul_epu32(_mm256_srli_epi64(a, 32), b_lo),
+                                           _mm256_mul_epu32(a, b_hi));
+    return _mm256_add_epi64(_mm256_mul_epu32(a, b_lo), _mm256_slli_epi64(cross, 32));
+}
+
+/* the finaliser below, then z >> 40, in each 64-bit lane */
+static inline __m256i splitmix_bits(__m256i z)
+{
+    z = mul64(_mm256_xor_si256(z, _mm256_srli_epi64(z, 30)), 0xbf58476d1ce4e5b9ULL);
+    z = mul64(_mm256_xor_si256(z, _mm256_srli_epi64(z, 27)), 0x94d049bb133111ebULL);
+    z = _mm256_xor_si256(z, _mm256_srli_epi64(z, 31));
+    return _mm256_srli_epi64(z, 40);
+}
+#endif
+
 void uniform_fill(uint64_t key, uint64_t position, i64 count, float *out)
 {
     const uint64_t golden = 0x9e3779b97f4a7c15ULL;
-    for (i64 i = 0; i < count; i++) {
+    i64 i = 0;
+#if defined(__AVX2__) && !defined(__AVX512DQ__)
+    /* 8 draws at a time, the same integers and floats (with AVX-512 the
+     * compiler vectorises the loop below itself) */
+    if (count >= 8) {
+        const uint64_t z0 = key + (position + 1) * golden;
+        __m256i za = _mm256_setr_epi64x((long long)z0, (long long)(z0 + golden),
+                                        (long long)(z0 + 2 * golden), (long long)(z0 + 3 * golden));
+        __m256i zb = _mm256_add_epi64(za, _mm256_set1_epi64x((long long)(4 * golden)));
+        const __m256i step = _mm256_set1_epi64x((long long)(8 * golden));
+        const __m256i low_dwords = _mm256_setr_epi32(0, 2, 4, 6, 0, 2, 4, 6);
+        const __m256 scale = _mm256_set1_ps(0x1.0p-24f);
+        for (; i + 8 <= count; i += 8) {
+            /* 24-bit values: the low dwords of both, in order, convert exactly */
+            const __m256i a = _mm256_permutevar8x32_epi32(splitmix_bits(za), low_dwords);
+            const __m256i b = _mm256_permutevar8x32_epi32(splitmix_bits(zb), low_dwords);
+            const __m256i bits = _mm256_blend_epi32(a, b, 0xF0);
+            _mm256_storeu_ps(out + i, _mm256_mul_ps(_mm256_cvtepi32_ps(bits), scale));
+            za = _mm256_add_epi64(za, step);
+            zb = _mm256_add_epi64(zb, step);
+        }
+    }
+#endif
+    for (; i < count; i++) {
         uint64_t z = key + (position + (uint64_t)i + 1) * golden;
         z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
         z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
