@@ -107,8 +107,9 @@ void uniform_fill(uint64_t key, uint64_t position, i64 count, float *out)
     const uint64_t golden = 0x9e3779b97f4a7c15ULL;
     i64 i = 0;
 #if defined(__AVX2__) && !defined(__AVX512DQ__)
-    /* 8 draws at a time, the same integers and floats (with AVX-512 the
-     * compiler vectorises the loop below itself) */
+    /* 8 draws at a time, the same integers and floats (where AVX-512DQ has
+     * 64-bit vector multiplies, the loop below is left to the compiler, as
+     * before) */
     if (count >= 8) {
         const uint64_t z0 = key + (position + 1) * golden;
         __m256i za = _mm256_setr_epi64x((long long)z0, (long long)(z0 + golden),
@@ -314,7 +315,7 @@ typedef struct critic critic_t;
 typedef struct bernoulli bernoulli_t;
 extern const i64 QLAMBDA_SIZE, CRITIC_SIZE, BERNOULLI_SIZE;
 
-/* The vector paths this build of the kernels runs (qlambda.c), for the benchmark's report. */
+/* The vector paths this build of the kernels runs (qlambda.c, the noise), for the benchmark. */
 const char *vector_paths(void)
 {
 #if defined(__AVX512F__)
