@@ -8,9 +8,10 @@
  *
  *   - the products of the 0/1 actuator pattern with the [50, 2] displacement
  *     and velocity tables are torch matrix products; their terms are exact
- *     (0 or t_j), and they are summed in index order from 0, which is what
- *     torch's CPU kernels do (written fmaf(a_j, t_j, acc): with exact
- *     products, a fused and a separate multiply-add give the same sum);
+ *     (0 or t_j), and they are summed in index order from 0, as torch's CPU
+ *     matrix products (MKL) sum them on the AVX2 and AVX-512 CPUs seen
+ *     (written fmaf(a_j, t_j, acc): with exact products, a fused and a
+ *     separate multiply-add give the same sum);
  *   - with per-actuator noise, the terms (a_j s_j) t_j are not exact, and
  *     matrix products sum them differently on different CPUs, so the torch
  *     step sums them in a fixed pairwise order (pairwise_sum in
@@ -108,8 +109,8 @@ static void lidar(const room_t *r, float x, float y, float *obs)
     }
 }
 
-/* terms [TREE] (zero beyond the actuators) summed as pairwise_sum in batched_room.py
- * sums them: t[j] + t[j + 32], then halves again down to one; changes terms */
+/* pairwise_sum of batched_room.py: terms [TREE] (zero beyond the actuators) added as
+ * t[j] + t[j + 32], then halves again, down to one; overwrites terms */
 #define TREE 64
 static float pairwise_sum(float *terms)
 {

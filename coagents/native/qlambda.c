@@ -63,9 +63,7 @@ static inline void deinterleave(const float *v, __m256 *even, __m256 *odd)
     *even = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(e), _MM_SHUFFLE(3, 1, 2, 0)));
     *odd = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(o), _MM_SHUFFLE(3, 1, 2, 0)));
 }
-#endif
 
-#if !defined(__AVX512F__) && defined(__AVX2__)
 /* byte k of left_pack[m]: the index of the k-th set bit of m (for nonzero_rows) */
 static uint64_t left_pack[256];
 
@@ -164,7 +162,7 @@ static void two_sparse_products(const float *xa, const int32_t *ra, i64 ma, cons
         return;
     }
 #elif defined(__AVX2__)
-    if (C <= 16) {
+    if (C <= 16) { /* the same, each row in two masked 8-lane vectors */
         const __m256i lo = first_lanes(C), hi = first_lanes(C - 8);
         __m256 a_lo = _mm256_setzero_ps(), a_hi = _mm256_setzero_ps();
         __m256 b_lo = _mm256_setzero_ps(), b_hi = _mm256_setzero_ps();
