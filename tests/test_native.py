@@ -577,6 +577,25 @@ def test_missing_compiler_warns_and_falls_back(tmp_path):
     assert "native kernels unavailable" in out.stderr
 
 
+@pytest.mark.parametrize(
+    "march, says",
+    [("x86-64;rm", "COAGENTS_NATIVE_MARCH='x86-64;rm': expected a -march target"),
+     ("no-such-cpu", "no-such-cpu")],
+)  # fmt: skip
+def test_a_bad_march_setting_warns_and_falls_back(tmp_path, march, says):
+    code = (
+        "import warnings; warnings.simplefilter('always');"
+        "from coagents.bench import paper_setup;"
+        "env, net = paper_setup(1, 'cpu'); print(set(net.kernels().values()) == {'eager'})"
+    )
+    env = dict(os.environ, COAGENTS_NATIVE_MARCH=march, COAGENTS_NATIVE_CACHE=str(tmp_path))
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    assert out.stdout.strip() == "True"
+    assert "native kernels unavailable" in out.stderr and says in out.stderr
+
+
 def test_native_sigmoid_is_accurate_to_float_precision():
     # state-independent units: p = sigmoid(w), over logits across the whole float range
     w = torch.linspace(-100.0, 100.0, 200_001)
