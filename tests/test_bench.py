@@ -8,6 +8,7 @@ construction, never a timing.
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import subprocess
@@ -45,8 +46,8 @@ def test_network_benchmark_prints_json_with_the_documented_keys():
         assert isinstance(figures[key], float | int) and math.isfinite(figures[key]), key
     assert isinstance(figures["cpu"], str) and figures["cpu"]
     if native.library() is not None:  # the vector paths the build runs: the CPU's best
-        flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
-        best = "avx512" if " avx512f" in flags else "avx2" if " avx2" in flags else None
+        flags = importlib.import_module("coagents.native.library")._cpu_fingerprint().split()
+        best = "avx512" if "avx512f" in flags else "avx2" if "avx2" in flags else None
         assert figures["vector_paths"] in ("avx512", "avx2", "plain")
         if best is not None:
             assert figures["vector_paths"] == best

@@ -435,8 +435,7 @@ def test_every_instruction_set_build_computes_the_same_bits():
     # for AVX2 where the CPU has it, and for the plain x86-64 baseline
     if platform.machine() not in ("x86_64", "AMD64"):
         pytest.skip("the instruction-set builds are named for x86-64")
-    with open("/proc/cpuinfo") as f:
-        flags = next((line for line in f if line.startswith("flags")), "").split()
+    flags = native_library._cpu_fingerprint().split()  # (the CPU's feature flags)
     marches = ["native", "x86-64"] + (["x86-64-v3"] if "avx2" in flags else [])
     marches = [m for m in marches if _march_accepted(m)]
     runs = {

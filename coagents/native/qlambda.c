@@ -64,6 +64,15 @@ static inline void deinterleave(const float *v, __m256 *even, __m256 *odd)
     *odd = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(o), _MM_SHUFFLE(3, 1, 2, 0)));
 }
 
+/* (acc_lo, acc_hi) += x row[0..16), the lanes lo and hi of the row loaded (masked) */
+static inline void add_row(__m256 *acc_lo, __m256 *acc_hi, float x, const float *row, __m256i lo,
+                           __m256i hi)
+{
+    const __m256 xv = _mm256_set1_ps(x);
+    *acc_lo = _mm256_add_ps(*acc_lo, _mm256_mul_ps(xv, _mm256_maskload_ps(row, lo)));
+    *acc_hi = _mm256_add_ps(*acc_hi, _mm256_mul_ps(xv, _mm256_maskload_ps(row + 8, hi)));
+}
+
 /* byte k of left_pack[m]: the index of the k-th set bit of m (for nonzero_rows) */
 static uint64_t left_pack[256];
 
@@ -167,26 +176,12 @@ static void two_sparse_products(const float *xa, const int32_t *ra, i64 ma, cons
         __m256 a_lo = _mm256_setzero_ps(), a_hi = _mm256_setzero_ps();
         __m256 b_lo = _mm256_setzero_ps(), b_hi = _mm256_setzero_ps();
         const i64 m = ma < mb ? ma : mb;
-        for (i64 r = 0; r < m; r++) {
-            const float *row_a = w + ra[r] * C, *row_b = w + rb[r] * C;
-            const __m256 xa_r = _mm256_set1_ps(xa[ra[r]]), xb_r = _mm256_set1_ps(xb[rb[r]]);
-            a_lo = _mm256_add_ps(a_lo, _mm256_mul_ps(xa_r, _mm256_maskload_ps(row_a, lo)));
-            a_hi = _mm256_add_ps(a_hi, _mm256_mul_ps(xa_r, _mm256_maskload_ps(row_a + 8, hi)));
-            b_lo = _mm256_add_ps(b_lo, _mm256_mul_ps(xb_r, _mm256_maskload_ps(row_b, lo)));
-            b_hi = _mm256_add_ps(b_hi, _mm256_mul_ps(xb_r, _mm256_maskload_ps(row_b + 8, hi)));
+        for (i64 r = 0; r < m; r++) { /* (the two chains interleaved, then the longer's rest) */
+            add_row(&a_lo, &a_hi, xa[ra[r]], w + ra[r] * C, lo, hi);
+            add_row(&b_lo, &b_hi, xb[rb[r]], w + rb[r] * C, lo, hi);
         }
-        for (i64 r = m; r < ma; r++) {
-            const float *row = w + ra[r] * C;
-            const __m256 xd = _mm256_set1_ps(xa[ra[r]]);
-            a_lo = _mm256_add_ps(a_lo, _mm256_mul_ps(xd, _mm256_maskload_ps(row, lo)));
-            a_hi = _mm256_add_ps(a_hi, _mm256_mul_ps(xd, _mm256_maskload_ps(row + 8, hi)));
-        }
-        for (i64 r = m; r < mb; r++) {
-            const float *row = w + rb[r] * C;
-            const __m256 xd = _mm256_set1_ps(xb[rb[r]]);
-            b_lo = _mm256_add_ps(b_lo, _mm256_mul_ps(xd, _mm256_maskload_ps(row, lo)));
-            b_hi = _mm256_add_ps(b_hi, _mm256_mul_ps(xd, _mm256_maskload_ps(row + 8, hi)));
-        }
+        for (i64 r = m; r < ma; r++) add_row(&a_lo, &a_hi, xa[ra[r]], w + ra[r] * C, lo, hi);
+        for (i64 r = m; r < mb; r++) add_row(&b_lo, &b_hi, xb[rb[r]], w + rb[r] * C, lo, hi);
         _mm256_maskstore_ps(qa, lo, a_lo);
         _mm256_maskstore_ps(qa + 8, hi, a_hi);
         _mm256_maskstore_ps(qb, lo, b_lo);
