@@ -587,7 +587,7 @@ class CoagentNetwork(_Node):
             plan is None
             or plan.both is None
             or self._acts < 1
-            or (checked and bool(truncated.any()))
+            or (checked and plan.any_set(truncated))
         ):
             draws = {} if noise is None and final_noise is None else dict(noise=noise)
             if final_noise is not None:

@@ -269,6 +269,9 @@ class BatchedLidarRoom(VectorEnv):
         self._no_pending = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self._pending = self._no_pending
         self._pending_any = False
+        # the C step's "episode ended" flags [N], overwritten every step: copied where
+        # they outlive it (info["_final_obs"], the rooms NEXT_STEP restarts)
+        self._done = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self._last_actions: torch.Tensor | None = None
         self._native = self._native_step(backend)
         self.backend = "torch" if self._native is None else "native"
@@ -400,11 +403,11 @@ class BatchedLidarRoom(VectorEnv):
         if self._pending_any:  # NEXT_STEP: restart the rooms that ended last step
             frozen = self._pending
             self._native.restart(self, frozen, int(frozen.sum()), None)
-        n, empty, flag = self.num_envs, torch.empty, torch.bool
+        n, empty, flag, done = self.num_envs, torch.empty, torch.bool, self._done
         # new tensors every step (callers may keep them), one allocation each: fewer
         # calls into torch than views of shared ones
         obs, reward, speed, moved = empty(n, N_RAYS), empty(n), empty(n), empty(n)
-        terminated, truncated, done = (empty(n, dtype=flag) for _ in range(3))
+        terminated, truncated = empty(n, dtype=flag), empty(n, dtype=flag)
         ended = self._native.step(
             acts,
             self.validate,
@@ -425,11 +428,11 @@ class BatchedLidarRoom(VectorEnv):
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
             if ended:
                 info["final_obs"] = obs.clone()
-                info["_final_obs"] = done
+                info["_final_obs"] = done.clone()
                 info["final_episode_steps"] = self._steps.masked_fill(~done, 0)
                 self._native.restart(self, done, ended, obs)
         else:
-            self._pending = done if ended else self._no_pending
+            self._pending = done.clone() if ended else self._no_pending
             self._pending_any = ended > 0
         return obs, reward, terminated, truncated, info
 

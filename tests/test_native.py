@@ -483,6 +483,25 @@ def test_a_tensor_replaced_or_moved_is_never_handed_to_the_kernels():
     assert net._fused() is not plan and net._fused().valid()
 
 
+def test_a_tensor_added_to_or_removed_from_any_node_rebinds_the_plan():
+    env, net = _paper(2)
+    action = net.act(env.reset(seed=0))
+    watched = [n for n, m in net.nodes.items() if id(m) in net._fused()._modules]
+    assert len(watched) >= 5  # (the last one's tensors end the plan's lists)
+    for name in watched:
+        module = net.nodes[name]
+        plan = net._fused()
+        module.register_buffer("extra", torch.zeros(1))
+        assert not plan.valid(), name
+        action = net.act(env.step(action)[0])
+        plan = net._fused()
+        assert plan.valid(), name
+        del module._buffers["extra"]
+        assert not plan.valid(), name
+        action = net.act(env.step(action)[0])
+        assert net._fused() is not plan and net._fused().valid(), name
+
+
 def test_moving_to_float64_falls_back_to_eager():
     env, net = _paper(2)
     action = net.act(env.reset(seed=0))

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import operator
 from itertools import chain
 
 import torch
@@ -46,6 +47,7 @@ from coagents.units.base import Population
 
 _i64, _ptr, _u64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_uint64
 F32, LONG, BOOL = torch.float32, torch.long, torch.bool
+_data_ptr = torch.Tensor.data_ptr
 
 
 class Call(ctypes.Structure):
@@ -199,9 +201,10 @@ class _Owner:
         self._kept: list = []
         self._modules: set[int] = set()
         self._views: list = []  # live views of the watched modules' parameter and buffer dicts
-        self._ids: list[int] = []  # the ids of the tensors in them when bound ...
-        self._bound: list = []  # ... and the tensors, kept alive so that no id is reused
-        self._pointers: list = []  # (parameter or tensor, data pointer): `param.data = x`
+        self._sizes: list[int] = []  # their lengths when bound ...
+        self._bound: list = []  # ... and the tensors in them, kept alive (and compared by identity)
+        self._held: list = []  # parameters or tensors whose storage C uses: `param.data = x` ...
+        self._pointers: list[int] = []  # ... moves it from these data pointers
 
     def keep(self, value) -> None:
         self._kept.append(value)
@@ -210,29 +213,34 @@ class _Owner:
         """Check at every call that ``module``'s parameters and buffers are the same
         tensors as now (at the same addresses); or, for a ``tensor`` of the node
         held elsewhere, that it stays at its address."""
-        if tensor is not None:
-            self._pointers.append((tensor, tensor.data_ptr()))
-            return
-        if id(module) in self._modules:
-            return
-        self._modules.add(id(module))
-        for tensors in (module._buffers, module._parameters):
-            view = tensors.values()
-            self._views.append(view)
-            self._bound += list(view)
-            self._ids += [id(t) for t in view]
-        self._pointers += [(p, p.data_ptr()) for p in module._parameters.values() if p is not None]
+        held = [tensor]
+        if tensor is None:
+            if id(module) in self._modules:
+                return
+            self._modules.add(id(module))
+            for tensors in (module._buffers, module._parameters):
+                view = tensors.values()
+                self._views.append(view)
+                self._sizes.append(len(view))
+                self._bound += list(view)
+            held = [p for p in module._parameters.values() if p is not None]
+        self._held += held
+        self._pointers += [t.data_ptr() for t in held]
 
     def valid(self) -> bool:
         """Whether every tensor bound is still its node's, at the same address.
 
-        (The identities of every parameter and buffer, in one comparison, and
-        the parameters' data pointers: a moved node, a replaced tensor or a
-        parameter given new storage all fail it.)
+        (The number and identities of every parameter and buffer, and the
+        parameters' data pointers, each in one pass of C loops, not a Python
+        one: a moved node, a replaced, added or removed tensor or a parameter
+        given new storage all fail it. This runs at every step of a small
+        network, where microseconds count.)
         """
-        if list(map(id, chain.from_iterable(self._views))) != self._ids:
-            return False
-        return all(tensor.data_ptr() == pointer for tensor, pointer in self._pointers)
+        return (
+            list(map(len, self._views)) == self._sizes
+            and all(map(operator.is_, chain.from_iterable(self._views), self._bound))
+            and list(map(_data_ptr, self._held)) == self._pointers
+        )
 
 
 def _ops(lib, entries) -> tuple:
@@ -447,6 +455,20 @@ class Plan(_Owner):
     # -- the step --------------------------------------------------------------------------
     def valid(self) -> bool:
         return self.stream is self.net.noise and self.stream.lib is not None and super().valid()
+
+    def any_set(self, flags: torch.Tensor) -> bool:
+        """Whether any of the bool ``flags`` ``[B]`` is set: read in C for the CPU bool
+        tensors an environment returns (a torch reduction costs more than a small
+        network's step spends in Python, its code cold in the cache), else by torch."""
+        if (
+            type(flags) is torch.Tensor
+            and flags.dtype is BOOL
+            and flags.device.type == "cpu"
+            and flags.numel() == self.batch
+            and flags.is_contiguous()
+        ):
+            return bool(self.lib.any_set(flags.data_ptr(), self.batch))
+        return bool(flags.any())
 
     def _run(self, segment: _Segment, work: int) -> None:
         self.lib.run_plan(

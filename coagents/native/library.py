@@ -82,6 +82,7 @@ _i64, _ptr, _int = ctypes.c_int64, ctypes.c_void_p, ctypes.c_int
 # called through their addresses by run_plan; see fused.py)
 SIGNATURES = {
     "run_plan": ([_ptr, _i64, _ptr, _i64, _i64, _int], None),
+    "any_set": ([_ptr, _i64], _int),
     "uniform_fill": ([ctypes.c_uint64, ctypes.c_uint64, _i64, _ptr], None),
     "stream_pass": ([_ptr, _i64, _i64, _int], None),
     "struct_size": ([ctypes.c_char_p], _i64),

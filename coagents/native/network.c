@@ -37,6 +37,15 @@ void run_plan(const op_t *ops, i64 n_ops, const call_t *call, i64 B, i64 work, i
     parallel(B, work, threads, plan_range, &job);
 }
 
+/* Whether any of the bool flags [n] is set: the network's check, at every step,
+ * that no replica was truncated, without a torch reduction on the hot path. */
+int any_set(const uint8_t *flags, i64 n)
+{
+    uint8_t any = 0;
+    for (i64 i = 0; i < n; i++) any |= flags[i];
+    return any != 0;
+}
+
 /* ---------------------------------------------------------------- inputs */
 
 /*
