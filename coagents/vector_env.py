@@ -53,6 +53,7 @@ class TorchVectorEnv:
     def __init__(self, env: gym.vector.VectorEnv, device: torch.device) -> None:
         self.env = env
         self.device = device
+        self._on_cpu = torch.device(device).type == "cpu"  # (is_cpu: cheaper than a device)
         self.num_envs = env.num_envs
         self.single_observation_space = env.single_observation_space
         self.single_action_space = env.single_action_space
@@ -62,7 +63,11 @@ class TorchVectorEnv:
 
     # -- gym calls ----------------------------------------------------------------------
     def _tensor(self, value, dtype) -> torch.Tensor:
-        if type(value) is torch.Tensor and value.dtype == dtype and value.device == self.device:
+        if (
+            type(value) is torch.Tensor
+            and value.dtype == dtype
+            and (value.is_cpu if self._on_cpu else value.device == self.device)
+        ):
             return value  # (a torch env's own tensors: no call into torch on this hot path)
         return torch.as_tensor(value, device=self.device).to(dtype)
 

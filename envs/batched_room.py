@@ -439,13 +439,11 @@ class BatchedLidarRoom(VectorEnv):
     def _native_actions(self, actions) -> torch.Tensor:
         """``actions`` as a contiguous CPU tensor the C step reads (checked as
         :func:`envs.actions.active_from_torch` checks them; values in C)."""
-        from envs.native_room import ACTION_CODES
-
         if (  # (the network's own output: every check in one go)
             type(actions) is torch.Tensor
             and actions.dtype is torch.long
             and actions.shape == (self.num_envs, N_ACTUATORS)
-            and actions.device.type == "cpu"
+            and actions.is_cpu
             and not actions.requires_grad
             and actions.is_contiguous()
         ):
@@ -458,6 +456,8 @@ class BatchedLidarRoom(VectorEnv):
             or actions.shape != (self.num_envs, N_ACTUATORS)
         ):
             return active_from_torch(actions, self.num_envs, self.device, self.validate)  # raises
+        from envs.native_room import ACTION_CODES
+
         if actions.requires_grad:
             actions = actions.detach()
         if actions.device.type != "cpu":

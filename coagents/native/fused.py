@@ -463,7 +463,7 @@ class Plan(_Owner):
         if (
             type(flags) is torch.Tensor
             and flags.dtype is BOOL
-            and flags.device.type == "cpu"
+            and flags.is_cpu
             and flags.numel() == self.batch
             and flags.is_contiguous()
         ):
@@ -579,7 +579,7 @@ class Plan(_Owner):
     def _point_obs(self, obs) -> None:
         """Point the plan's input at ``obs`` (checked: every call)."""
         B = self.batch
-        if obs.dtype != F32 or not obs.is_contiguous() or obs.device.type != "cpu":
+        if obs.dtype != F32 or not obs.is_contiguous() or not obs.is_cpu:
             obs = obs.to("cpu", F32).contiguous()
         if obs.shape[0] != B or obs.numel() != B * self.obs.width:
             raise ValueError(
@@ -696,7 +696,7 @@ def _per_replica(value, dtype, B: int, name: str) -> torch.Tensor:
         type(value) is torch.Tensor
         and value.dtype is dtype
         and value.shape == (B,)
-        and value.device.type == "cpu"
+        and value.is_cpu
         and value.is_contiguous()
     ):
         return value  # (what the trainer passes: every check in one go)
