@@ -553,10 +553,11 @@ class Plan(_Owner):
         finally:
             if paused or not drawn:
                 both.resume()
-            for _, bound in self.finals:
-                bound.args.final = None
-            for i in range(len(self.copy_dst)):  # (no stale destination for a later run)
-                self.copy_dst[i] = None
+            if truncated is not None or final_pass:  # (_learn_inputs set them)
+                for _, bound in self.finals:
+                    bound.args.final = None
+            dst = self.copy_dst  # (no stale destination for a later run)
+            ctypes.memset(dst, 0, ctypes.sizeof(dst))
         del finals
         return action, signals
 
