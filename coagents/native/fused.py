@@ -431,6 +431,7 @@ class Plan(_Owner):
             src = (_ptr * len(copies))(*(t.data_ptr() for t in copies))
             rows = (_i64 * len(copies))(*(t[0].numel() * t.element_size() for t in copies))
             self.copy_dst = (_ptr * len(copies))()
+            self.no_copy_dst = (None,) * len(copies)
             self.copy_args = CopyOutArgs(n=len(copies), src=ctypes.addressof(src))
             self.copy_args.dst, self.copy_args.row = map(ctypes.addressof, (self.copy_dst, rows))
             for kept in (src, rows, self.copy_dst, self.copy_args):
@@ -556,8 +557,7 @@ class Plan(_Owner):
             if truncated is not None or final_pass:  # (_learn_inputs set them)
                 for _, bound in self.finals:
                     bound.args.final = None
-            dst = self.copy_dst  # (no stale destination for a later run)
-            ctypes.memset(dst, 0, ctypes.sizeof(dst))
+            self.copy_dst[:] = self.no_copy_dst  # (no stale destination for a later run)
         del finals
         return action, signals
 
