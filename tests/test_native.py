@@ -483,23 +483,51 @@ def test_a_tensor_replaced_or_moved_is_never_handed_to_the_kernels():
     assert net._fused() is not plan and net._fused().valid()
 
 
-def test_a_tensor_added_to_or_removed_from_any_node_rebinds_the_plan():
+def test_every_tensor_handed_to_the_kernels_is_watched():
+    """Each node tensor C reads or writes, given new storage (``t.data = x``),
+    replaced in its module or removed from it: the plan is no longer valid,
+    and the next step binds the node's tensors as they are then."""
     env, net = _paper(2)
     action = net.act(env.reset(seed=0))
-    watched = [n for n, m in net.nodes.items() if id(m) in net._fused()._modules]
-    assert len(watched) >= 5  # (the last one's tensors end the plan's lists)
-    for name in watched:
-        module = net.nodes[name]
-        plan = net._fused()
-        module.register_buffer("extra", torch.zeros(1))
-        assert not plan.valid(), name
+    plan = net._fused()
+    dicts = [d for m in net.nodes.values() for d in (m._parameters, m._buffers)]
+    held = {id(t) for t in plan._held}
+    bound = [(d, k) for d in dicts for k, t in d.items() if id(t) in held]
+    assert len(bound) >= 30 and any(d is net.nodes["features"]._buffers for d, _ in bound)
+    for container, key in bound:
+        tensor = container[key]
+        tensor.data = tensor.data.clone()  # new storage under the same tensor
+        assert not plan.valid(), key
         action = net.act(env.step(action)[0])
         plan = net._fused()
-        assert plan.valid(), name
-        del module._buffers["extra"]
-        assert not plan.valid(), name
+        assert plan.valid(), key
+        replacement = tensor.detach().clone()
+        if isinstance(tensor, torch.nn.Parameter):
+            replacement = torch.nn.Parameter(replacement, requires_grad=tensor.requires_grad)
+        container[key] = replacement  # replaced in its module
+        assert not plan.valid(), key
         action = net.act(env.step(action)[0])
-        assert net._fused() is not plan and net._fused().valid(), name
+        plan = net._fused()
+        del container[key]  # removed
+        assert not plan.valid(), key
+        container[key] = replacement
+        action = net.act(env.step(action)[0])
+        assert net._fused().valid(), key
+
+
+def test_a_buffer_given_new_storage_is_the_one_the_kernels_update():
+    env, net = _paper(2)
+    action = net.act(env.reset(seed=0))
+    features = net.nodes["features"]
+    for _ in range(3):
+        obs, reward, terminated, truncated, _ = env.step(action)
+        action, _ = net.act_learn(obs, reward, terminated, truncated)
+    old = features.trace.clone()
+    assert old.abs().sum() > 0
+    features.trace.data = torch.zeros_like(old)  # the old storage is freed here
+    obs, reward, terminated, truncated, _ = env.step(action)
+    net.act_learn(obs, reward, terminated, truncated)
+    assert features.trace.abs().sum() > 0  # C wrote the new storage, not the freed one
 
 
 def test_moving_to_float64_falls_back_to_eager():

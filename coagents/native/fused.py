@@ -152,6 +152,7 @@ class Binder:
             raise RuntimeError(f"node '{self.name}' has no tensor '{key}' for its kernel")
         pointer = self.check(container[key], shape, dtype, f"'{key}'")
         self.owner.watch(m)
+        self.owner.hold(container[key])
         return pointer
 
     def own(self, shape, dtype) -> torch.Tensor:
@@ -163,7 +164,7 @@ class Binder:
     def keep(self, *objects) -> None:
         """Watch tensors the node holds outside its buffers (e.g. a basis's bounds)."""
         for value in objects:
-            self.owner.watch(None, value)
+            self.owner.hold(value)
 
     def array(self, ctype, values) -> int:
         array = (ctype * max(len(values), 1))(*values)
@@ -203,38 +204,38 @@ class _Owner:
         self._views: list = []  # live views of the watched modules' parameter and buffer dicts
         self._sizes: list[int] = []  # their lengths when bound ...
         self._bound: list = []  # ... and the tensors in them, kept alive (and compared by identity)
-        self._held: list = []  # parameters or tensors whose storage C uses: `param.data = x` ...
-        self._pointers: list[int] = []  # ... moves it from these data pointers
+        self._held: list = []  # every tensor whose storage C uses (`t.data = x` moves it) ...
+        self._pointers: list[int] = []  # ... and its data pointer when bound
 
     def keep(self, value) -> None:
         self._kept.append(value)
 
-    def watch(self, module, tensor=None) -> None:
+    def watch(self, module) -> None:
         """Check at every call that ``module``'s parameters and buffers are the same
-        tensors as now (at the same addresses); or, for a ``tensor`` of the node
-        held elsewhere, that it stays at its address."""
-        held = [tensor]
-        if tensor is None:
-            if id(module) in self._modules:
-                return
-            self._modules.add(id(module))
-            for tensors in (module._buffers, module._parameters):
-                view = tensors.values()
-                self._views.append(view)
-                self._sizes.append(len(view))
-                self._bound += list(view)
-            held = [p for p in module._parameters.values() if p is not None]
-        self._held += held
-        self._pointers += [t.data_ptr() for t in held]
+        tensors as now (none replaced, added or removed)."""
+        if id(module) in self._modules:
+            return
+        self._modules.add(id(module))
+        for tensors in (module._buffers, module._parameters):
+            view = tensors.values()
+            self._views.append(view)
+            self._sizes.append(len(view))
+            self._bound += list(view)
+
+    def hold(self, tensor: torch.Tensor) -> None:
+        """Check at every call that ``tensor`` (one C reads or writes) is at its address."""
+        self._held.append(tensor)
+        self._pointers.append(tensor.data_ptr())
 
     def valid(self) -> bool:
         """Whether every tensor bound is still its node's, at the same address.
 
-        (The number and identities of every parameter and buffer, and the
-        parameters' data pointers, each in one pass of C loops, not a Python
-        one: a moved node, a replaced, added or removed tensor or a parameter
-        given new storage all fail it. This runs at every step of a small
-        network, where microseconds count.)
+        (The number and identities of the watched modules' parameters and
+        buffers, and the data pointers of every tensor C uses: a moved node, a
+        tensor replaced, added or removed, and a tensor given new storage,
+        ``t.data = x``, all fail it. Each check is one pass of C loops, not a
+        Python one: this runs at every step of a small network, where
+        microseconds count.)
         """
         return (
             list(map(len, self._views)) == self._sizes
