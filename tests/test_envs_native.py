@@ -87,6 +87,24 @@ def test_the_c_step_gives_the_torch_steps_floats(modified, noise_mode, mode, cap
         assert torch.equal(states[0][key], states[1][key]), key
 
 
+@pytest.mark.parametrize("mode", [SAME, NEXT])
+def test_what_a_step_returns_is_never_overwritten_by_later_steps(mode):
+    """Callers may keep every tensor a step hands out (its info entries too):
+    later steps, episode ends and restarts leave each one as it was returned."""
+    for env in _pair(4, autoreset_mode=mode, max_episode_steps=9):
+        env.reset(seed=3)
+        g = torch.Generator().manual_seed(2)
+        kept = []
+        for step in range(40):
+            obs, reward, terminated, truncated, info = env.step(_actions(env, g, step, False))
+            returned = [obs, reward, terminated, truncated, *info.values()]
+            kept.append((returned, [t.clone() for t in returned]))
+        assert sum(int((r[2] | r[3]).sum()) for r, _ in kept) >= 8  # episodes ended
+        for step, (returned, copies) in enumerate(kept):
+            for tensor, copy in zip(returned, copies, strict=True):
+                assert torch.equal(tensor, copy), (env.backend, step)
+
+
 def test_a_state_saved_on_one_backend_continues_on_the_other():
     torch_env, c_env = _pair(4, autoreset_mode=NEXT)
     torch_env.reset(seed=5)

@@ -162,7 +162,8 @@ class Binder:
         return value
 
     def keep(self, *objects) -> None:
-        """Watch tensors the node holds outside its buffers (e.g. a basis's bounds)."""
+        """Hold tensors the node keeps outside its buffers (e.g. a basis's bounds): their
+        addresses are checked at every call."""
         for value in objects:
             self.owner.hold(value)
 

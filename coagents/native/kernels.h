@@ -138,6 +138,7 @@ void parallel(i64 n, i64 work, int threads, range_fn fn, const void *args);
 
 /* Run a plan's ops for replicas [0, B) (plan.c). */
 void run_plan(const op_t *ops, i64 n_ops, const call_t *call, i64 B, i64 work, int threads);
+/* Whether any of flags [n] is nonzero (network.c). */
 int any_set(const uint8_t *flags, i64 n);
 
 #endif
