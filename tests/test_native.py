@@ -515,6 +515,27 @@ def test_every_tensor_handed_to_the_kernels_is_watched():
         assert net._fused().valid(), key
 
 
+def test_what_act_learn_returns_is_never_overwritten_by_later_steps():
+    """The action and TD errors of each fused step are the caller's to keep:
+    later steps (the fused one and, on truncations, the two calls) leave them
+    as they were returned."""
+    env, net = _paper(3)
+    assert net.kernels()["features"] == "native"
+    obs = env.reset(seed=1)
+    action = net.act(obs)
+    kept = []
+    for step in range(30):
+        obs, reward, terminated, _, _ = env.step(action)
+        cut = torch.tensor([True, False, True]) if step % 10 == 9 else None  # (a time limit)
+        final = None if cut is None else obs
+        action, signals = net.act_learn(obs, reward, terminated, cut, final_obs=final)
+        returned = [action, *signals.values()]
+        kept.append((returned, [t.clone() for t in returned]))
+    for step, (returned, copies) in enumerate(kept):
+        for tensor, copy in zip(returned, copies, strict=True):
+            assert torch.equal(tensor, copy), step
+
+
 def test_a_buffer_given_new_storage_is_the_one_the_kernels_update():
     env, net = _paper(2)
     action = net.act(env.reset(seed=0))
