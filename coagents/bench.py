@@ -300,6 +300,8 @@ def breakdown(trials: int, device: str, steps: int) -> dict[str, float]:
     bound = _bound_seconds(net) if device == "cpu" else None
     if bound is not None:
         out["ref: one pass over the weights and traces"] = 1e6 * bound
+    if plan is not None:  # (before each fused call: every tensor C uses still in place)
+        out["ref: the plan's validity check"] = 1e6 * _best_seconds(plan.valid)
     tiny = torch.zeros(8, device=env.device)
     out["ref: one trivial tensor op"] = 1e6 * _best_seconds(lambda: tiny.add_(tiny))
     return out

@@ -117,4 +117,5 @@ def test_breakdown_names_every_part_and_fused_op():
         ):
             assert {f"op {kind}: {n}" for n in names} <= set(parts)
         assert parts["ref: one pass over the weights and traces"] > 0
+        assert parts["ref: the plan's validity check"] > 0
         assert "network act + learn: the C plan" in parts
