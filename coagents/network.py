@@ -404,10 +404,11 @@ class CoagentNetwork(_Node):
     def _fused(self):
         """The plan to run this step on, rebound if a node's tensors moved (``None``: eager)."""
         state = self.__dict__
-        if "_plan" not in state:  # after a move, a copy or unpickling
-            return self._bind_plan()
-        plan = state["_plan"]
-        if plan is not None and not plan.valid():
+        # (no plan yet: after a move, a copy or unpickling)
+        plan = state["_plan"] if "_plan" in state else self._bind_plan()
+        if plan is None or not plan.nodes_training():
+            return None  # a node in greedy mode (its own eval()): the eager code, as without C
+        if not plan.valid():
             return self._bind_plan()
         return plan
 

@@ -85,13 +85,22 @@ class UniformNoise:
             return [part.view(shape) for part, shape in zip(flat.split(sizes), shapes, strict=True)]
         if shapes != self._shapes:  # (re)allocate the buffer and its views
             sizes = [math.prod(shape) for shape in shapes]
-            self._flat = torch.empty(sum(sizes), dtype=self.dtype)
+            self._flat = torch.empty(sum(sizes), dtype=self.dtype, device=self.device)
             self._views = [p.view(s) for p, s in zip(self._flat.split(sizes), shapes, strict=True)]
             self._shapes = list(shapes)
         total = self._flat.numel()
         self.lib.uniform_fill(self.key, self.position, total, self._flat.data_ptr())
         self.position += total
         return self._views
+
+    def __getstate__(self) -> dict:
+        # the native buffer and its views are made again at the next draw: pickled, the
+        # views would become copies that the refill of the buffer no longer reaches
+        state = dict(self.__dict__)
+        for key in ("_flat", "_views"):
+            state.pop(key, None)
+        state["_shapes"] = None
+        return state
 
     def state_dict(self) -> dict:
         return {"generator": self.generator.get_state(), "key": self.key, "position": self.position}

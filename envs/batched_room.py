@@ -272,6 +272,9 @@ class BatchedLidarRoom(VectorEnv):
         # the C step's "episode ended" flags [N], overwritten every step: copied where
         # they outlive it (info["_final_obs"], the rooms NEXT_STEP restarts)
         self._done = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        # templates of the C step's float outputs (obs [N, 20], reward and speeds [N])
+        self._obs_like = torch.zeros(self.num_envs, N_RAYS, **f32)
+        self._real_like = torch.zeros(self.num_envs, **f32)
         self._last_actions: torch.Tensor | None = None
         self._native = self._native_step(backend)
         self.backend = "torch" if self._native is None else "native"
@@ -403,11 +406,12 @@ class BatchedLidarRoom(VectorEnv):
         if self._pending_any:  # NEXT_STEP: restart the rooms that ended last step
             frozen = self._pending
             self._native.restart(self, frozen, int(frozen.sum()), None)
-        n, empty, flag, done = self.num_envs, torch.empty, torch.bool, self._done
+        n, like, done, real = self.num_envs, torch.empty_like, self._done, self._real_like
         # new tensors every step (callers may keep them), one allocation each: fewer
-        # calls into torch than views of shared ones
-        obs, reward, speed, moved = empty(n, N_RAYS), empty(n), empty(n), empty(n)
-        terminated, truncated = empty(n, dtype=flag), empty(n, dtype=flag)
+        # calls into torch than views of shared ones; each like a template of the env's
+        # own, so that a default dtype or device the caller set never reaches the C step
+        obs, reward, speed, moved = like(self._obs_like), like(real), like(real), like(real)
+        terminated, truncated = like(done), like(done)
         ended = self._native.step(
             acts,
             self.validate,
@@ -446,6 +450,8 @@ class BatchedLidarRoom(VectorEnv):
             and actions.is_cpu
             and not actions.requires_grad
             and actions.is_contiguous()
+            and not actions.is_neg()
+            and actions.data_ptr()  # (0: no storage, e.g. a ZeroTensor)
         ):
             return actions
         if isinstance(actions, np.ndarray) and actions.dtype.kind in "biuf":
@@ -456,15 +462,12 @@ class BatchedLidarRoom(VectorEnv):
             or actions.shape != (self.num_envs, N_ACTUATORS)
         ):
             return active_from_torch(actions, self.num_envs, self.device, self.validate)  # raises
+        from coagents.native.handoff import as_c_tensor
         from envs.native_room import ACTION_CODES
 
-        if actions.requires_grad:
-            actions = actions.detach()
-        if actions.device.type != "cpu":
-            actions = actions.cpu()
-        if actions.dtype not in ACTION_CODES:  # (float16, int32, ...): exactly as float32
-            actions = actions.to(torch.float32)
-        return actions if actions.is_contiguous() else actions.contiguous()
+        # (float16, int32, ...: exactly as float32; a copy where C could not read them as given)
+        dtype = actions.dtype if actions.dtype in ACTION_CODES else torch.float32
+        return as_c_tensor(actions.detach(), dtype, "actions")
 
     def task_hook(self):
         """The trainer's task hook for these rooms (see :mod:`coagents.task`)."""
@@ -757,7 +760,9 @@ class BatchedLidarRoom(VectorEnv):
             raise ValueError(f"{name} must be a bool tensor or array of shape ({self.num_envs},)")
         if mask.shape != (self.num_envs,):
             raise ValueError(f"{name} must have shape ({self.num_envs},), got {tuple(mask.shape)}")
-        return mask.to(self.device)
+        # a tensor of the env's own (the C step reads it; the caller's stays theirs), whose
+        # memory holds the values whatever kind of tensor gave them
+        return torch.zeros(self.num_envs, dtype=torch.bool, device=self.device).copy_(mask)
 
     def _require_reset(self) -> None:
         if self._pos is None:

@@ -127,7 +127,10 @@ class NativeStep:
         while placed < count:  # the rejection loop of _sample_starts
             need = count - placed
             cand = torch.rand(
-                (need + need // 16 + 8, 2), generator=env.generator, dtype=torch.float32
+                (need + need // 16 + 8, 2),
+                generator=env.generator,
+                dtype=torch.float32,
+                device="cpu",  # (not a default device the caller may have set)
             ).mul_(ROOM_SIZE)
             placed += self.lib.room_restart(
                 self.address, mask.data_ptr(), placed, cand.data_ptr(), cand.shape[0],

@@ -31,6 +31,7 @@ from itertools import chain
 import torch
 
 from coagents import native
+from coagents.native.handoff import CPU, as_c_tensor, ready, ready_layout
 from coagents.native.bindings import (
     STRUCTS,
     Bound,
@@ -48,6 +49,7 @@ from coagents.units.base import Population
 _i64, _ptr, _u64 = ctypes.c_int64, ctypes.c_void_p, ctypes.c_uint64
 F32, LONG, BOOL = torch.float32, torch.long, torch.bool
 _data_ptr = torch.Tensor.data_ptr
+_training = operator.attrgetter("training")
 
 
 class Call(ctypes.Structure):
@@ -127,17 +129,19 @@ class Binder:
             return None
         if not (
             isinstance(tensor, torch.Tensor)
-            and tensor.device.type == "cpu"
-            and tensor.dtype == dtype
             and tuple(tensor.shape) == tuple(shape)
-            and tensor.is_contiguous()
+            and ready_layout(tensor, dtype)
         ):
             got = (
                 f"{tensor.dtype} {tuple(tensor.shape)} on {tensor.device}"
                 + ("" if tensor.is_contiguous() else ", not contiguous")
+                + (", a negated view" if tensor.is_neg() else "")
+                + (f", a {type(tensor).__name__} without storage of its own"
+                   if tensor.is_cpu and not ready_layout(tensor, tensor.dtype)
+                   and tensor.is_contiguous() and not tensor.is_neg() else "")
                 if isinstance(tensor, torch.Tensor)
                 else type(tensor).__name__
-            )
+            )  # fmt: skip
             raise RuntimeError(
                 f"node '{self.name}': {what} must be a contiguous CPU {dtype} tensor of shape "
                 f"{tuple(shape)} for its kernel, got {got}"
@@ -150,6 +154,15 @@ class Binder:
         container = m._parameters if key in m._parameters else m._buffers
         if key not in container:
             raise RuntimeError(f"node '{self.name}' has no tensor '{key}' for its kernel")
+        value = container[key]
+        if (
+            container is m._buffers
+            and type(value) is torch.Tensor
+            and value.is_cpu
+            and value.dtype == dtype
+            and not value.is_contiguous()
+        ):  # (the eager code keeps some caches as views, q_cur = both[:, 1]: made whole)
+            container[key] = value.contiguous()
         pointer = self.check(container[key], shape, dtype, f"'{key}'")
         self.owner.watch(m)
         self.owner.hold(container[key])
@@ -157,7 +170,7 @@ class Binder:
 
     def own(self, shape, dtype) -> torch.Tensor:
         """A tensor of the plan's own (zeros), kept alive with it."""
-        value = torch.zeros(shape, dtype=dtype)
+        value = torch.zeros(shape, dtype=dtype, device=CPU)
         self.owner.keep(value)
         return value
 
@@ -227,6 +240,10 @@ class _Owner:
         """Check at every call that ``tensor`` (one C reads or writes) is at its address."""
         self._held.append(tensor)
         self._pointers.append(tensor.data_ptr())
+        # its storage too, alive as long as the plan: freed under the tensor (`t.data = x`),
+        # the memory could go to a new, smaller storage at the same address, which the
+        # pointer comparison would then pass while C wrote past its end
+        self._kept.append(tensor.untyped_storage())
 
     def valid(self) -> bool:
         """Whether every tensor bound is still its node's, at the same address.
@@ -307,6 +324,7 @@ class Plan(_Owner):
         super().__init__()
         _check_layouts(lib)
         self.net, self.lib, self.fused = net, lib, fused
+        self.modules = [net.graph[name].module for name in fused]
         graph, B = net.graph, net.batch_size
         self.batch = B
         self.stream = net.noise
@@ -316,8 +334,9 @@ class Plan(_Owner):
         shapes = [graph[n].module.noise_shape() for n in net._sampled]
         sizes = [math.prod(s) for s in shapes]
         self.noise_total = sum(sizes)
-        self.noise_buffer = torch.zeros(max(self.noise_total, 1), dtype=F32)
-        views = [p.view(s) for p, s in zip(self.noise_buffer.split(sizes), shapes, strict=True)]
+        self.noise_buffer = torch.zeros(max(self.noise_total, 1), dtype=F32, device=CPU)
+        parts = self.noise_buffer[: self.noise_total].split(sizes) if sizes else []
+        views = [p.view(s) for p, s in zip(parts, shapes, strict=True)]
         self.noise = dict(zip(net._sampled, views, strict=True))
         bases = [sum(sizes[:i]) for i in range(len(sizes))]
         self.noise_args = NoiseArgs(n=len(views))
@@ -364,6 +383,14 @@ class Plan(_Owner):
                 self.td_errors[name] = bound.delta
             self.bound[name] = bound
             self.slots[name] = Slot(B, net.specs[name], bound.output)
+        # the selectors C indexes sources by that no fused op produced (the observation, an
+        # eager node's output): checked before C reads them, as eager indexing would raise
+        self.selectors: dict[str, int] = {}
+        for mux_name in net.multiplexers:
+            selector = graph[mux_name].inputs[0]
+            if mux_name in fused and selector not in fused:
+                groups = graph[mux_name].module.n_groups
+                self.selectors[selector] = min(groups, self.selectors.get(selector, groups))
         self._build_steps()
 
     def _slot(self, name: str) -> Slot:
@@ -375,7 +402,9 @@ class Plan(_Owner):
                 self.batch,
                 spec,
                 torch.zeros(
-                    (self.batch, *spec.shape), dtype=LONG if spec.n_actions is not None else F32
+                    (self.batch, *spec.shape),
+                    dtype=LONG if spec.n_actions is not None else F32,
+                    device=CPU,
                 ),
             )
             self.slots[name] = slot
@@ -459,18 +488,18 @@ class Plan(_Owner):
     def valid(self) -> bool:
         return self.stream is self.net.noise and self.stream.lib is not None and super().valid()
 
+    def nodes_training(self) -> bool:
+        """Whether every fused node is in training mode (the kernels act and learn; a node
+        put in greedy mode alone, ``node.eval()``, must run its own code)."""
+        return all(map(_training, self.modules))
+
     def any_set(self, flags: torch.Tensor) -> bool:
         """Whether any of the bool ``flags`` ``[B]`` is set: read in C for the CPU bool
         tensors an environment returns (a torch reduction costs more than a small
         network's step spends in Python, its code cold in the cache), else by torch."""
-        if (
-            type(flags) is torch.Tensor
-            and flags.dtype is BOOL
-            and flags.is_cpu
-            and flags.numel() == self.batch
-            and flags.is_contiguous()
-        ):
-            return bool(self.lib.any_set(flags.data_ptr(), self.batch))
+        pointer = ready(flags, BOOL)
+        if pointer and flags.numel() == self.batch:
+            return bool(self.lib.any_set(pointer, self.batch))
         return bool(flags.any())
 
     def _run(self, segment: _Segment, work: int) -> None:
@@ -524,6 +553,8 @@ class Plan(_Owner):
         wire = self.net.graph[name]
         out = wire.module.act(*[values[i] for i in wire.inputs], noise=self.noise.get(name))
         values[name] = out
+        if name in self.selectors:
+            self._check_selector(name, out)
         if name in self.copy_after:
             self.slots[name].tensor.view(out.shape).copy_(out)
         return values
@@ -550,7 +581,7 @@ class Plan(_Owner):
         try:
             if paused:
                 both.pause(paused)
-            if not drawn:
+            if not drawn and self.noise_total:  # (ops[0] is the draws only where there are any)
                 both.ops[0].enabled = 0
             self._run(both, self.learn_work)
         finally:
@@ -580,17 +611,33 @@ class Plan(_Owner):
         return action, signals
 
     def _point_obs(self, obs) -> None:
-        """Point the plan's input at ``obs`` (checked: every call)."""
-        B = self.batch
-        if obs.dtype != F32 or not obs.is_contiguous() or not obs.is_cpu:
-            obs = obs.to("cpu", F32).contiguous()
+        """Point the plan's input at ``obs`` (checked: every call), in the dtype C reads it
+        in: float32, or int64 for a discrete observation space."""
+        B, dtype = self.batch, self.obs.dtype
+        pointer = ready(obs, dtype)
+        if not pointer:
+            obs = as_c_tensor(obs, dtype, "obs")
+            pointer = obs.data_ptr()
         if obs.shape[0] != B or obs.numel() != B * self.obs.width:
             raise ValueError(
                 f"obs must be [{B}, {', '.join(map(str, self.obs.shape[1:]))}], "
                 f"got {tuple(obs.shape)}"
             )
-        self.obs.cell.value = obs.data_ptr()
+        if "obs" in self.selectors:
+            self._check_selector("obs", obs)
+        self.obs.cell.value = pointer
         self.obs.tensor = obs
+
+    def _check_selector(self, name: str, values: torch.Tensor) -> None:
+        """Raise unless every value of ``name`` selects one of its multiplexers' sources."""
+        groups = self.selectors[name]
+        if bool(((values < -groups) | (values >= groups)).any()):
+            bad = sorted({v for v in values.flatten().tolist() if not -groups <= v < groups})
+            raise IndexError(
+                f"'{name}' selects a multiplexer's source: its values must be in "
+                f"[0, {groups}) (or, counted from the end as torch indexing does, "
+                f"[-{groups}, 0)), got {bad[:8]}"
+            )
 
     def _noise(self, noise) -> None:
         """This call's draws: the stream's next stretch, or ``noise`` (tests)."""
@@ -619,7 +666,7 @@ class Plan(_Owner):
             for name, bound in self.finals:
                 final = net.graph[name].module._take_final(bound.final, truncated)
                 if final is not None:
-                    final = final.contiguous()
+                    final = as_c_tensor(final, F32, f"node '{name}': the final values")
                     alive.append(final)
                 bound.args.final = None if final is None else final.data_ptr()
         return alive
@@ -695,18 +742,11 @@ class Plan(_Owner):
 
 def _per_replica(value, dtype, B: int, name: str) -> torch.Tensor:
     """A ``[B]`` argument of learn as a contiguous CPU tensor of ``dtype`` (checked every call)."""
-    if (
-        type(value) is torch.Tensor
-        and value.dtype is dtype
-        and value.shape == (B,)
-        and value.is_cpu
-        and value.is_contiguous()
-    ):
+    if ready(value, dtype) and value.shape == (B,):
         return value  # (what the trainer passes: every check in one go)
     if not isinstance(value, torch.Tensor):
         raise TypeError(f"learn(): {name} must be a tensor of shape ({B},), got {type(value)}")
-    if value.dtype != dtype or not value.is_contiguous() or value.device.type != "cpu":
-        value = value.to("cpu", dtype).contiguous()
+    value = as_c_tensor(value, dtype, f"learn(): {name}")
     if value.shape != (B,):
         if value.numel() != B:
             raise ValueError(f"learn(): {name} must have shape ({B},), got {tuple(value.shape)}")
@@ -748,9 +788,10 @@ class FusedNode(_Owner):
         self.__dict__.update(node=node, binding=binding, lib=lib, bound=None)
         self.call = Call()
         B = node.batch_size
-        self.noise = torch.zeros(node.noise_shape(), dtype=F32) if binding.stochastic else None
-        self.active = torch.zeros(B, node.n_units, dtype=BOOL)
-        self.td_error = torch.zeros(B, dtype=F32)
+        stochastic = binding.stochastic
+        self.noise = torch.zeros(node.noise_shape(), dtype=F32, device=CPU) if stochastic else None
+        self.active = torch.zeros(B, node.n_units, dtype=BOOL, device=CPU)
+        self.td_error = torch.zeros(B, dtype=F32, device=CPU)
 
     def __getattr__(self, name):
         return getattr(self.__dict__["node"], name)
@@ -767,7 +808,7 @@ class FusedNode(_Owner):
             for f in flats
         ]
         for slot in self.slots:
-            slot.point(torch.zeros(slot.shape, dtype=slot.dtype))
+            slot.point(torch.zeros(slot.shape, dtype=slot.dtype, device=CPU))
         wiring = Wiring(self.slots, self.noise, self.active, self.td_error)
         _Owner.__init__(self)
         self.bound = self.binding.bind(node, Binder(self, node.node_name, node), wiring)
@@ -792,7 +833,7 @@ class FusedNode(_Owner):
             slot.tensor.copy_(value.reshape(slot.shape))
         if self.noise is not None:
             if noise is None:
-                noise = torch.rand(self.noise.shape, dtype=F32)
+                noise = torch.rand(self.noise.shape, dtype=F32, device=CPU)
             self.noise.copy_(noise.reshape(self.noise.shape))
         self._run(self.acts)
         return self.bound.output.clone()
@@ -816,7 +857,7 @@ class FusedNode(_Owner):
         if self.bound.final is not None:
             final = node._take_final(self.bound.final, truncated)
             if final is not None:
-                final = final.contiguous()
+                final = as_c_tensor(final, F32, f"node '{node.node_name}': the final values")
             args.final = None if final is None else final.data_ptr()
         if td_error is not None:
             self.td_error.copy_(td_error)

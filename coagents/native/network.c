@@ -222,8 +222,13 @@ void mux_act(const void *args, const call_t *call, i64 b0, i64 b1)
         const i64 s = ((const i64 *)*g->src[0])[b];
         g->selection_prev[b] = g->selection_cur[b];
         g->selection_cur[b] = s;
-        const char *src = g->grouped ? (const char *)*g->src[1] + (b * g->G + s) * row
-                                     : (const char *)*g->src[1 + s] + b * row;
+        const i64 k = s < 0 ? s + g->G : s; /* as torch indexing reads it (the eager code) */
+        if ((uint64_t)k >= (uint64_t)g->G) { /* never read outside the sources (the plan */
+            memset(g->out + b * row, 0, row); /* raises first for a selector no op made) */
+            continue;
+        }
+        const char *src = g->grouped ? (const char *)*g->src[1] + (b * g->G + k) * row
+                                     : (const char *)*g->src[1 + k] + b * row;
         memcpy(g->out + b * row, src, row);
     }
 }

@@ -115,6 +115,7 @@ class _Actor(Population):
     ) -> None:
         if not self.training:
             self._check_training()
+        terminated, truncated, mask = self._episode_flags(terminated, truncated, mask)
         # traces end with the episode either way; the bootstrap is the critic's
         done = terminated if truncated is None else terminated | truncated
         if td_error is None:

@@ -149,6 +149,16 @@ class Population(Node):
             )
         return x
 
+    @staticmethod
+    def _episode_flags(terminated, truncated, mask) -> tuple:
+        """learn's ``[B]`` flags as bool tensors (``None`` stays ``None``): a number counts
+        as set where it is nonzero. The rules negate them, and ``~`` of an integer tensor
+        is bitwise (``~1 == -2``), so no rule may see one."""
+        return tuple(
+            f if f is None or f.dtype is torch.bool else f != 0
+            for f in (terminated, truncated, mask)
+        )
+
     def _take_final(self, key: str, truncated: torch.Tensor | None) -> torch.Tensor | None:
         """The bootstrap values :meth:`act_final` cached under ``key``, for this ``learn``.
 

@@ -97,6 +97,7 @@ class TDCritic(Population):
     ) -> torch.Tensor:
         if not self.training:
             self._check_training()
+        terminated, truncated, mask = self._episode_flags(terminated, truncated, mask)
         final = self._take_final("_final_value", truncated)  # [B] or None
         b = self._buffers
         x, trace, weight = b["x_prev"], b["trace"], self._parameters["weight"]

@@ -250,6 +250,7 @@ class GaussianActor(Population):
     ) -> None:
         if not self.training:
             self._check_training()
+        terminated, truncated, mask = self._episode_flags(terminated, truncated, mask)
         if td_error is None:
             raise ValueError(
                 f"node '{self.node_name}' (GaussianActor) needs a TD error from a critic; "

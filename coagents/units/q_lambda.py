@@ -260,6 +260,7 @@ class QLambda(Population):
     ) -> torch.Tensor:
         if not self.training:
             self._check_training()
+        terminated, truncated, mask = self._episode_flags(terminated, truncated, mask)
         final = self._take_final("_final_target", truncated)  # [B, n] or None
         b = self._buffers
         x, weight, trace = b["x_prev"], self._parameters["weight"], b["trace"]
