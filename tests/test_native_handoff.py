@@ -245,8 +245,10 @@ def test_discrete_observations_reach_the_kernels_as_integers(as_float):
         if step:
             reward = torch.randn(B, generator=g)
             done = torch.zeros(B, dtype=torch.bool)
-            torch.testing.assert_close(nets[1].learn(reward, done, None)["critic"],
-                                       nets[0].learn(reward, done, None)["critic"])
+            torch.testing.assert_close(
+                nets[1].learn(reward, done, None)["critic"],
+                nets[0].learn(reward, done, None)["critic"],
+            )
 
 
 def test_a_selector_out_of_range_raises_as_eager_indexing_does():

@@ -31,7 +31,6 @@ from itertools import chain
 import torch
 
 from coagents import native
-from coagents.native.handoff import CPU, as_c_tensor, ready, ready_layout
 from coagents.native.bindings import (
     STRUCTS,
     Bound,
@@ -42,6 +41,7 @@ from coagents.native.bindings import (
     StreamArgs,
     binding_for,
 )
+from coagents.native.handoff import CPU, as_c_tensor, ready, ready_layout
 from coagents.node import OutputSpec
 from coagents.threads import TorchThreads
 from coagents.units.base import Population
@@ -117,6 +117,20 @@ class Wiring:
         self.inputs, self.noise, self.active, self.td_error = inputs, noise, active, td_error
 
 
+def _described(tensor) -> str:
+    """What ``tensor`` is, for an error saying why C cannot take it."""
+    if not isinstance(tensor, torch.Tensor):
+        return type(tensor).__name__
+    said = f"{tensor.dtype} {tuple(tensor.shape)} on {tensor.device}"
+    if not tensor.is_contiguous():
+        said += ", not contiguous"
+    elif tensor.is_neg():
+        said += ", a negated view"
+    elif tensor.is_cpu and not ready_layout(tensor, tensor.dtype):
+        said += f", a {type(tensor).__name__} without storage of its own"
+    return said
+
+
 class Binder:
     """Binds one node: checks each tensor it hands to C and records it for :meth:`Plan.valid`."""
 
@@ -132,16 +146,7 @@ class Binder:
             and tuple(tensor.shape) == tuple(shape)
             and ready_layout(tensor, dtype)
         ):
-            got = (
-                f"{tensor.dtype} {tuple(tensor.shape)} on {tensor.device}"
-                + ("" if tensor.is_contiguous() else ", not contiguous")
-                + (", a negated view" if tensor.is_neg() else "")
-                + (f", a {type(tensor).__name__} without storage of its own"
-                   if tensor.is_cpu and not ready_layout(tensor, tensor.dtype)
-                   and tensor.is_contiguous() and not tensor.is_neg() else "")
-                if isinstance(tensor, torch.Tensor)
-                else type(tensor).__name__
-            )  # fmt: skip
+            got = _described(tensor)
             raise RuntimeError(
                 f"node '{self.name}': {what} must be a contiguous CPU {dtype} tensor of shape "
                 f"{tuple(shape)} for its kernel, got {got}"

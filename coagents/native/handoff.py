@@ -12,11 +12,13 @@ tensor qualifies only when that pointer holds exactly its values:
 - its storage non-null (a tensor of no elements aside).
 
 :func:`ready` is the hot path's one test, for the tensors a caller passes
-every step (it returns the pointer, 0 where the tensor does not qualify); :func:`as_c_tensor` converts anything else (a copy where needed)
-and checks the result, raising a ``TypeError`` that names the argument when
-no CPU tensor can be made of it. Tensors the kernels allocate name their dtype
-and device (``CPU``), so that ``torch.set_default_dtype`` or a default device
-set by the caller never changes what C writes into.
+every step (it returns the pointer, 0 where the tensor does not qualify);
+:func:`as_c_tensor` converts anything else (a copy where needed) and checks
+the result, raising a ``TypeError`` that names the argument when no CPU
+tensor can be made of it; :func:`ready_layout` is the test of a tensor of any
+class (a node's parameter, at binding). Tensors the kernels allocate name
+their dtype and device (``CPU``), so that ``torch.set_default_dtype`` or a
+default device set by the caller never changes what C writes into.
 """
 
 from __future__ import annotations
@@ -75,12 +77,7 @@ def as_c_tensor(value, dtype: torch.dtype, what: str) -> torch.Tensor:
 def ready_layout(value: torch.Tensor, dtype: torch.dtype) -> bool:
     """Whether tensor ``value`` (of any class) has ``dtype``, lies contiguous on the CPU
     without a negation bit, and has storage where it has elements."""
-    if not (
-        value.dtype is dtype
-        and value.is_cpu
-        and value.is_contiguous()
-        and not value.is_neg()
-    ):
+    if not (value.dtype is dtype and value.is_cpu and value.is_contiguous() and not value.is_neg()):
         return False
     try:
         return value.numel() == 0 or value.data_ptr() != 0
