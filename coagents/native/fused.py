@@ -656,17 +656,9 @@ class Plan(_Owner):
     def _learn_inputs(self, reward, terminated, truncated, mask, final_pass) -> list:
         """Point the call at learn's per-replica arguments (checked) and the final
         values of truncated replicas; returns what must stay alive for the call."""
-        B, call, net = self.batch, self.call, self.net
-        reward = _per_replica(reward, F32, B, "reward")
-        terminated = _per_replica(terminated, BOOL, B, "terminated")
-        call.reward, call.terminated = reward.data_ptr(), terminated.data_ptr()
-        if truncated is not None:
-            truncated = _per_replica(truncated, BOOL, B, "truncated")
-        if mask is not None:
-            mask = _per_replica(mask, BOOL, B, "mask")
-        call.truncated = None if truncated is None else truncated.data_ptr()
-        call.mask = None if mask is None else mask.data_ptr()
-        alive = [reward, terminated, truncated, mask]
+        net = self.net
+        alive = _point_call(self.call, self.batch, reward, terminated, truncated, mask)
+        truncated = alive[2]
         if truncated is not None or final_pass:
             for name, bound in self.finals:
                 final = net.graph[name].module._take_final(bound.final, truncated)
@@ -745,10 +737,29 @@ class Plan(_Owner):
         return {n: "native" if n in self.bound else "eager" for n in self.net.order}
 
 
-def _per_replica(value, dtype, B: int, name: str) -> torch.Tensor:
-    """A ``[B]`` argument of learn as a contiguous CPU tensor of ``dtype`` (checked every call)."""
-    if ready(value, dtype) and value.shape == (B,):
-        return value  # (what the trainer passes: every check in one go)
+def _point_call(call, B: int, reward, terminated, truncated, mask) -> list:
+    """Point ``call`` at learn's ``[B]`` arguments (``truncated`` and ``mask`` may be
+    ``None``), each checked as :func:`_per_replica` checks it; returns the four tensors
+    (``None`` where not given), to keep alive for the call."""
+    reward, call.reward = _per_replica(reward, F32, B, "reward")
+    terminated, call.terminated = _per_replica(terminated, BOOL, B, "terminated")
+    if truncated is None:
+        call.truncated = None
+    else:
+        truncated, call.truncated = _per_replica(truncated, BOOL, B, "truncated")
+    if mask is None:
+        call.mask = None
+    else:
+        mask, call.mask = _per_replica(mask, BOOL, B, "mask")
+    return [reward, terminated, truncated, mask]
+
+
+def _per_replica(value, dtype, B: int, name: str) -> tuple[torch.Tensor, int]:
+    """A ``[B]`` argument of learn as a contiguous CPU tensor of ``dtype`` (checked every
+    call) and its data pointer."""
+    pointer = ready(value, dtype)
+    if pointer and value.shape == (B,):
+        return value, pointer  # (what the trainer passes: every check in one go)
     if not isinstance(value, torch.Tensor):
         raise TypeError(f"learn(): {name} must be a tensor of shape ({B},), got {type(value)}")
     value = as_c_tensor(value, dtype, f"learn(): {name}")
@@ -756,7 +767,7 @@ def _per_replica(value, dtype, B: int, name: str) -> torch.Tensor:
         if value.numel() != B:
             raise ValueError(f"learn(): {name} must have shape ({B},), got {tuple(value.shape)}")
         value = value.reshape(B)
-    return value
+    return value, value.data_ptr()
 
 
 # -- one population on its kernel ----------------------------------------------------------
@@ -849,14 +860,8 @@ class FusedNode(_Owner):
             node._check_training()
         if node.needs_td_error and td_error is None:
             return node.learn(reward, terminated, truncated, td_error=None)  # (its error)
-        call = self.call
-        reward = _per_replica(reward, F32, B, "reward")
-        terminated = _per_replica(terminated, BOOL, B, "terminated")
-        truncated = None if truncated is None else _per_replica(truncated, BOOL, B, "truncated")
-        mask = None if mask is None else _per_replica(mask, BOOL, B, "mask")
-        call.reward, call.terminated = reward.data_ptr(), terminated.data_ptr()
-        call.truncated = None if truncated is None else truncated.data_ptr()
-        call.mask = None if mask is None else mask.data_ptr()
+        alive = _point_call(self.call, B, reward, terminated, truncated, mask)
+        truncated = alive[2]
         args = self.bound.args
         final = None
         if self.bound.final is not None:
