@@ -163,3 +163,26 @@ def test_turned_off_by_the_environment_variable():
     code = "from envs import BatchedLidarRoom; BatchedLidarRoom(2, backend='native')"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert out.returncode != 0 and "backend='native' but" in out.stderr
+
+
+@pytest.mark.parametrize("dtype", [torch.long, torch.float32, torch.bool, torch.int32])
+def test_strided_actions_are_read_as_their_values(dtype):
+    # [3, 50] actions that are a transposed view: C must not read their raw memory
+    # (int64: the network's own dtype, C's fast path; the others converted first)
+    envs = _pair(3, noise=0.0, autoreset_mode=SAME)
+    for env in envs:
+        env.reset(seed=1)
+    g = torch.Generator().manual_seed(0)
+    for step in range(10):
+        actions = (torch.rand(50, 3, generator=g) < 0.5).to(dtype).t()  # [3, 50], strided
+        assert not actions.is_contiguous()
+        _same(envs[0].step(actions), envs[1].step(actions), step)
+
+
+@pytest.mark.parametrize("shape", [(3, 49), (3, 51), (2, 50), (3, 50, 1)])
+def test_int64_actions_of_another_shape_are_refused_on_both(shape):
+    # C reads [N, 50] of them: fewer would be read past the tensor's end
+    for env in _pair(3):
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=r"shape \(3, 50\)"):
+            env.step(torch.zeros(shape, dtype=torch.long))

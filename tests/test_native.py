@@ -16,6 +16,7 @@ from __future__ import annotations
 import importlib
 import os
 import platform
+import re
 import subprocess
 import sys
 
@@ -700,3 +701,318 @@ def test_networks_on_native_kernels_copy_and_pickle():
         assert all(torch.equal(actions[0], a) for a in actions[1:])
         for n in (net, *copies):
             n.learn(reward, done, None)
+
+
+# -- the plan's arguments and mechanics (found by mutation testing of the fast paths) --
+
+
+def _fused_network(seed=0):
+    """Every node fused (act_learn is one call into C), on 5-D observations."""
+    nodes = {
+        "f": Wire(QLambda(20, 2, init_std=1.0, tie_break="first"), ["obs"]),
+        "critic": Wire(TDCritic(normalize_step=True), ["f"]),
+        "agent": Wire(QLambda(1, 4, normalize_step=True), ["f"]),
+        "prims": Wire(BernoulliActor((4, 5), state_independent=True), critic="critic"),
+        "out": Wire(Multiplexer(), ["agent", "prims"]),
+    }
+    net = CoagentNetwork(nodes, "out", observation_space=_space(5), batch_size=B, seed=seed)
+    assert set(net.kernels().values()) == {"native"} and net._fused().both is not None
+    return net
+
+
+def _strided(t):
+    """``t`` ``[B, ...]`` as a non-contiguous view of the same values."""
+    return torch.stack([t, torch.zeros_like(t)], 1)[:, 0]
+
+
+ODD_FORMS = {  # a step's argument in a form other than the trainer's, and how to make it
+    "obs-float64": ("obs", lambda v: v.double()),
+    "obs-strided": ("obs", lambda v: torch.cat([v, -v], 1)[:, :5]),
+    "reward-float64": ("reward", lambda v: v.double()),
+    "reward-strided": ("reward", _strided),
+    "reward-[B,1]": ("reward", lambda v: v[:, None]),
+    "terminated-strided": ("terminated", _strided),
+    "terminated-int64": ("terminated", lambda v: v.long()),
+    "truncated-strided": ("truncated", _strided),
+    "truncated-float32": ("truncated", lambda v: v.float()),
+    "mask-strided": ("mask", _strided),
+    "mask-int64": ("mask", lambda v: v.long()),
+}
+
+
+@pytest.mark.parametrize("form", list(ODD_FORMS))
+def test_step_arguments_of_any_dtype_or_layout_are_read_as_their_values(form):
+    """What the kernels read is the argument's values, whatever its dtype and strides
+    (converted first where C cannot read it as it is): the step is bit-identical to the
+    one given contiguous float32 and bool tensors, through act_learn and act + learn."""
+    key, odd = ODD_FORMS[form]
+    plain, other = _fused_network(), _fused_network()
+    g = torch.Generator().manual_seed(4)
+    obs = torch.rand(B, 5, generator=g)
+    assert torch.equal(plain.act(obs), other.act(odd(obs) if key == "obs" else obs))
+    for step in range(30):
+        args = dict(
+            obs=torch.rand(B, 5, generator=g) * 2 - 1,
+            reward=torch.randn(B, generator=g),
+            terminated=torch.rand(B, generator=g) < 0.15,
+            truncated=torch.rand(B, generator=g) < 0.5 if step % 4 == 3 else None,
+            mask=torch.rand(B, generator=g) < 0.7,
+        )
+        final = torch.rand(B, 5, generator=g) if args["truncated"] is not None else None
+        given = dict(args)
+        if given[key] is not None:
+            given[key] = odd(given[key])
+        results = []
+        for net, a in ((plain, args), (other, given)):
+            if step % 3 == 2:  # the two calls (the plan's act and learn)
+                action = net.act(a["obs"], final_obs=final)
+                signals = net.learn(a["reward"], a["terminated"], a["truncated"], mask=a["mask"])
+            else:
+                action, signals = net.act_learn(
+                    a["obs"], a["reward"], a["terminated"], a["truncated"], mask=a["mask"],
+                    final_obs=final,
+                )  # fmt: skip
+            results.append((action, signals))
+        (action, signals), (action_1, signals_1) = results
+        assert torch.equal(action, action_1), step
+        assert list(signals) == list(signals_1), step
+        assert all(torch.equal(signals[k], signals_1[k]) for k in signals), (step, form)
+    for key_, value in plain.state_dict().items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(other.state_dict()[key_], value), key_
+
+
+@pytest.mark.parametrize(
+    "name, value",
+    [("reward", torch.zeros(B + 1)), ("reward", torch.zeros(1)),
+     ("terminated", torch.zeros(B + 1, dtype=torch.bool)),
+     ("terminated", torch.zeros(2, 2, dtype=torch.bool)), ("mask", torch.ones(B - 1).bool())],
+)  # fmt: skip
+def test_learn_arguments_of_another_size_are_refused(name, value):
+    # the kernels read B values of each: one of another size never reaches them
+    net = _fused_network()
+    obs = torch.zeros(B, 5)
+    net.act(obs)
+    args = dict(reward=torch.zeros(B), terminated=torch.zeros(B, dtype=torch.bool), mask=None)
+    args[name] = value
+    message = re.escape(f"learn(): {name} must have shape ({B},), got {tuple(value.shape)}")
+    with pytest.raises(ValueError, match=message):
+        net.act_learn(obs, args["reward"], args["terminated"], None, mask=args["mask"])
+    net.act(obs)
+    with pytest.raises(ValueError, match=message):
+        net.learn(args["reward"], args["terminated"], None, mask=args["mask"])
+
+
+@pytest.mark.parametrize("shape", [(5, B), (1, 5 * B), (B, 4), (B, 6), (B, 2, 5)])
+def test_observations_of_another_shape_are_refused(shape):
+    # [B, 5] floats are what the plan reads: neither fewer (read past the tensor's end),
+    # nor more, nor the same number in other rows
+    net = _fused_network()
+    net.act(torch.zeros(B, 5))
+    with pytest.raises(ValueError, match=r"obs must be \[3, 5\]"):
+        net.act(torch.zeros(shape))
+    with pytest.raises(ValueError, match=r"obs must be \[3, 5\]"):
+        net.act_learn(torch.zeros(shape), torch.zeros(B), torch.zeros(B, dtype=torch.bool), None)
+
+
+@pytest.mark.parametrize(
+    "flags, rows",
+    [(torch.tensor([0, 0, 1]), [2]),  # int64: the set flag is not in the first B bytes
+     (torch.tensor([0.0, 0.0, 1.0]), [2]),
+     (torch.tensor([False, False, False, False, True, False])[::2], [2]),  # [F, F, T], strided
+     (torch.tensor([False, False, False, True]), [3])],  # one more flag than replicas
+)  # fmt: skip
+def test_act_learn_finds_a_truncation_however_the_flags_are_given(flags, rows):
+    # act_learn's check of a truncation without final_obs reads the flags as torch does
+    net = _fused_network()
+    obs = torch.zeros(B, 5)
+    net.act(obs)
+    with pytest.raises(RuntimeError, match=rf"replicas \[{rows[0]}\] were truncated.*final_obs"):
+        net.act_learn(obs, torch.zeros(B), torch.zeros(B, dtype=torch.bool), flags)
+
+
+def test_act_learn_draws_from_the_stream_again_after_a_step_given_its_draws():
+    # without APCA (no pause resets the ops): a step given draws, then steps drawing
+    # their own, through act_learn and through act + learn, stay bit-identical
+    two, one = _fused_network(), _fused_network()
+    g = torch.Generator().manual_seed(3)
+    obs = torch.rand(B, 5, generator=g)
+    assert torch.equal(two.act(obs), one.act(obs))
+    for step in range(12):
+        obs, reward = torch.rand(B, 5, generator=g), torch.randn(B, generator=g)
+        done = torch.rand(B, generator=g) < 0.2
+        noise = None
+        if step % 4 == 1:
+            noise = {"f": torch.rand(two.nodes["f"].noise_shape(), generator=g)}
+        action = two.act(obs, noise=noise)
+        signals = two.learn(reward, done, None)
+        action_1, signals_1 = one.act_learn(obs, reward, done, None, noise=noise)
+        assert torch.equal(action, action_1), step
+        assert all(torch.equal(signals[k], signals_1[k]) for k in signals), step
+
+
+def test_a_network_given_a_new_noise_stream_draws_from_it():
+    # the plan reads its draws from the stream it was bound with: a stream replaced
+    # (net.noise = ...) makes it bind again, so the next act draws from the new one
+    net, twin = _fused_network(), _fused_network()
+    obs = torch.rand(B, 5, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(net.act(obs), twin.act(obs))
+    plan = net._fused()
+    net.noise = UniformNoise(99, torch.device("cpu"), torch.float32)
+    assert not plan.valid()
+    stream = UniformNoise(99, torch.device("cpu"), torch.float32)
+    draws = stream.draw([twin.nodes[n].noise_shape() for n in twin._sampled])
+    noise = {name: d.clone() for name, d in zip(twin._sampled, draws, strict=True)}
+    for _ in range(3):
+        assert torch.equal(net.act(obs), twin.act(obs, noise=noise))
+        draws = stream.draw([twin.nodes[n].noise_shape() for n in twin._sampled])
+        noise = {name: d.clone() for name, d in zip(twin._sampled, draws, strict=True)}
+
+
+def test_any_tensor_removed_from_a_node_invalidates_the_plan():
+    """Each parameter and buffer of every node (those C does not use too, and the last
+    one the plan watches), removed from its module: the plan is no longer valid; put
+    back as it was bound, it is valid again."""
+    from coagents.bench import paper_setup
+
+    env, net = paper_setup(2, "cpu")
+    net.act(env.reset(seed=0))
+    plan = net._fused()
+    removed = 0
+    for module in net.nodes.values():
+        for container in (module._buffers, module._parameters):
+            items = list(container.items())
+            for key, _ in items:
+                del container[key]
+                assert not plan.valid(), key
+                container.clear()
+                container.update(items)  # (the same tensors, in the same order)
+                assert plan.valid(), key
+                removed += 1
+    assert removed >= 30
+
+
+def _mixed_pair(make_nodes, steps=40, given_noise=False):
+    """The network of ``make_nodes(kernel)`` all eager and on its kernels (where it has
+    them), driven identically (with truncations, masks and, if ``given_noise``, draws
+    given by name): the same actions, and TD errors and state to float rounding."""
+
+    def network(kernel):
+        return CoagentNetwork(make_nodes(kernel), "out", observation_space=_space(5),
+                              batch_size=B, seed=1)  # fmt: skip
+
+    eager, mixed = network("eager"), network("auto")
+    assert set(eager.kernels().values()) == {"eager"}
+    g = torch.Generator().manual_seed(2)
+    for step in range(steps):
+        obs = torch.rand(B, 5, generator=g) * 2 - 1
+        final = truncated = None
+        if step and step % 5 == 0:
+            final = torch.rand(B, 5, generator=g) * 2 - 1
+            truncated = torch.rand(B, generator=g) < 0.5
+        noise = None
+        if given_noise:
+            noise = {n: torch.rand(eager.nodes[n].noise_shape(), generator=g)
+                     for n in eager._sampled}  # fmt: skip
+        kwargs = dict(final_obs=final, noise=noise)
+        assert torch.equal(eager.act(obs, **kwargs), mixed.act(obs, **kwargs)), step
+        if step:
+            reward, done = torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.1
+            mask = torch.rand(B, generator=g) < 0.8
+            se = eager.learn(reward, done, truncated, mask=mask)
+            sm = mixed.learn(reward, done, truncated, mask=mask)
+            assert list(se) == list(sm)
+            for key in se:
+                torch.testing.assert_close(sm[key], se[key], rtol=1e-5, atol=1e-5)
+    for key, value in eager.state_dict().items():
+        if isinstance(value, torch.Tensor):
+            torch.testing.assert_close(mixed.state_dict()[key], value, rtol=1e-5, atol=1e-5,
+                                       msg=key)  # fmt: skip
+    return mixed
+
+
+def _agent_network(agent_kernel="auto", critic_kernel="auto", mux=Multiplexer):
+    def make_nodes(kernel):
+        k = lambda own: "eager" if kernel == "eager" else own  # noqa: E731
+        return {
+            "f": Wire(QLambda(20, 2, init_std=1.0, tie_break="first", kernel=k("auto")),
+                      ["obs"]),
+            "critic": Wire(TDCritic(normalize_step=True, kernel=k(critic_kernel)), ["f"]),
+            "agent": Wire(QLambda(1, 4, normalize_step=True, kernel=k(agent_kernel)), ["f"]),
+            "prims": Wire(BernoulliActor((4, 5), state_independent=True, kernel=k("auto")),
+                          critic="critic"),
+            "out": Wire(Multiplexer() if kernel == "eager" else mux(), ["agent", "prims"]),
+        }  # fmt: skip
+
+    return make_nodes
+
+
+def test_given_draws_reach_every_segment_of_a_mixed_network():
+    # an eager node splits the act into two native segments; given draws switch off
+    # only the draw op (the first segment's first op), never the second segment's first
+    mixed = _mixed_pair(_agent_network(agent_kernel="eager"), given_noise=True)
+    assert mixed.kernels()["agent"] == "eager" and mixed.kernels()["prims"] == "native"
+
+
+def test_fused_actors_read_the_td_errors_of_an_eager_critic():
+    mixed = _mixed_pair(_agent_network(critic_kernel="eager"))
+    assert mixed.kernels()["critic"] == "eager" and mixed.kernels()["prims"] == "native"
+
+
+class _OwnMultiplexer(Multiplexer):
+    """A subclass: no kernel (bindings match exact classes), so it runs its torch code."""
+
+
+class _CopyingMultiplexer(Multiplexer):
+    """As :class:`_OwnMultiplexer`, keeping a copy of the selector (see the next test)."""
+
+    def act(self, selector, *sources, noise=None):
+        return super().act(selector.clone(), *sources, noise=noise)
+
+
+def test_fused_learners_behind_an_eager_multiplexer_get_its_credit_gates():
+    mixed = _mixed_pair(_agent_network(mux=_CopyingMultiplexer))
+    assert mixed.kernels()["out"] == "eager" and mixed.kernels()["agent"] == "native"
+    assert mixed._fused().python_gates  # (the gates are copied from the torch code)
+
+
+def test_an_eager_multiplexer_behind_a_fused_selector_matches_the_eager_network():
+    # the multiplexer keeps its selector as its selection: what torch code is given of a
+    # fused node's output must be a copy, or C overwrites it at the next act (found by
+    # mutation testing: selection_prev then equalled selection_cur, the gates were wrong)
+    mixed = _mixed_pair(_agent_network(mux=_OwnMultiplexer))
+    assert mixed.kernels()["out"] == "eager" and mixed.kernels()["agent"] == "native"
+
+
+def test_act_learn_before_any_act_fails_as_act_then_learn_would():
+    # act() then learn() on a fresh network: the act is made, then learn raises; the
+    # network then goes on exactly as one that made that act
+    net, twin = _fused_network(), _fused_network()
+    g = torch.Generator().manual_seed(5)
+    obs, obs_1 = torch.rand(B, 5, generator=g), torch.rand(B, 5, generator=g)
+    reward, done = torch.randn(B, generator=g), torch.zeros(B, dtype=torch.bool)
+    with pytest.raises(RuntimeError, match="learn\\(\\) needs a transition"):
+        net.act_learn(obs, reward, done, None)
+    twin.act(obs)
+    action, signals = net.act_learn(obs_1, reward, done, None)
+    assert torch.equal(action, twin.act(obs_1))
+    signals_1 = twin.learn(reward, done, None)
+    assert all(torch.equal(signals[k], signals_1[k]) for k in signals_1)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_step_arguments_on_another_device_are_copied_to_the_cpu():
+    # a CPU network given CUDA tensors (an env on the GPU): C never reads a device pointer
+    # (unverified: the machine of the mutation run had no GPU)
+    plain, other = _fused_network(), _fused_network()
+    obs = torch.rand(B, 5)
+    plain.act(obs)
+    other.act(obs.cuda())
+    reward, done = torch.randn(B), torch.tensor([False, True, False])
+    truncated = torch.zeros(B, dtype=torch.bool)
+    a, s = plain.act_learn(obs, reward, done, truncated)
+    a1, s1 = other.act_learn(obs.cuda(), reward.cuda(), done.cuda(), truncated.cuda())
+    assert torch.equal(a, a1) and all(torch.equal(s[k], s1[k]) for k in s)
+    with pytest.raises(RuntimeError, match=r"replicas \[2\] were truncated.*final_obs"):
+        cut = torch.tensor([False, False, True]).cuda()
+        other.act_learn(obs.cuda(), reward.cuda(), done.cuda(), cut)

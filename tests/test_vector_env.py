@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
+from gymnasium import spaces
 
-from coagents.vector_env import make_vector_env
+from coagents.vector_env import TorchVectorEnv, make_vector_env
 
 
 def test_sync_env_gives_final_observations_as_one_tensor():
@@ -62,3 +64,57 @@ def test_batched_torch_env_gives_final_observations():
     assert info["_final_obs"].dtype == torch.bool and info["_final_obs"].all()
     assert not torch.equal(final, obs)  # the rooms restarted at random positions
     env.close()
+
+
+class _OtherDtypes:
+    """A batched torch env (not a SyncVectorEnv) whose tensors are in other dtypes."""
+
+    num_envs = 2
+    single_observation_space = spaces.Box(-1.0, 1.0, (3,))
+    single_action_space = spaces.Discrete(2)
+
+    def __init__(self, dtype=torch.float64):
+        self.dtype = dtype
+
+    def reset(self, seed=None, options=None):
+        return torch.arange(6, dtype=self.dtype).view(2, 3) / 8, {}
+
+    def step(self, action):
+        obs = torch.arange(6, dtype=self.dtype).view(2, 3) / 8
+        info = {"final_obs": obs * 2, "_final_obs": torch.tensor([1, 0], dtype=torch.uint8)}
+        flags = torch.tensor([1, 0], dtype=torch.uint8), torch.tensor([0, 1])
+        return obs, torch.tensor([1, 2]), *flags, info
+
+
+def test_a_batched_env_s_tensors_come_in_the_documented_dtypes():
+    env = TorchVectorEnv(_OtherDtypes(), torch.device("cpu"))
+    assert env.reset().dtype == torch.float32
+    obs, reward, terminated, truncated, info = env.step(torch.tensor([0, 1]))
+    assert obs.dtype == reward.dtype == info["final_obs"].dtype == torch.float32
+    assert terminated.dtype == truncated.dtype == info["_final_obs"].dtype == torch.bool
+    assert reward.tolist() == [1.0, 2.0]
+    assert terminated.tolist() == [True, False] and truncated.tolist() == [False, True]
+    assert info["_final_obs"].tolist() == [True, False]
+    assert torch.equal(obs, torch.arange(6.0).view(2, 3) / 8)
+
+
+def test_a_batched_env_s_tensors_are_moved_to_the_wrapper_s_device():
+    # the meta device stands in for an accelerator (its tensors have no data)
+    device = torch.device("cuda" if torch.cuda.is_available() else "meta")
+    env = TorchVectorEnv(_OtherDtypes(torch.float32), device)
+    assert env.reset().device == device
+    obs, reward, terminated, truncated, info = env.step(torch.tensor([0, 1], device=device))
+    for tensor in (obs, reward, terminated, truncated, info["final_obs"], info["_final_obs"]):
+        assert tensor.device == device
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_a_batched_env_s_cuda_tensors_are_moved_to_a_cpu_wrapper():
+    # (unverified: the machine of the mutation run had no GPU)
+    class OnCuda(_OtherDtypes):
+        def reset(self, seed=None, options=None):
+            obs, info = super().reset(seed, options)
+            return obs.cuda(), info
+
+    env = TorchVectorEnv(OnCuda(torch.float32), torch.device("cpu"))
+    assert env.reset().device.type == "cpu"

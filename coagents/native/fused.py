@@ -550,7 +550,15 @@ class Plan(_Owner):
                 self.noise[name].copy_(value.reshape(self.noise[name].shape))
 
     def _values(self) -> dict:
-        return {name: slot.value() for name, slot in self.slots.items() if slot.tensor is not None}
+        """The outputs so far, for a node's torch code: copies of those C writes. A node
+        may keep what it is given (the multiplexer keeps its selector as its selection),
+        and C overwrites its buffers at the next call; eager code hands out new tensors."""
+        bound = self.bound
+        return {
+            name: slot.value().clone() if name in bound else slot.value()
+            for name, slot in self.slots.items()
+            if slot.tensor is not None
+        }
 
     def _eager_act(self, name: str, values):
         if values is None:
