@@ -298,8 +298,9 @@ def test_a_node_set_to_eager_runs_its_torch_code_between_fused_ones():
     _same_steps(mixed, fused, 5, steps=50, rtol=1e-5)
 
 
-def _same_steps(a, b, d, steps=40, rtol=0.0, apca=False):
-    """Drive two networks identically; their actions agree and their state to ``rtol``."""
+def _same_steps(a, b, d, steps=40, rtol=0.0, given_noise=False):
+    """Drive two networks identically (with truncations, masks and, if ``given_noise``,
+    draws given by name); their actions agree and their state to ``rtol``."""
     g = torch.Generator().manual_seed(2)
     for step in range(steps):
         obs = torch.rand(B, d, generator=g) * 2 - 1
@@ -307,7 +308,11 @@ def _same_steps(a, b, d, steps=40, rtol=0.0, apca=False):
         if step and step % 5 == 0:
             final = torch.rand(B, d, generator=g) * 2 - 1
             truncated = torch.rand(B, generator=g) < 0.5
-        assert torch.equal(a.act(obs, final_obs=final), b.act(obs, final_obs=final)), step
+        noise = None
+        if given_noise:
+            noise = {n: torch.rand(a.nodes[n].noise_shape(), generator=g) for n in a._sampled}
+        kwargs = dict(final_obs=final, noise=noise)
+        assert torch.equal(a.act(obs, **kwargs), b.act(obs, **kwargs)), step
         if step:
             reward, done = torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.1
             mask = torch.rand(B, generator=g) < 0.8
@@ -903,31 +908,7 @@ def _mixed_pair(make_nodes, steps=40, given_noise=False):
 
     eager, mixed = network("eager"), network("auto")
     assert set(eager.kernels().values()) == {"eager"}
-    g = torch.Generator().manual_seed(2)
-    for step in range(steps):
-        obs = torch.rand(B, 5, generator=g) * 2 - 1
-        final = truncated = None
-        if step and step % 5 == 0:
-            final = torch.rand(B, 5, generator=g) * 2 - 1
-            truncated = torch.rand(B, generator=g) < 0.5
-        noise = None
-        if given_noise:
-            noise = {n: torch.rand(eager.nodes[n].noise_shape(), generator=g)
-                     for n in eager._sampled}  # fmt: skip
-        kwargs = dict(final_obs=final, noise=noise)
-        assert torch.equal(eager.act(obs, **kwargs), mixed.act(obs, **kwargs)), step
-        if step:
-            reward, done = torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.1
-            mask = torch.rand(B, generator=g) < 0.8
-            se = eager.learn(reward, done, truncated, mask=mask)
-            sm = mixed.learn(reward, done, truncated, mask=mask)
-            assert list(se) == list(sm)
-            for key in se:
-                torch.testing.assert_close(sm[key], se[key], rtol=1e-5, atol=1e-5)
-    for key, value in eager.state_dict().items():
-        if isinstance(value, torch.Tensor):
-            torch.testing.assert_close(mixed.state_dict()[key], value, rtol=1e-5, atol=1e-5,
-                                       msg=key)  # fmt: skip
+    _same_steps(eager, mixed, 5, steps=steps, rtol=1e-5, given_noise=given_noise)
     return mixed
 
 
