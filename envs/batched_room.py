@@ -443,12 +443,13 @@ class BatchedLidarRoom(VectorEnv):
     def _native_actions(self, actions) -> torch.Tensor:
         """``actions`` as a contiguous CPU tensor the C step reads (checked as
         :func:`envs.actions.active_from_torch` checks them; values in C)."""
-        if (  # (the network's own output: every check in one go)
+        # the network's own output, every check in one go: coagents.native.handoff.ready's
+        # (not imported here: the rooms run without the library) and the shape
+        if (
             type(actions) is torch.Tensor
-            and actions.dtype is torch.long
+            and actions.dtype is torch.long  # (an integer tensor never requires grad)
             and actions.shape == (self.num_envs, N_ACTUATORS)
             and actions.is_cpu
-            and not actions.requires_grad
             and actions.is_contiguous()
             and not actions.is_neg()
             and actions.data_ptr()  # (0: no storage, e.g. a ZeroTensor)
