@@ -12,8 +12,9 @@ from coagents.node import OutputSpec
 def spec_from_space(space: spaces.Space) -> OutputSpec:
     """The :class:`OutputSpec` of observations from ``space`` (one replica).
 
-    ``Box`` gives a real spec with its bounds; ``Discrete(n)`` a discrete spec
-    of shape ``(1,)``; ``MultiBinary(n)`` a discrete spec of shape ``(n,)``.
+    ``Box`` gives a real spec with its bounds; ``Discrete(n, start)`` a discrete
+    spec of shape ``(1,)`` (values in ``[0, n)``: :class:`~coagents.vector_env.TorchVectorEnv`
+    subtracts ``start``); ``MultiBinary(n)`` a discrete spec of shape ``(n,)``.
     """
     if isinstance(space, spaces.Box):
         low = torch.as_tensor(np.asarray(space.low, dtype=np.float64)).flatten()
@@ -30,7 +31,7 @@ def check_action_space(spec: OutputSpec, space: spaces.Space, who: str) -> None:
     """Raise ``ValueError`` unless outputs of ``spec`` are valid actions of ``space``."""
     if isinstance(space, spaces.Discrete):
         ok = spec.n_actions == int(space.n) and spec.numel == 1
-        want = f"one discrete value in [0, {int(space.n)})"
+        want = f"one discrete value in [0, {int(space.n)})"  # (the env gets it plus start)
     elif isinstance(space, spaces.MultiBinary):
         shape = tuple(int(d) for d in np.atleast_1d(space.n))
         ok = spec.n_actions == 2 and spec.shape == shape

@@ -17,7 +17,20 @@ of the ended episode is in ``info["final_obs"]``, which a learner needs to
 bootstrap from where the episode was truncated. :class:`TorchVectorEnv`
 converts numpy results to tensors on the device and actions back, and gives
 ``info["final_obs"]`` the same form for both kinds of env: one ``[B, ...]``
-float tensor.
+tensor of the observations' dtype.
+
+A vector env built elsewhere (``gym.make_vec``, ``SyncVectorEnv``,
+``AsyncVectorEnv``, a numpy ``vector_entry_point``) may be wrapped too, if it
+runs with ``SAME_STEP``; any other autoreset mode is refused when wrapped
+(Gymnasium's default, ``NEXT_STEP``, spends a step on each reset, whose zero
+reward a learner would take for a real transition). An env is stepped on
+torch tensors as they are only where its ``metadata["torch_tensors"]`` is
+``True`` (this project's batched rooms); any other is given numpy actions.
+
+Observations keep the meaning of their space's spec (:mod:`coagents.spaces`):
+``Box`` ones are float32; ``Discrete(n, start)`` ones are int64 indices in
+``[0, n)`` (the value minus ``start``), ``MultiBinary`` ones int64 0/1.
+``Discrete(n, start)`` actions are the network's index plus ``start``.
 """
 
 from __future__ import annotations
@@ -51,15 +64,20 @@ class TorchVectorEnv:
     """
 
     def __init__(self, env: gym.vector.VectorEnv, device: torch.device) -> None:
+        check_autoreset(env)
         self.env = env
         self.device = device
         self._on_cpu = torch.device(device).type == "cpu"  # (is_cpu: cheaper than a device)
         self.num_envs = env.num_envs
-        self.single_observation_space = env.single_observation_space
-        self.single_action_space = env.single_action_space
-        self.batched = not isinstance(env, gym.vector.SyncVectorEnv)
-        self.discrete_action = isinstance(self.single_action_space, spaces.Discrete)
-        self.box_action = isinstance(self.single_action_space, spaces.Box)
+        self.single_observation_space = obs_space = env.single_observation_space
+        self.single_action_space = act_space = env.single_action_space
+        self.batched = takes_tensors(env)
+        self.discrete_action = isinstance(act_space, spaces.Discrete)
+        self.box_action = isinstance(act_space, spaces.Box)
+        self._action_start = int(act_space.start) if self.discrete_action else 0
+        discrete_obs = isinstance(obs_space, (spaces.Discrete, spaces.MultiBinary))
+        self.obs_dtype = torch.long if discrete_obs else torch.float32
+        self._obs_start = int(obs_space.start) if isinstance(obs_space, spaces.Discrete) else 0
 
     # -- gym calls ----------------------------------------------------------------------
     def _tensor(self, value, dtype) -> torch.Tensor:
@@ -71,42 +89,41 @@ class TorchVectorEnv:
             return value  # (a torch env's own tensors: no call into torch on this hot path)
         return torch.as_tensor(value, device=self.device).to(dtype)
 
+    def _obs(self, value) -> torch.Tensor:
+        """Observations as the network reads them (see the module docs)."""
+        obs = self._tensor(value, self.obs_dtype)
+        return obs - self._obs_start if self._obs_start else obs
+
     def reset(self, seed: int | None = None, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Reset every copy (or those in bool ``mask`` ``[B]``); returns obs ``[B, ...]``."""
         options = None
         if mask is not None:
             options = {"reset_mask": mask if self.batched else mask.cpu().numpy()}
         obs, _ = self.env.reset(seed=seed, options=options)
-        return self._tensor(obs, torch.float32)
+        return self._obs(obs)
 
     def step(self, action: torch.Tensor):
         """``action`` ``[B, ...]`` (a network output) -> Gymnasium's five values, as tensors.
 
         Returns:
-            ``(obs, reward, terminated, truncated, info)``: float32 ``[B, ...]``,
-            float32 ``[B]``, bool ``[B]``, bool ``[B]`` and the env's info
-            dict. On a step where any copy's episode ended, ``info["final_obs"]``
-            is a float32 ``[B, ...]`` tensor holding the last observation of
-            each ended episode (the other rows equal ``obs``) and
-            ``info["_final_obs"]`` a bool ``[B]`` tensor saying which rows ended;
-            on other steps neither key is present.
+            ``(obs, reward, terminated, truncated, info)``: ``[B, ...]`` (float32,
+            or int64 for a discrete observation space), float32 ``[B]``, bool
+            ``[B]``, bool ``[B]`` and the env's info dict. On a step where any
+            copy's episode ended, ``info["final_obs"]`` is a ``[B, ...]`` tensor
+            like ``obs`` holding the last observation of each ended episode (the
+            other rows equal ``obs``) and ``info["_final_obs"]`` a bool ``[B]``
+            tensor saying which rows ended; on other steps neither key is present.
         """
         if self.discrete_action:
             action = action.reshape(self.num_envs)
+            if self._action_start:
+                action = action + self._action_start
         elif self.box_action:
             action = action.reshape(self.num_envs, *self.single_action_space.shape)
-        if self.batched:  # a torch env: its tensors as they are
-            obs, reward, terminated, truncated, info = self.env.step(action)
-            obs, reward = self._tensor(obs, torch.float32), self._tensor(reward, torch.float32)
-            terminated = self._tensor(terminated, torch.bool)
-            truncated = self._tensor(truncated, torch.bool)
-            if "_final_obs" in info:
-                info = self._final_obs(obs, info)
-            return obs, reward, terminated, truncated, info
         if not self.batched:
             action = action.cpu().numpy()
         obs, reward, terminated, truncated, info = self.env.step(action)
-        obs = self._tensor(obs, torch.float32)
+        obs = self._obs(obs)
         if "_final_obs" in info:
             info = self._final_obs(obs, info)
         return (
@@ -121,13 +138,13 @@ class TorchVectorEnv:
         """``info`` with ``final_obs`` a ``[B, ...]`` tensor and ``_final_obs`` bool ``[B]``."""
         ended = info["_final_obs"]
         if self.batched:  # a torch env: already [B, ...] with obs in the rows that did not end
-            final = self._tensor(info["final_obs"], torch.float32)
-        else:  # SyncVectorEnv: an object array, None in the rows that did not end
+            final = self._obs(info["final_obs"])
+        else:  # a numpy vector env: an object array, None in the rows that did not end
             final = obs.clone()
             rows = np.flatnonzero(ended)
             if rows.size:
                 last = np.stack([np.asarray(info["final_obs"][i]) for i in rows])
-                final[torch.as_tensor(rows, device=self.device)] = self._tensor(last, torch.float32)
+                final[torch.as_tensor(rows, device=self.device)] = self._obs(last)
         return {**info, "final_obs": final, "_final_obs": self._tensor(ended, torch.bool)}
 
     def close(self) -> None:
@@ -144,13 +161,19 @@ class TorchVectorEnv:
     def render(self, index: int = 0) -> np.ndarray | None:
         if self.batched:
             return self.env.render(index)
-        return self.env.envs[index].render()
+        if hasattr(self.env, "envs"):  # SyncVectorEnv: its copies are here
+            return self.env.envs[index].render()
+        if hasattr(self.env, "call"):  # AsyncVectorEnv: each copy renders in its process
+            return self.env.call("render")[index]
+        return None
 
     # -- state for exact resume ---------------------------------------------------------
     def get_state(self) -> dict[str, Any] | None:
         """Everything needed to continue exactly, or ``None`` if this env cannot say."""
         if self.batched:
             return self.env.get_state() if hasattr(self.env, "get_state") else None
+        if not hasattr(self.env, "envs"):  # (copies in other processes, or no copies at all)
+            return None
         copies = []
         for sub in self.env.envs:
             inner = sub.unwrapped
@@ -203,6 +226,30 @@ def _plain(value):
     if isinstance(value, np.integer):
         return int(value)
     return value
+
+
+def check_autoreset(env) -> None:
+    """Raise ``ValueError`` unless vector env ``env`` runs with ``AutoresetMode.SAME_STEP``
+    (its ``metadata["autoreset_mode"]``; unsaid means ``NEXT_STEP``, as for Gymnasium)."""
+    mode = getattr(env, "metadata", {}).get("autoreset_mode", AutoresetMode.NEXT_STEP)
+    if mode in (AutoresetMode.SAME_STEP, AutoresetMode.SAME_STEP.value):  # (the enum, or its name)
+        return
+    raise ValueError(
+        f"TorchVectorEnv: the vector env ({type(env).__name__}) runs with autoreset mode "
+        f"{mode!r}, but training needs AutoresetMode.SAME_STEP: an ended copy's observation "
+        "starts its next episode and info['final_obs'] holds the last one (with NEXT_STEP "
+        "the step after an episode's end is a reset whose zero reward a learner would take "
+        "for a real transition; with DISABLED nothing restarts the copies). Build it with "
+        "gym.make_vec(id, n, vectorization_mode='sync', "
+        "vector_kwargs={'autoreset_mode': AutoresetMode.SAME_STEP}), or use "
+        "coagents.vector_env.make_vector_env(id, n)"
+    )
+
+
+def takes_tensors(env) -> bool:
+    """Whether vector env ``env`` is stepped on torch tensors as they are: it says so with
+    ``metadata["torch_tensors"] = True`` (this project's batched rooms); else numpy."""
+    return getattr(env, "metadata", {}).get("torch_tensors") is True
 
 
 def is_torch_env(spec: gym.envs.registration.EnvSpec) -> bool:

@@ -177,6 +177,7 @@ class BatchedLidarRoom(VectorEnv):
         "render_modes": list(RENDER_MODES),
         "render_fps": 10,
         "autoreset_mode": AutoresetMode.NEXT_STEP,
+        "torch_tensors": True,  # (step takes and returns torch tensors: coagents.vector_env)
     }
 
     def __init__(

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
 
 from coagents.vector_env import TorchVectorEnv, make_vector_env
 
@@ -72,6 +73,7 @@ class _OtherDtypes:
     num_envs = 2
     single_observation_space = spaces.Box(-1.0, 1.0, (3,))
     single_action_space = spaces.Discrete(2)
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "torch_tensors": True}
 
     def __init__(self, dtype=torch.float64):
         self.dtype = dtype
@@ -118,3 +120,225 @@ def test_a_batched_env_s_cuda_tensors_are_moved_to_a_cpu_wrapper():
 
     env = TorchVectorEnv(OnCuda(torch.float32), torch.device("cpu"))
     assert env.reset().device.type == "cpu"
+
+
+# -- vector envs built elsewhere, and discrete spaces ---------------------------------------
+
+
+def _sync(env_id, n, mode, **kwargs):
+    return gym.make_vec(
+        env_id, n, vectorization_mode="sync", vector_kwargs={"autoreset_mode": mode}, **kwargs
+    )
+
+
+class _NoMetadata:
+    """A vector env that says nothing of its autoreset (Gymnasium then assumes NEXT_STEP)."""
+
+    num_envs = 1
+    single_observation_space = spaces.Box(-1.0, 1.0, (1,))
+    single_action_space = spaces.Discrete(2)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: _sync("CartPole-v1", 2, AutoresetMode.NEXT_STEP),  # Gymnasium's default
+        lambda: _sync("CartPole-v1", 2, AutoresetMode.DISABLED),
+        lambda: gym.make_vec("CartPole-v1", 2, vectorization_mode="vector_entry_point"),
+        _NoMetadata,
+    ],
+    ids=["sync-next-step", "sync-disabled", "cartpole-vector-entry-point", "no-metadata"],
+)
+def test_a_vector_env_without_same_step_autoreset_is_refused_with_the_fix(make):
+    # NEXT_STEP would hand the learner each reset step as a real transition (reward 0,
+    # from the terminal or final state into the next episode) and no final_obs at all
+    env = make()
+    with pytest.raises(ValueError, match=r"SAME_STEP.*vector_kwargs=\{'autoreset_mode'"):
+        TorchVectorEnv(env, torch.device("cpu"))
+    if hasattr(env, "close"):
+        env.close()
+
+
+def test_an_async_env_steps_as_the_sync_env_final_observations_included():
+    # (an AsyncVectorEnv is a numpy env: it was once taken for a torch env and failed at
+    # the first episode's end, on its object array of final observations)
+    B, limit = 3, 5
+    envs = [
+        TorchVectorEnv(
+            gym.make_vec(
+                "CartPole-v1", B, vectorization_mode=mode, max_episode_steps=limit,
+                vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
+            ),
+            torch.device("cpu"),
+        )
+        for mode in ("sync", "async")
+    ]  # fmt: skip
+    try:
+        assert not envs[1].batched
+        first = [env.reset(seed=2) for env in envs]
+        assert torch.equal(first[0], first[1])
+        ends = 0
+        for t in range(12):
+            action = torch.tensor([t % 2, (t + 1) % 2, 1])
+            sync, asyn = (env.step(action) for env in envs)
+            for a, b in zip(sync[:4], asyn[:4], strict=True):
+                assert torch.equal(a, b)
+            assert ("final_obs" in sync[4]) == ("final_obs" in asyn[4])
+            if "final_obs" in sync[4]:
+                ends += 1
+                assert torch.equal(sync[4]["final_obs"], asyn[4]["final_obs"])
+                assert torch.equal(sync[4]["_final_obs"], asyn[4]["_final_obs"])
+        assert ends >= 2  # (the time limit cut in: final observations were compared)
+    finally:
+        for env in envs:
+            env.close()
+
+
+class _NumpyEnv:
+    """A SAME_STEP vector env that takes numpy actions only (as Gymnasium's do)."""
+
+    num_envs = 2
+    single_observation_space = spaces.Box(-1.0, 1.0, (1,))
+    single_action_space = spaces.Discrete(3)
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def reset(self, seed=None, options=None):
+        return np.zeros((2, 1), np.float32), {}
+
+    def step(self, action):
+        assert isinstance(action, np.ndarray), type(action)
+        self.action = action
+        return np.zeros((2, 1)), np.ones(2), np.zeros(2, bool), np.zeros(2, bool), {}
+
+
+def test_an_env_that_does_not_say_it_takes_tensors_is_given_numpy_actions():
+    raw = _NumpyEnv()
+    env = TorchVectorEnv(raw, torch.device("cpu"))
+    assert not env.batched
+    obs, reward, *_ = env.step(torch.tensor([2, 0]))
+    assert raw.action.tolist() == [2, 0]
+    assert obs.dtype == reward.dtype == torch.float32
+
+
+class _Shifted(gym.Env):
+    """Discrete observations and actions that start elsewhere than 0.
+
+    Observation: the step count in the episode, from -1 (``Discrete(4, start=-1)``),
+    the episode truncated at its third step; action ``Discrete(2, start=5)``, recorded.
+    """
+
+    observation_space = spaces.Discrete(4, start=-1)
+    action_space = spaces.Discrete(2, start=5)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t, self.actions = -1, []
+        return self.t, {}
+
+    def step(self, action):
+        assert self.action_space.contains(action), action
+        self.actions.append(int(action))
+        self.t += 1
+        return self.t, 0.0, False, self.t == 1, {}
+
+
+def test_discrete_spaces_that_start_elsewhere_are_shifted_both_ways():
+    env = TorchVectorEnv(_sync("coagents-test/Shifted-v0", 2, AutoresetMode.SAME_STEP),
+                         torch.device("cpu"))  # fmt: skip
+    try:
+        obs = env.reset(seed=0)
+        assert obs.dtype == torch.long and obs.tolist() == [0, 0]  # (env value -1: index 0)
+        obs, *_ = env.step(torch.tensor([[0], [1]]))
+        assert obs.tolist() == [1, 1]
+        assert [e.unwrapped.actions for e in env.env.envs] == [[5], [6]]  # (index + start)
+        obs, _, _, truncated, info = env.step(torch.tensor([[1], [1]]))
+        assert truncated.tolist() == [True, True]
+        assert info["final_obs"].dtype == torch.long and info["final_obs"].tolist() == [2, 2]
+        assert obs.tolist() == [0, 0]  # the next episodes' first observations
+    finally:
+        env.close()
+
+
+gym.register("coagents-test/Shifted-v0", entry_point=_Shifted)
+
+
+class _Binary(gym.Env):
+    observation_space = spaces.MultiBinary(3)
+    action_space = spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.array([1, 0, 1], np.int8), {}
+
+    def step(self, action):
+        return np.array([0, 1, int(action)], np.int8), 1.0, False, False, {}
+
+
+def test_multibinary_observations_are_int64_as_their_spec_says():
+    env = TorchVectorEnv(_sync("coagents-test/Binary-v0", 2, AutoresetMode.SAME_STEP),
+                         torch.device("cpu"))  # fmt: skip
+    try:
+        assert env.reset().dtype == torch.long
+        obs, *_ = env.step(torch.tensor([0, 1]))
+        assert obs.dtype == torch.long and obs.tolist() == [[0, 1, 0], [0, 1, 1]]
+    finally:
+        env.close()
+
+
+gym.register("coagents-test/Binary-v0", entry_point=_Binary)
+
+
+@pytest.mark.parametrize("kernel", ["auto", "eager"])
+def test_a_discrete_observation_selects_a_multiplexer_source_through_a_time_limit(kernel):
+    # (float32 observations of a discrete space once failed the eager multiplexer at once,
+    # and the fused one at the first truncation, in the final pass's eager code)
+    from coagents import BernoulliActor, CoagentNetwork, Multiplexer, TDCritic, Wire
+
+    env = TorchVectorEnv(_sync("coagents-test/Cycle-v0", 2, AutoresetMode.SAME_STEP),
+                         torch.device("cpu"))  # fmt: skip
+    net = CoagentNetwork(
+        {
+            "critic": Wire(TDCritic(kernel=kernel), ["obs"]),
+            "prims": Wire(
+                BernoulliActor((3, 2), state_independent=True, kernel=kernel), ["obs"],
+                critic="critic",
+            ),
+            "action": Wire(Multiplexer(), ["obs", "prims"]),
+        },
+        output="action",
+    )  # fmt: skip
+    net.setup(env.single_observation_space, env.single_action_space, batch_size=2, seed=0)
+    try:
+        obs = env.reset(seed=0)
+        action, cuts = net.act(obs), 0
+        for _ in range(7):
+            obs, reward, terminated, truncated, info = env.step(action)
+            cut = bool(truncated.any())
+            cuts += cut
+            action = net.act(obs, final_obs=info["final_obs"] if cut else None)
+            # the multiplexer passes on the primitive the observation selects
+            prims = net.nodes["prims"].a_cur.view(2, 3, 2)
+            assert torch.equal(action, prims[torch.arange(2), obs.flatten()])
+            net.learn(reward, terminated, truncated if cut else None)
+        assert cuts == 2
+    finally:
+        env.close()
+
+
+class _Cycle(gym.Env):
+    """States 0, 1, 2, 0, ...; reward: the number of ones in the action; truncated at 0."""
+
+    observation_space = spaces.Discrete(3)
+    action_space = spaces.MultiBinary(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.s = 0
+        return 0, {}
+
+    def step(self, action):
+        self.s = (self.s + 1) % 3
+        return self.s, float(action.sum()), False, self.s == 0, {}
+
+
+gym.register("coagents-test/Cycle-v0", entry_point=_Cycle)

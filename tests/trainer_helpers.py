@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
 
 from coagents.trainer import Trainer, TrainerSettings
 from coagents.vector_env import TorchVectorEnv
@@ -18,6 +19,8 @@ class CounterEnv:
     after the step (float32 ``[B]``). A torch vector env with same-step autoreset and
     exact state.
     """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "torch_tensors": True}
 
     def __init__(self, lengths, report_x: bool = True, action_reward: bool = False):
         self.num_envs = len(lengths)
@@ -90,7 +93,7 @@ class XInfo:
 
     def __init__(self, env: CounterEnv):
         self.inner = env
-        for name in ("num_envs", "single_observation_space", "single_action_space"):
+        for name in ("num_envs", "single_observation_space", "single_action_space", "metadata"):
             setattr(self, name, getattr(env, name))
 
     @property
