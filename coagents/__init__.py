@@ -39,6 +39,7 @@ _EXPORTS = {
     "BasisNode": "coagents.nodes",
     "Concat": "coagents.nodes",
     "Multiplexer": "coagents.nodes",
+    "OneHot": "coagents.nodes",
     "RandomFeatures": "coagents.nodes",
     # per-unit hyperparameter distributions
     "Fixed": "coagents.hyper",
@@ -70,6 +71,7 @@ __all__ = [  # (a literal list, for tools that read it without running this file
     "Multiplexer",
     "NaturalActorCritic",
     "Node",
+    "OneHot",
     "OutputSpec",
     "Population",
     "QLambda",
@@ -104,7 +106,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, imported eagerl
     from coagents.learner import Learner
     from coagents.network import CoagentNetwork, Wire
     from coagents.node import BuildContext, Node, OutputSpec
-    from coagents.nodes import BasisNode, Concat, Multiplexer, RandomFeatures
+    from coagents.nodes import BasisNode, Concat, Multiplexer, OneHot, RandomFeatures
     from coagents.units import (
         BernoulliActor,
         GaussianActor,

@@ -1,11 +1,13 @@
-"""A coagent network for any environment with a ``Box`` observation space.
+"""A coagent network for any environment with a ``Box``, ``Discrete`` or ``MultiBinary``
+observation space.
 
 :class:`GenericNetwork` is a recipe: it holds the hyperparameters and builds a
 :class:`~coagents.network.CoagentNetwork` once it sees the spaces
 (:meth:`GenericNetwork.setup`, which the trainer calls), so one config serves
-CartPole, Acrobot, the LIDAR room and any other ``Box``-observation task::
+CartPole, Acrobot, the LIDAR room, FrozenLake and any other task of these spaces::
 
-    obs -> basis (Fourier, inputs scaled by their bounds)
+    obs -> basis (Fourier, inputs scaled by their bounds; for a Discrete or
+              MultiBinary observation, its one-hot code: a table of states)
         -> features: Q(lambda) coagents learning binary features of the basis
         -> state = [basis, features]
         -> agent, over the state:
@@ -31,7 +33,7 @@ import torch
 from gymnasium import spaces
 
 from coagents.network import CoagentNetwork, Wire
-from coagents.nodes import BasisNode, Concat, Multiplexer
+from coagents.nodes import BasisNode, Concat, Multiplexer, OneHot
 from coagents.units import BernoulliActor, GaussianActor, QLambda, TDCritic
 
 #: the Gaussian actor's settings unless ``actor`` says otherwise (those of
@@ -104,14 +106,17 @@ class GenericNetwork:
         self.apca = apca
 
     def nodes(
-        self, observation_space: spaces.Box, action_space: spaces.Space
+        self, observation_space: spaces.Space, action_space: spaces.Space
     ) -> tuple[dict[str, Wire], str]:
         """The node spec and output name for these spaces."""
         coupled = self.coupled
-        if coupled == "auto":
+        if coupled == "auto" and isinstance(observation_space, spaces.Box):
             d = int(np.prod(observation_space.shape))
             coupled = (self.basis["order"] + 1) ** d <= self.max_coupled_terms
-        nodes = {"basis": Wire(BasisNode(coupled=coupled, **self.basis), ["obs"])}
+        if isinstance(observation_space, (spaces.Discrete, spaces.MultiBinary)):
+            nodes = {"basis": Wire(OneHot(), ["obs"])}  # (a table of states: no order, no bounds)
+        else:
+            nodes = {"basis": Wire(BasisNode(coupled=coupled, **self.basis), ["obs"])}
         state = "basis"
         if self.n_features > 0:
             nodes["features"] = Wire(QLambda(self.n_features, 2, **self.features), ["basis"])
@@ -155,23 +160,36 @@ class GenericNetwork:
         return {**apca, "groups": [g for g in groups if g]}
 
     def _gaussian(self, space: spaces.Box) -> GaussianActor:
-        """The Gaussian actor for ``space``: its bounds where finite, sigma from the range."""
+        """The Gaussian actor for ``space`` (one unit per entry; one for a scalar ``Box``):
+        clipped to its bounds, each side of each entry where finite; the ``auto`` sigmas
+        from the mean range of the entries bounded on both sides (4, as for ``[-2, 2]``,
+        where none is)."""
         low = np.asarray(space.low, dtype=np.float64).flatten()
         high = np.asarray(space.high, dtype=np.float64).flatten()
-        bounded = bool(np.isfinite(low).all() and np.isfinite(high).all())
+        both = np.isfinite(low) & np.isfinite(high)
         kwargs = dict(self.actor)
-        width = float(np.mean(high - low)) if bounded else 4.0  # (unbounded: as for [-2, 2])
+        width = float(np.mean((high - low)[both])) if both.any() else 4.0
         for key, fraction in (("sigma", 1 / 4), ("sigma_min", 1 / 40), ("sigma_max", 1 / 2)):
             if kwargs.get(key, "auto") == "auto":
                 kwargs[key] = width * fraction
+        bounded = np.isfinite(low).any() or np.isfinite(high).any()
         bounds = dict(low=low.tolist(), high=high.tolist()) if bounded else {}
-        return GaussianActor(tuple(int(d) for d in space.shape), **bounds, **kwargs)
+        shape = tuple(int(d) for d in space.shape) or 1  # (a scalar Box: one unit)
+        return GaussianActor(shape, **bounds, **kwargs)
 
     def setup(self, observation_space: spaces.Space, action_space: spaces.Space, **kwargs):
         """Build the network for these spaces; ``kwargs`` as for :meth:`CoagentNetwork.setup`."""
-        if not isinstance(observation_space, spaces.Box):
+        if not isinstance(observation_space, (spaces.Box, spaces.Discrete, spaces.MultiBinary)):
             raise TypeError(
-                f"GenericNetwork needs a Box observation space, got {observation_space}"
+                "GenericNetwork needs a Box, Discrete or MultiBinary observation space, got "
+                f"{observation_space}"
+            )
+        if not isinstance(observation_space, spaces.Box) and (
+            self.basis["low"] is not None or self.basis["high"] is not None
+        ):
+            raise ValueError(
+                "GenericNetwork: obs_low/obs_high scale Box observations; the observation "
+                f"space {observation_space} is discrete (one-hot coded)"
             )
         nodes, output = self.nodes(observation_space, action_space)
         network = CoagentNetwork(nodes, output=output, apca=self._apca(nodes))

@@ -15,7 +15,8 @@ task hook (:mod:`coagents.task`; the paper's case study has :mod:`envs.task`).
 Step caps (all optional):
 
 - ``episode_step_cap``: the environment truncates an episode at this length
-  (the row says ``terminated: false``) and the trial goes on;
+  (the row says ``terminated: false``) and the trial goes on; it takes the place
+  of a Gymnasium id's registered limit, which it may lengthen (``None``: that limit);
 - ``failure_steps``: the paper's failure rule: a trial whose current episode
   reaches this length is stopped and recorded as failed (the paper stopped
   NAC trials after 1,000,000 steps without finishing an episode);

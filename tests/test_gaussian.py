@@ -160,3 +160,21 @@ def test_actor_critic_learns_a_continuous_bandit():
     # most 0.016, 0.019, 0.037 and sigma at most 0.19, 0.19, 0.20 (thresholds: 5x, 2.5x)
     assert (mu - 2.0).abs().max() < 0.2
     assert sigma.max() < 0.5
+
+
+def test_bounds_may_be_infinite_on_one_side_per_unit_but_not_nan_or_inverted():
+    def build(low, high):
+        return build_node(GaussianActor(2, low=low, high=high), 1, batch_size=3)
+
+    unit = build([-math.inf, -1.0], [0.5, math.inf])
+    with torch.no_grad():
+        unit.weight[..., -1] = torch.tensor([0.5, -1.0])  # means at the finite bounds
+    action = torch.cat([unit.act(torch.zeros(3, 1)) for _ in range(50)])
+    assert float(action[:, 0].max()) == 0.5 and float(action[:, 1].min()) == -1.0
+    assert float(action[:, 0].min()) < 0.0 and float(action[:, 1].max()) > -0.5
+    with pytest.raises(ValueError, match="low must not be NaN"):
+        build([math.nan, 0.0], None)
+    with pytest.raises(ValueError, match="low must be below high"):
+        build([math.inf, 0.0], None)
+    with pytest.raises(ValueError, match="low must be below high"):
+        build(None, [-math.inf, 1.0])

@@ -1,4 +1,5 @@
-"""The generic network for Box action spaces: its wiring, and a Pendulum smoke run."""
+"""The generic network: its wiring for Box actions and discrete observations, a Pendulum
+smoke run and a FrozenLake learning run."""
 
 from __future__ import annotations
 
@@ -69,9 +70,10 @@ def test_the_shipped_config_builds_for_box_actions():
     assert net.schedule.k == 3 and net.groups == [["agent"], ["features"]]
 
 
-def returns_on(env_id: str, policy, trials: int, episodes: int, learn: bool):
-    """Episode returns ``[trials, episodes]`` of ``policy`` (a network, or a function)."""
-    env = make_vector_env(env_id, trials)
+def returns_on(env_id: str, policy, trials: int, episodes: int, learn: bool, **make):
+    """Episode returns ``[trials, episodes]`` of ``policy`` (a network, or a function);
+    ``make``: keyword arguments of :func:`make_vector_env`."""
+    env = make_vector_env(env_id, trials, **make)
     out = [[] for _ in range(trials)]
     total = torch.zeros(trials)
     action = policy(env.reset(seed=0))
@@ -107,3 +109,53 @@ def test_the_generic_network_learns_pendulum():
     )
     assert learned[:, 80:].mean() > -1000
     assert random.mean() < -1100  # (the task is not easy: random is far below)
+
+
+def test_half_bounded_and_scalar_box_actions_keep_every_finite_bound():
+    # (one infinite side once dropped every bound: actions reached 2.25 against a high of 1)
+    space = spaces.Box(np.float32([-np.inf, 0.0]), np.float32([1.0, 2.0]), dtype=np.float32)
+    net = GenericNetwork(n_features=0).setup(PENDULUM_OBS, space, batch_size=500, seed=0)
+    actor = net.nodes["agent"]
+    assert actor.action_low.tolist() == [-np.inf, 0.0] and actor.action_high.tolist() == [1, 2]
+    # sigma "auto": a quarter of the mean range of the entries bounded on both sides (2)
+    torch.testing.assert_close(actor.log_sigma.exp(), torch.full((500, 2), 0.5))
+    with torch.no_grad():
+        actor.weight[:, 0, -1] = 0.8  # a mean near the high of 1: half the draws above it
+    action = net.act(torch.zeros(500, 3))
+    assert float(action[:, 0].max()) == 1.0 and float(action[:, 0].min()) < -0.5
+    assert bool(((action[:, 1] >= 0.0) & (action[:, 1] <= 2.0)).all())
+    # a scalar Box: one unit, its bounds
+    scalar = spaces.Box(-1.0, 1.0, (), np.float32)
+    net = GenericNetwork(n_features=0).setup(PENDULUM_OBS, scalar, batch_size=4, seed=0)
+    assert net.nodes["agent"].unit_shape == (1,)
+    assert bool((net.act(torch.zeros(4, 3)).abs() <= 1.0).all())
+
+
+def test_discrete_observations_get_their_one_hot_code_as_the_basis():
+    from coagents.nodes import OneHot
+
+    net = GenericNetwork(n_features=3).setup(spaces.Discrete(5), spaces.Discrete(2), batch_size=2)
+    assert isinstance(net.nodes["basis"], OneHot) and net.specs["basis"].features == 5
+    assert net.specs["state"].features == 5 + 3
+    obs = torch.tensor([[3], [0]])
+    expected = torch.tensor([[0.0, 0, 0, 1, 0], [1, 0, 0, 0, 0]])
+    assert torch.equal(net.nodes["basis"].act(obs), expected)
+    assert net.act(obs).shape == (2, 1)
+    with pytest.raises(ValueError, match="obs_low/obs_high scale Box observations"):
+        GenericNetwork(obs_low=[0.0]).setup(spaces.Discrete(5), spaces.Discrete(2))
+
+
+def test_the_generic_network_learns_frozen_lake():
+    """4 trials x 200 episodes of FrozenLake-v1 4x4, not slippery (a goal 6 steps away,
+    reward 1 there, 0 elsewhere; episodes end in a hole or after 100 steps).
+
+    Measured: the fraction of episodes that reach the goal is 0.24 over episodes
+    1-50, then 0.43, 0.78 and 0.91 over 151-200 (seed 0, the test's; its trials 1.0,
+    0.96, 0.74, 0.94); on fresh seeds 1 and 2, 0.86 and 0.92 over 151-200. A uniformly
+    random policy reaches the goal in 0.009 of 800 episodes. The threshold 0.6 is 0.31
+    below what seed 0 reached (0.26 below the lowest seed) and far above random.
+    """
+    net = shipped_generic().setup(spaces.Discrete(16), spaces.Discrete(4), batch_size=4, seed=0)
+    make = dict(kwargs={"is_slippery": False}, max_episode_steps=100)
+    returns = returns_on("FrozenLake-v1", net, 4, 200, learn=True, **make)
+    assert returns[:, 150:].mean() > 0.6

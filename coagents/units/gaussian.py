@@ -72,8 +72,8 @@ def _bound(value, shape: tuple[int, ...], name: str, ctx: BuildContext) -> torch
             f"node '{ctx.name}' (GaussianActor): {name} must be a number or {n} values, "
             f"got {bound.numel()}"
         )
-    if not bool(torch.isfinite(bound).all()):
-        raise ValueError(f"node '{ctx.name}' (GaussianActor): {name} must be finite (or null)")
+    if bool(bound.isnan().any()):  # (an infinite entry: that dimension unbounded on that side)
+        raise ValueError(f"node '{ctx.name}' (GaussianActor): {name} must not be NaN")
     return bound.expand(n).clone()
 
 
@@ -89,7 +89,8 @@ class GaussianActor(Population):
         sigma: the initial standard deviation (per unit; number or distribution).
         learn_sigma: learn the standard deviation (``False``: it stays ``sigma``).
         sigma_min, sigma_max: the range the learned standard deviation is kept in.
-        low, high: action bounds (a number or one per unit; ``None``: unbounded).
+        low, high: action bounds (a number or one per unit, ``-inf``/``inf`` where a
+            unit is unbounded on that side; ``None``: unbounded).
         scale_mean_score: multiply the mean's score by ``sigma^2`` (see the
             module docs; default ``True``).
         normalize_step: divide ``alpha`` (the mean's step size) by ``||x||^2``
@@ -177,7 +178,9 @@ class GaussianActor(Population):
             self.register_buffer(f"{name}_cur", start.clone())
         low = _bound(self.bounds[0], self.unit_shape, "low", ctx)
         high = _bound(self.bounds[1], self.unit_shape, "high", ctx)
-        if low is not None and high is not None and not bool((low < high).all()):
+        lowest = torch.tensor(-math.inf, dtype=torch.float64) if low is None else low
+        highest = torch.tensor(math.inf, dtype=torch.float64) if high is None else high
+        if not bool((lowest < highest).all()):  # (also a low of +inf, a high of -inf)
             raise ValueError(f"node '{ctx.name}' (GaussianActor): low must be below high")
         for name, bound in (("low", low), ("high", high)):
             value = None if bound is None else bound.to(ctx.device, ctx.dtype)

@@ -1,6 +1,7 @@
-# A coagent network for any env with a Box observation and a Discrete,
-# MultiBinary or Box action space (coagents/generic.py): a Fourier basis of the
-# observation, Q(lambda) feature coagents on it, and over both an agent: a
+# A coagent network for any env with a Box, Discrete or MultiBinary observation
+# and a Discrete, MultiBinary or Box action space (coagents/generic.py): a
+# Fourier basis of the observation (its one-hot code for a discrete one),
+# Q(lambda) feature coagents on it, and over both an agent: a
 # Q(lambda) agent choosing actions (Discrete) or motor primitives
 # (MultiBinary), or a Gaussian actor on a TD critic (Box).
 _target_: coagents.generic.GenericNetwork

@@ -1,7 +1,7 @@
 k: 0                      # APCA(k); 0: agent and coagents learn every step
 episodes: 100             # episodes per trial
 trials: 1                 # independent trials, batched in one process
-episode_step_cap: null    # truncate episodes at this length (null: never)
+episode_step_cap: null    # truncate episodes at this length, in place of the env id's own limit (null: the id's own, if any)
 failure_steps: 1000000    # the paper's rule: an episode this long fails its trial
 trial_step_cap: null      # stop a trial after this many steps in all
 checkpoint_every: 50      # episodes of the slowest trial between checkpoints (0: end only)
