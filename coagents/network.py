@@ -65,6 +65,7 @@ says so rather than running APCA(0) silently).
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -452,16 +453,61 @@ class CoagentNetwork(_Node):
             raise RuntimeError("the network is not set up; call setup(...) first")
         if not self.training:
             return self._act_greedy(obs)
+        if noise is not None:
+            noise = self._given_draws(noise, "noise")
         self._act_prelude(obs, final_obs, final_noise)
         plan = self._fused()
         if plan is not None:
-            return plan.act(obs, noise)
+            return plan.act(obs, noise)  # (the plan checks obs as C reads it)
+        obs = self._checked_obs(obs, "obs")
         with torch.no_grad(), self.__dict__.get("_threads", _ALL_THREADS):
             values: dict[str, torch.Tensor] = {INPUT: obs}
             draws = self._draws(noise)
             for name, module, inputs in self._acting:
                 values[name] = module.act(*[values[i] for i in inputs], noise=draws.get(name))
             return values[self.output_name]
+
+    def _checked_obs(self, obs, what: str) -> torch.Tensor:
+        """``obs`` as a tensor of ``[B, *spec]`` (any shape with one replica's worth per row),
+        or a ``ValueError`` naming ``what``: a wrong width would otherwise be written into
+        the units' input vectors (over the bias, or leaving the last step's entries)."""
+        if not isinstance(obs, torch.Tensor):
+            obs = torch.as_tensor(obs, device=self.device)
+        spec, B = self.specs[INPUT], self.batch_size
+        if obs.dim() == 0 or obs.shape[0] != B or obs[0].numel() != spec.numel:
+            raise ValueError(
+                f"{what} must be [{B}, {', '.join(map(str, spec.shape))}] (batch size, then "
+                f"one observation of {spec.describe()}), got {tuple(obs.shape)}"
+            )
+        return obs
+
+    def _given_draws(self, noise: Mapping, what: str) -> dict[str, torch.Tensor]:
+        """Draws given by node name, each reshaped to the node's ``noise_shape()``; a name
+        that draws nothing here, or a draw of another size, is a ``ValueError``."""
+        if not isinstance(noise, Mapping):
+            raise TypeError(f"{what} must map node names to draws, got {type(noise).__name__}")
+        shapes = {
+            n: m.noise_shape() for n, m in zip(self._sampled, self._sampled_modules, strict=True)
+        }
+        unknown = sorted(set(noise) - set(shapes))
+        if unknown:
+            raise ValueError(
+                f"{what}: {unknown} draw nothing in this network; the nodes that draw are "
+                f"{sorted(shapes)}"
+            )
+        given = {}
+        for name, value in noise.items():
+            if value is None:
+                continue
+            value = torch.as_tensor(value, device=self.device, dtype=self.dtype)
+            shape = tuple(shapes[name])
+            if value.numel() != math.prod(shape):
+                raise ValueError(
+                    f"{what}['{name}'] must hold {math.prod(shape)} draws (noise_shape() "
+                    f"{shape}), got a tensor of shape {tuple(value.shape)}"
+                )
+            given[name] = value.reshape(shape)
+        return given
 
     def _draws(self, noise: Mapping[str, torch.Tensor] | None) -> dict[str, torch.Tensor]:
         """This pass's uniform draws by node: ``noise``'s, the rest from the stream."""
@@ -493,7 +539,7 @@ class CoagentNetwork(_Node):
     @torch.no_grad()
     def _act_greedy(self, obs: torch.Tensor) -> torch.Tensor:
         """Greedy mode: every node's greedy ``act``; no draws, no state changed."""
-        values: dict[str, torch.Tensor] = {INPUT: obs}
+        values: dict[str, torch.Tensor] = {INPUT: self._checked_obs(obs, "obs")}
         for name, module, inputs in self._acting:
             values[name] = module.act(*[values[i] for i in inputs])
         return values[self.output_name]
@@ -528,11 +574,16 @@ class CoagentNetwork(_Node):
                 :meth:`act` ran); ``None`` when there are none.
             mask: ``[B]`` bool, replicas that learn (``None``: all).
         """
-        truncated, paused, final_pass = self._learn_prelude(truncated)
         plan = self._fused()
+        if plan is None:  # (the plan checks its arguments as C reads them)
+            reward, terminated, truncated, mask = self._checked_learn_args(
+                reward, terminated, truncated, mask
+            )
+        truncated, paused, final_pass = self._learn_prelude(truncated)
         if plan is not None:
             signals = plan.learn(reward, terminated, truncated, mask, paused, final_pass)
             self.schedule.advance()
+            self.__dict__["_learned_at"] = self._acts
             return signals
         with torch.no_grad(), self.__dict__.get("_threads", _ALL_THREADS):
             gates = self._credit_gates()
@@ -556,7 +607,39 @@ class CoagentNetwork(_Node):
                 elif isinstance(out, Mapping):
                     signals.update({f"{name}.{k}": v for k, v in out.items()})
         self.schedule.advance()
+        self.__dict__["_learned_at"] = self._acts
         return signals
+
+    def _checked_learn_args(self, reward, terminated, truncated, mask) -> tuple:
+        """learn's ``[B]`` arguments as tensors (reward in the network's dtype, flags bool:
+        nonzero is set), or an error naming the argument (the eager rules would broadcast
+        a wrong size, or fail inside torch)."""
+        B, out = self.batch_size, []
+        for name, value, dtype in (
+            ("reward", reward, self.dtype),
+            ("terminated", terminated, torch.bool),
+            ("truncated", truncated, torch.bool),
+            ("mask", mask, torch.bool),
+        ):
+            if value is None and name in ("truncated", "mask"):
+                out.append(None)
+                continue
+            try:
+                value = torch.as_tensor(value, device=self.device)
+            except (TypeError, ValueError, RuntimeError) as error:
+                raise TypeError(
+                    f"learn(): {name} must be a tensor of shape ({B},): {error}"
+                ) from None
+            if value.numel() != B or (value.dim() and value.shape[0] != B):
+                raise ValueError(
+                    f"learn(): {name} must have shape ({B},), got {tuple(value.shape)}"
+                )
+            value = value.reshape(B)
+            if dtype is torch.bool:
+                out.append(value if value.dtype is torch.bool else value != 0)
+            else:
+                out.append(value.to(dtype))
+        return tuple(out)
 
     def act_learn(
         self,
@@ -595,6 +678,8 @@ class CoagentNetwork(_Node):
                 draws["final_noise"] = final_noise
             action = self.act(obs, final_obs=final_obs, **draws)
             return action, self.learn(reward, terminated, truncated, mask=mask)
+        if noise is not None:
+            noise = self._given_draws(noise, "noise")
         self._act_prelude(obs, final_obs, final_noise)
         truncated, paused, final_pass = self._learn_prelude(truncated, checked=checked)
         if final_obs is not None:  # (the final pass ran torch code on the nodes: checked again)
@@ -603,6 +688,7 @@ class CoagentNetwork(_Node):
             obs, noise, reward, terminated, truncated, mask, paused, final_pass
         )
         self.schedule.advance()
+        self.__dict__["_learned_at"] = self._acts
         return action, signals
 
     def _act_prelude(self, obs, final_obs, final_noise) -> None:
@@ -613,6 +699,9 @@ class CoagentNetwork(_Node):
                     f"final_obs must have the shape of obs {tuple(obs.shape)}, "
                     f"got {tuple(final_obs.shape)}"
                 )
+            final_obs = self._checked_obs(final_obs, "final_obs")
+            if final_noise is not None:
+                final_noise = self._given_draws(final_noise, "final_noise")
             with torch.no_grad():
                 self._act_final(final_obs, final_noise)
         self.__dict__["_acts"] += 1  # (past nn.Module.__setattr__: this is the hot path)
@@ -631,6 +720,11 @@ class CoagentNetwork(_Node):
                 "the next one before learning (Algorithm 1 samples a' before the update)"
             )
         state = self.__dict__
+        if state.get("_learned_at") == state["_acts"]:
+            raise RuntimeError(
+                "learn() has already applied the transition that ends at the latest act(); "
+                "call act() on the next observation before learning again"
+            )
         final_pass = state["_final_pass"]
         if final_pass:
             state["_final_pass"] = False

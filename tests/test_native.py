@@ -690,8 +690,7 @@ def test_networks_on_native_kernels_copy_and_pickle():
     from coagents.bench import paper_setup, run_steps
 
     env, net = paper_setup(2, "cpu")
-    run_steps(env, net, net.act(env.reset(seed=0)), 5)
-    net.learn(torch.zeros(2), torch.zeros(2, dtype=torch.bool), None)
+    run_steps(env, net, net.act(env.reset(seed=0)), 5)  # (ends with a learn: copied after it)
     buffer = io.BytesIO()
     torch.save(net, buffer)
     buffer.seek(0)

@@ -48,7 +48,8 @@ void critic_learn(const void *args, const call_t *call, i64 b0, i64 b1)
         const float dl = (call->reward[b] + discount * v_next) - v;
         g->delta[b] = dl;
         float s = g->alpha[b];
-        if (g->normalize) s /= ss < 1e-12f ? 1e-12f : ss;
+        if (g->normalize) /* an all-zero input: no step (Population._step_size) */
+            s = ss > 0.0f ? s / (ss < 1e-12f ? 1e-12f : ss) : 0.0f;
         if (call->mask) s *= (float)call->mask[b];
         s *= dl;
         const float dc = cut ? 0.0f : discount * g->lam[b];

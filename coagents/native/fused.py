@@ -851,6 +851,7 @@ class FusedNode(_Owner):
             return node.act(*inputs)
         if getattr(node, "state_independent", False):
             inputs = ()
+        node._check_input_width(sum(v[0].numel() for v in inputs))
         if self.bound is None or not self.valid() or len(inputs) != len(self.slots):
             self._bind(inputs)
         for slot, value in zip(self.slots, inputs, strict=True):

@@ -548,11 +548,12 @@ void qlambda_learn(const void *args, const call_t *call, i64 b0, i64 b1)
         const float not_done = call->terminated[b] ? 0.0f : 1.0f, r = call->reward[b];
         const int cut_here = call->truncated && call->truncated[b]; /* bootstrap at s_final */
         const float keep = cut_here ? 0.0f : not_done;
-        const float learns = call->mask ? (float)call->mask[b] : 1.0f;
+        float learns = call->mask ? (float)call->mask[b] : 1.0f;
         float norm = 1.0f;
         if (g->normalize) {
             const float ss = dot(x, x, D);
             norm = ss < 1e-12f ? 1e-12f : ss;
+            if (!(ss > 0.0f)) learns *= 0.0f; /* an all-zero input: no step (_step_size) */
         }
         if (g->sarsa) {
             for (i64 u = 0; u < n; u++) {

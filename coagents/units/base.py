@@ -127,9 +127,21 @@ class Population(Node):
         for value in inputs:
             flat = value.reshape(value.shape[0], -1)
             stop = start + flat.shape[1]
-            x[:, start:stop] = flat  # casts discrete outputs to float
+            # (detached: an input that requires grad must not pull the caches, and through
+            # them the weights, into autograd: the rules are local, never backpropagated)
+            x[:, start:stop] = flat.detach()  # casts discrete outputs to float
             start = stop
+        self._check_input_width(start)
         return x
+
+    def _check_input_width(self, width: int) -> None:
+        """Raise unless the inputs hold ``in_features`` values per replica (a wrong width
+        would leave the bias, or the last step's entries, in the input vector)."""
+        if width != self.in_features:
+            raise ValueError(
+                f"node '{self.node_name}' ({type(self).__name__}): its inputs hold {width} "
+                f"values per replica, but it was built for {self.in_features}"
+            )
 
     def _input_vector(self, inputs: Sequence[torch.Tensor]) -> torch.Tensor:
         """A new input vector ``[B, D]`` (bias included) for ``inputs``, caches untouched.
@@ -184,9 +196,15 @@ class Population(Node):
     def _step_size(
         alpha: torch.Tensor, x: torch.Tensor, normalize: bool, mask: torch.Tensor | None
     ) -> torch.Tensor:
-        """``alpha`` ``[B, n]``, divided by ``||x||^2`` per replica if ``normalize``, masked."""
+        """``alpha`` ``[B, n]``, divided by ``||x||^2`` per replica if ``normalize``, masked.
+
+        A replica whose input vector is all zero (``bias=False``) takes no step: there is
+        nothing to normalise by, and ``alpha / 1e-12`` on the traces of earlier inputs
+        would throw the weights far off. (Multiplying the others by 1 is exact.)
+        """
         if normalize:
-            alpha = alpha / x.square().sum(-1, keepdim=True).clamp_min(1e-12)
+            norm = x.square().sum(-1, keepdim=True)
+            alpha = alpha / norm.clamp_min(1e-12) * (norm > 0)
         if mask is not None:
             alpha = alpha * mask.unsqueeze(-1)
         return alpha
