@@ -190,13 +190,7 @@ class Trainer:
                     f"eval()); {type(learner).__name__} has none"
                 )
             if eval_env is None:
-                try:
-                    eval_env = copy.deepcopy(env)
-                except Exception as error:  # noqa: BLE001
-                    raise TypeError(
-                        f"trainer.eval_every: the environment cannot be deep-copied ({error}); "
-                        "pass eval_env= to the Trainer"
-                    ) from None
+                eval_env = copy_for_eval(env)
             if eval_env.num_envs != env.num_envs:
                 raise ValueError(
                     f"eval_env has {eval_env.num_envs} copies, the trials' env {env.num_envs}"
@@ -915,6 +909,24 @@ class Trainer:
         if self.eval_table is not None:
             self.eval_table.close()
         return summary
+
+
+def copy_for_eval(env: TorchVectorEnv) -> TorchVectorEnv:
+    """The evaluation env a Trainer makes when given none: a deep copy of ``env``.
+
+    A function of its own so that a caller can make it (and meet its error)
+    before writing anything: the Trainer itself is built when training starts.
+
+    Raises:
+        TypeError: ``env`` cannot be deep-copied (the message says what to do).
+    """
+    try:
+        return copy.deepcopy(env)
+    except Exception as error:  # noqa: BLE001
+        raise TypeError(
+            f"trainer.eval_every: the environment cannot be deep-copied ({error}); "
+            "pass eval_env= to the Trainer"
+        ) from None
 
 
 def _eval_table(run_dir: Path, offset: int | None) -> MetricsTable:

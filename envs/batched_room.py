@@ -11,7 +11,9 @@ same floats (bit-identical: same positions, readings, rewards, ends and
 speeds) with the same random stream (the draws stay with the torch
 generator), 20-50 times faster for a few rooms. ``"auto"`` (the default)
 takes the C step on the CPU when it could be built (``COAGENTS_NATIVE=0``
-turns it off).
+turns it off). A copy (``copy.deepcopy``, ``pickle``; the trainer's evaluation
+env is one) is an independent batch of rooms in the same state that steps
+exactly as the original would; a C-stepped one builds a C step of its own.
 
 It is a *torch* environment: it takes and returns torch tensors on its
 device, so that a trainer consumes them without copies.
@@ -279,6 +281,26 @@ class BatchedLidarRoom(VectorEnv):
         self._last_actions: torch.Tensor | None = None
         self._native = self._native_step(backend)
         self.backend = "torch" if self._native is None else "native"
+
+    def __getstate__(self) -> dict[str, Any]:
+        """What a copy or a pickle takes: every attribute but the C step's handle.
+
+        The handle holds the library (function pointers, which cannot be
+        copied) and a ``room_t`` whose address the C calls use: a copied
+        struct would still be stepped through the original's address.
+        :meth:`__setstate__` builds the copy its own from the copied constants.
+        """
+        state = self.__dict__.copy()
+        state["_native"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Restore a copy; a room stepped in C gets a new ``room_t`` of its own (or the
+        torch step, the same floats, where the C step cannot be built here)."""
+        self.__dict__.update(state)
+        if self.backend == "native":
+            self._native = self._native_step("auto")
+            self.backend = "torch" if self._native is None else "native"
 
     def _native_step(self, backend: str):
         """The C step for ``backend``, or ``None`` for the torch step."""

@@ -106,6 +106,15 @@ class NativeStep:
         self.room = room
         self.address = ctypes.addressof(room)
 
+    def __reduce_ex__(self, protocol):
+        """Refused by name: a copied ``room_t`` would be stepped at the original's address,
+        and the library's function pointers cannot be copied (a copied room builds its own:
+        ``BatchedLidarRoom.__setstate__``)."""
+        raise TypeError(
+            "a NativeStep cannot be copied or pickled (it holds C pointers); copy its "
+            "BatchedLidarRoom instead: the copy builds a C step of its own"
+        )
+
     def step(self, actions, validate, scale, frozen, pos, d2s, steps, obs, reals, flags) -> int:
         """One step; ``reals`` (reward, speed, moved): float32 ``[N]`` tensors, ``flags``
         (terminated, truncated, done): bool ``[N]`` tensors, all contiguous, written by

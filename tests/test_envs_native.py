@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import itertools
 import os
+import pickle
 import subprocess
 import sys
+from copy import deepcopy
 
 import numpy as np
 import pytest
@@ -186,3 +188,88 @@ def test_int64_actions_of_another_shape_are_refused_on_both(shape):
         env.reset(seed=0)
         with pytest.raises(ValueError, match=r"shape \(3, 50\)"):
             env.step(torch.zeros(shape, dtype=torch.long))
+
+
+# -- copies (the trainer's evaluation env is a deep copy) ----------------------------------
+COPIES = {"deepcopy": deepcopy, "pickle": lambda env: pickle.loads(pickle.dumps(env))}
+
+
+def _mid_episode(mode, **kwargs):
+    """A C-stepped room batch stopped on a step where rooms ended (in NEXT_STEP mode they
+    restart on the next step), with the actions' generator."""
+    env = BatchedLidarRoom(
+        5, backend="native", autoreset_mode=mode, max_episode_steps=25, **kwargs
+    )  # fmt: skip
+    env.reset(seed=7)
+    g = torch.Generator().manual_seed(4)
+    for step in range(200):
+        _, _, terminated, truncated, _ = env.step(_actions(env, g, step, False))
+        if step >= 10 and bool((terminated | truncated).any()):
+            return env, g, step + 1
+    raise AssertionError("no episode ended")
+
+
+@pytest.mark.parametrize("how", sorted(COPIES))
+@pytest.mark.parametrize("mode", [SAME, NEXT])
+@pytest.mark.parametrize("noise_mode", ["global", "actuator"])
+def test_a_copy_mid_episode_steps_exactly_as_the_original(how, mode, noise_mode):
+    """The copy has its own C state (a room_t at another address, its own tensors) and,
+    given the same actions, gives the original's floats, episode ends included."""
+    env, g, start = _mid_episode(mode, noise_mode=noise_mode)
+    twin = COPIES[how](env)
+    assert twin.backend == "native" and twin._native is not env._native
+    assert twin._native.address != env._native.address
+    for name in ("_pos", "_d2s", "_steps", "_done", "_pending", "_scale", "_obs_like"):
+        assert getattr(twin, name).data_ptr() != getattr(env, name).data_ptr(), name
+    g_twin = torch.Generator()
+    g_twin.set_state(g.get_state())
+    ended = 0
+    for step in range(start, start + 150):
+        a = env.step(_actions(env, g, step, False))
+        b = twin.step(_actions(twin, g_twin, step, False))
+        _same(a, b, (how, mode, step))
+        ended += int((a[2] | a[3]).sum())
+    assert ended >= 10  # ends by the goal and by the cap, after the copy
+    for key, value in env.get_state().items():
+        assert torch.equal(value, twin.get_state()[key]), key
+
+
+@pytest.mark.parametrize("how", sorted(COPIES))
+def test_stepping_a_copy_leaves_the_original_as_it_was(how):
+    env, g, start = _mid_episode(NEXT)
+    before = env.get_state()
+    reference = BatchedLidarRoom(5, backend="torch", autoreset_mode=NEXT, max_episode_steps=25)
+    reference.reset(seed=0)
+    reference.set_state(before)
+    twin = COPIES[how](env)
+    g_twin = torch.Generator().manual_seed(99)
+    for step in range(60):  # other actions, episode ends and restarts, in the copy only
+        twin.step(_actions(twin, g_twin, step, False))
+    assert not torch.equal(twin.get_state()["positions"], before["positions"])
+    for key, value in env.get_state().items():
+        assert torch.equal(value, before[key]), key
+    for step in range(start, start + 60):  # and the original goes on as a fresh room would
+        actions = _actions(env, g, step, False)
+        _same(env.step(actions), reference.step(actions), step)
+
+
+def test_a_pickled_room_loads_on_the_torch_step_where_c_is_off():
+    env, _, _ = _mid_episode(SAME)
+    code = (
+        "import pickle, sys, torch; env = pickle.load(sys.stdin.buffer); "
+        "print(env.backend, env._native is None, env.step(torch.zeros(5, 50))[0].shape)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        input=pickle.dumps(env),
+        capture_output=True,
+        env=dict(os.environ, COAGENTS_NATIVE="0"),
+    )
+    assert out.stdout.decode().split() == ["torch", "True", "torch.Size([5,", "20])"], out.stderr
+
+
+def test_the_c_handle_alone_refuses_copies_by_name():
+    env = BatchedLidarRoom(2, backend="native")
+    for how in COPIES.values():
+        with pytest.raises(TypeError, match="copy its BatchedLidarRoom instead"):
+            how(env._native)
