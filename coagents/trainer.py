@@ -73,6 +73,7 @@ import copy
 import json
 import time
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -234,6 +235,9 @@ class Trainer:
         self._eval_round = 0
         self._eval_offset = 0
         self._eval_summary: dict[str, Any] | None = None
+        # the figures of the rows the final metrics summarise, by (trial, episode)
+        self._final_keys = ("steps", "return", *(m.key for m in self.task.metrics))
+        self._final_rows: dict[tuple[int, int], tuple[float, ...]] | None = {}
 
     def _live_mask(self) -> torch.Tensor:
         return torch.tensor([s == RUNNING for s in self.status], device=self.env.device)
@@ -262,6 +266,7 @@ class Trainer:
                     "offset": self.eval_table.offset() if self.eval_table else 0,
                     "summary": self._eval_summary,
                 },
+                "final_rows": self._final_rows_state(),
             },
         }
 
@@ -294,6 +299,7 @@ class Trainer:
         self._eval_round = int(saved_eval.get("round", 0))
         self._eval_offset = int(saved_eval.get("offset", 0))
         self._eval_summary = saved_eval.get("summary")
+        self._load_final_rows(t.get("final_rows"))
         return checkpoint["action"].to(device)
 
     def _extend(self, action: torch.Tensor) -> torch.Tensor:
@@ -360,6 +366,9 @@ class Trainer:
         if resume:
             action = self._load(self._load_checkpoint())
             self.table = MetricsTable(self.run_dir, resume_offset=self.table_offset)
+            if self._final_rows is None:  # (an older checkpoint: the rows are in the table)
+                self._final_rows = {}
+                self._keep_final(_table_rows(self.table.path, self.table_offset))
             action = self._extend(action)
         else:
             self.table = MetricsTable(self.run_dir)
@@ -392,10 +401,8 @@ class Trainer:
             leave=True,
         )
         self._bar, self._postfix_at = bar, -float("inf")
-        # the last 10 episode lengths per trial (the bar's figure) and the rows of the
-        # last 10% of episodes (the final metrics)
+        # the last 10 episode lengths per trial (the bar's figure)
         self._recent = deque(maxlen=10 * self.trials)
-        self._recent_rows = deque(maxlen=self.trials * max(self.settings.episodes // 10, 1))
         start_step, start_time = self.step, time.monotonic()
         stop_at = self.settings.stop_after_episodes
         check_every = self.settings.param_check_every
@@ -602,6 +609,7 @@ class Trainer:
             self._start_episodes(ended)
         if rows:
             self.table.append(rows)
+            self._keep_final(rows)
             self._log_rows(rows, finished=len(finished), total=sum(episodes))
 
     # -- logging ------------------------------------------------------------------------
@@ -610,7 +618,6 @@ class Trainer:
         step = self.step
         if total is None:
             total = int(self.episode.sum())
-        self._recent_rows.extend(rows)
         scalars = []
         for row in rows:
             trial = padded(row["trial"], self.trials)
@@ -844,19 +851,76 @@ class Trainer:
         log.flush()
 
     # -- the end --------------------------------------------------------------------------
+    def _final_first(self) -> int:
+        """The first episode of each trial's last 10% (at least its last episode)."""
+        return self.settings.episodes - max(self.settings.episodes // 10, 1)
+
+    def _keep_final(self, rows: Iterable[dict[str, Any]]) -> None:
+        """Keep the figures of the rows in each trial's last 10% of episodes.
+
+        Every such row is kept, however the trials' ends interleave (a buffer of
+        the last ``trials * window`` rows lost the rows of a trial that finished
+        early), and they travel in the checkpoint, so a resumed run summarises
+        the same rows as an uninterrupted one.
+        """
+        first = self._final_first()
+        for row in rows:
+            if row["episode"] >= first:
+                values = (row.get(k) for k in self._final_keys)
+                figures = tuple(float("nan") if v is None else float(v) for v in values)
+                self._final_rows[(int(row["trial"]), int(row["episode"]))] = figures
+
+    def _final_rows_state(self) -> dict[str, Any]:
+        """The kept rows for the checkpoint: tensors and strings (``weights_only``-safe)."""
+        keys = sorted(self._final_rows)
+        return {
+            "keys": list(self._final_keys),
+            "index": torch.tensor(keys, dtype=torch.long).reshape(len(keys), 2),
+            "values": torch.tensor(
+                [self._final_rows[k] for k in keys], dtype=torch.float64
+            ).reshape(len(keys), len(self._final_keys)),
+        }
+
+    def _load_final_rows(self, saved: dict[str, Any] | None) -> None:
+        """The checkpoint's kept rows; ``None`` (an older checkpoint): read from the table."""
+        if saved is None:
+            self._final_rows = None
+            return
+        if list(saved["keys"]) != list(self._final_keys):
+            raise ValueError(
+                f"the checkpoint's final-metric columns {list(saved['keys'])} are not the "
+                f"task's {list(self._final_keys)}: it was written for another task"
+            )
+        index, values = saved["index"].tolist(), saved["values"].tolist()
+        self._final_rows = {
+            (trial, episode): tuple(v) for (trial, episode), v in zip(index, values, strict=True)
+        }
+
     def _final_metrics(self) -> dict[str, float]:
-        """Means over each trial's last 10% of episodes (and the last evaluation), for HParams."""
-        window = max(self.settings.episodes // 10, 1)
-        rows = [r for r in self._recent_rows if r["episode"] >= self.settings.episodes - window]
+        """Means over the rows of each trial's last 10% of episodes (and the last evaluation),
+        for HParams.
+
+        The rows are those of episodes ``episodes - max(episodes // 10, 1)`` on
+        (censored ones included), every trial's, pooled; they are summed in
+        (trial, episode) order, so the means do not depend on the order in
+        which the trials finished, nor on a stop and resume.
+        """
+        first = self._final_first()
+        rows = [v for k, v in sorted(self._final_rows.items()) if k[1] >= first]
         if not rows:
             return {"hparams/final_episode_steps": float("nan")}
         n = len(rows)
+        column = {key: j for j, key in enumerate(self._final_keys)}
+
+        def mean(key: str) -> float:
+            return sum(r[column[key]] for r in rows) / n
+
         out = {
-            "hparams/final_episode_steps": sum(r["steps"] for r in rows) / n,
-            "hparams/final_return": sum(r["return"] for r in rows) / n,
+            "hparams/final_episode_steps": mean("steps"),
+            "hparams/final_return": mean("return"),
         }
         for m in self.task.metrics:
-            out[f"hparams/final_{m.tag}"] = sum(r[m.key] for r in rows) / n
+            out[f"hparams/final_{m.tag}"] = mean(m.key)
         if self._eval_summary is not None:
             out["hparams/final_eval_return"] = self._eval_summary["return_mean"]
         return out
@@ -934,6 +998,17 @@ def _eval_table(run_dir: Path, offset: int | None) -> MetricsTable:
     directory = run_dir / EVAL_DIR
     exists = (directory / "metrics.jsonl").is_file()
     return MetricsTable(directory, resume_offset=offset if offset is not None and exists else None)
+
+
+def _table_rows(path: Path, offset: int):
+    """The rows in the first ``offset`` bytes of the table at ``path``."""
+    with open(path, "rb") as handle:
+        read = 0
+        for line in handle:
+            read += len(line)
+            if read > offset:
+                return
+            yield json.loads(line)
 
 
 def _renders(env) -> bool:
