@@ -867,6 +867,16 @@ class CoagentNetwork(_Node):
 
     def _apply(self, fn, recurse=True):
         # .to()/.double()/.cuda(): device and dtype follow the tensors, and so do the draws
+        if self.noise is not None and self.node_name == "network":
+            try:  # (where a tensor would go, asked before any moves: not half-way through)
+                target = fn(torch.zeros(1, device=self.device, dtype=self.dtype)).device
+            except Exception:  # noqa: BLE001  (not a move: let torch say what it says)
+                target = None
+            if target is not None and target.type == "meta":
+                raise ValueError(
+                    "a CoagentNetwork cannot move to the meta device: its run-time draws need "
+                    "a random generator there, which meta has none of (nothing was moved)"
+                )
         out = super()._apply(fn, recurse)
         self.__dict__.pop("_plan", None)  # the tensors moved: bound again at the next act
         tensors = [*self.parameters(), *self.buffers()]

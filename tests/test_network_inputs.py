@@ -152,3 +152,11 @@ def test_a_unit_alone_keeps_its_tensors_out_of_autograd():
     for name, tensor in [*unit.named_parameters(), *unit.named_buffers()]:
         assert not tensor.requires_grad and tensor.grad_fn is None, name
     copy.deepcopy(unit.__dict__.get("node", unit))  # (a tensor with history cannot be copied)
+
+
+def test_a_move_to_the_meta_device_is_refused_before_anything_moves():
+    net = _network()
+    with pytest.raises(ValueError, match="cannot move to the meta device.*nothing was moved"):
+        net.to("meta")
+    assert all(t.device.type == "cpu" for t in [*net.parameters(), *net.buffers()])
+    net.act(torch.zeros(B, 2))  # (still whole)
