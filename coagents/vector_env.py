@@ -30,7 +30,8 @@ torch tensors as they are only where its ``metadata["torch_tensors"]`` is
 Observations keep the meaning of their space's spec (:mod:`coagents.spaces`):
 ``Box`` ones are float32; ``Discrete(n, start)`` ones are int64 indices in
 ``[0, n)`` (the value minus ``start``), ``MultiBinary`` ones int64 0/1.
-``Discrete(n, start)`` actions are the network's index plus ``start``.
+``Discrete(n, start)`` (and ``MultiDiscrete``) actions are the learner's index
+plus ``start``; a numpy env's ``Box`` action comes in its space's dtype.
 """
 
 from __future__ import annotations
@@ -74,7 +75,11 @@ class TorchVectorEnv:
         self.batched = takes_tensors(env)
         self.discrete_action = isinstance(act_space, spaces.Discrete)
         self.box_action = isinstance(act_space, spaces.Box)
-        self._action_start = int(act_space.start) if self.discrete_action else 0
+        self._action_start = _start(act_space)  # (what to add to a learner's index)
+        if isinstance(self._action_start, torch.Tensor):
+            self._action_start = self._action_start.to(device)
+        # a numpy env's Box action in its space's dtype (an integer Box: rounded)
+        self._box_dtype = np.dtype(act_space.dtype) if self.box_action else None
         discrete_obs = isinstance(obs_space, (spaces.Discrete, spaces.MultiBinary))
         self.obs_dtype = torch.long if discrete_obs else torch.float32
         self._obs_start = int(obs_space.start) if isinstance(obs_space, spaces.Discrete) else 0
@@ -116,12 +121,16 @@ class TorchVectorEnv:
         """
         if self.discrete_action:
             action = action.reshape(self.num_envs)
-            if self._action_start:
-                action = action + self._action_start
         elif self.box_action:
             action = action.reshape(self.num_envs, *self.single_action_space.shape)
+        if self._action_start is not None:
+            action = action + self._action_start
         if not self.batched:
             action = action.cpu().numpy()
+            if self._box_dtype is not None and action.dtype != self._box_dtype:
+                if np.issubdtype(self._box_dtype, np.integer) and action.dtype.kind == "f":
+                    action = np.rint(action)
+                action = action.astype(self._box_dtype)
         obs, reward, terminated, truncated, info = self.env.step(action)
         obs = self._obs(obs)
         if "_final_obs" in info:
@@ -226,6 +235,16 @@ def _plain(value):
     if isinstance(value, np.integer):
         return int(value)
     return value
+
+
+def _start(space) -> int | torch.Tensor | None:
+    """What to add to a learner's action index for ``space``: ``Discrete``'s and
+    ``MultiDiscrete``'s ``start`` (``None`` where it is 0 or the space has none)."""
+    if isinstance(space, spaces.Discrete):
+        return int(space.start) or None
+    if isinstance(space, spaces.MultiDiscrete) and np.any(space.start):
+        return torch.as_tensor(np.asarray(space.start, dtype=np.int64))
+    return None
 
 
 def check_autoreset(env) -> None:

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import json
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
 
 from coagents.baselines import RandomPolicy
 from coagents.safe_instantiate import AllowList, project_targets, safe_instantiate
+from coagents.vector_env import TorchVectorEnv
 from tests.helpers import ROOT, train
 
 OBS = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
@@ -26,11 +29,13 @@ def draws(p, n):
     return torch.stack([p.act(obs) for _ in range(n)])  # [n, B, ...]
 
 
-def test_discrete_actions_are_uniform_over_n_from_start():
+def test_discrete_actions_are_uniform_indices_whatever_the_start():
+    # (indices from 0, as every learner's: the vector env adds start; the policy once added
+    # it too, so the env got start twice)
     a = draws(policy(spaces.Discrete(3, start=-1)), 3000)  # 12000 draws
     assert a.shape == (3000, B) and a.dtype == torch.long
-    counts = torch.bincount((a + 1).flatten(), minlength=3).double()
-    assert set(a.unique().tolist()) == {-1, 0, 1}
+    counts = torch.bincount(a.flatten(), minlength=3).double()
+    assert set(a.unique().tolist()) == {0, 1, 2}
     # each count is Binomial(12000, 1/3): sd 52; 5 sd is 258
     assert (counts - 4000).abs().max() < 258, counts
 
@@ -55,12 +60,63 @@ def test_multibinary_and_multidiscrete_entries_are_uniform():
     # the mean of 48000 fair bits: sd 0.0023, 5 sd 0.0115
     assert abs(bits.double().mean().item() - 0.5) < 0.0115
     md = draws(policy(spaces.MultiDiscrete([2, 5], start=[1, -2])), 5000)  # [5000, B, 2]
-    assert md.shape == (5000, B, 2)
-    assert set(md[..., 0].unique().tolist()) == {1, 2}
-    assert set(md[..., 1].unique().tolist()) == {-2, -1, 0, 1, 2}
-    counts = torch.bincount((md[..., 1] + 2).flatten(), minlength=5).double()
+    assert md.shape == (5000, B, 2)  # (indices: the vector env adds start)
+    assert set(md[..., 0].unique().tolist()) == {0, 1}
+    assert set(md[..., 1].unique().tolist()) == {0, 1, 2, 3, 4}
+    counts = torch.bincount(md[..., 1].flatten(), minlength=5).double()
     # Binomial(20000, 1/5): sd 57, 5 sd 283
     assert (counts - 4000).abs().max() < 283, counts
+
+
+def test_integer_box_actions_are_uniform_on_the_integers_of_the_bounds():
+    space = spaces.Box(np.array([-1, 0]), np.array([1, 3]), dtype=np.int64)
+    a = draws(policy(space), 3000)  # [3000, B, 2]
+    assert a.dtype == torch.long
+    assert set(a[..., 0].unique().tolist()) == {-1, 0, 1}
+    assert set(a[..., 1].unique().tolist()) == {0, 1, 2, 3}
+    counts = torch.bincount(a[..., 1].flatten(), minlength=4).double()
+    # Binomial(12000, 1/4): sd 47, 5 sd 237
+    assert (counts - 3000).abs().max() < 237, counts
+
+
+class _Checked(gym.Env):
+    """An env that asserts every action is in its action space."""
+
+    observation_space = spaces.Box(-1.0, 1.0, (3,))
+
+    def __init__(self, space):
+        self.action_space = space
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):
+        assert self.action_space.contains(action), (action, self.action_space)
+        return np.zeros(3, np.float32), 0.0, False, False, {}
+
+
+gym.register("coagents-test/Checked-v0", entry_point=_Checked)
+
+
+@pytest.mark.parametrize(
+    "space",
+    [
+        spaces.Discrete(3, start=-1),
+        spaces.MultiDiscrete([2, 5], start=[1, -2]),
+        spaces.Box(np.array([-1, 0]), np.array([1, 3]), dtype=np.int32),
+    ],
+    ids=["discrete", "multidiscrete", "integer-box"],
+)
+def test_the_env_gets_valid_actions_of_spaces_with_a_start_or_integers(space):
+    vec = gym.make_vec("coagents-test/Checked-v0", 2, vectorization_mode="sync", space=space,
+                       vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP})  # fmt: skip
+    env = TorchVectorEnv(vec, torch.device("cpu"))
+    p = RandomPolicy().setup(env.single_observation_space, space, batch_size=2, seed=0)
+    obs = env.reset(seed=0)
+    for _ in range(30):
+        env.step(p.act(obs))
+    env.close()
 
 
 def test_replicas_draw_independently_and_the_seed_fixes_the_stream():

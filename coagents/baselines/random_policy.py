@@ -8,12 +8,14 @@ Every replica ``b`` (trial) draws its action uniformly over the action space,
 independently at every step, from a ``torch.Generator`` seeded with
 ``seed + 1`` (the baselines' convention for run-time draws):
 
-- ``Discrete(n, start)``: ``start + U{0, ..., n-1}``, ``[B]`` long;
+- ``Discrete(n, start)``: the index ``U{0, ..., n-1}``, ``[B]`` long (as every
+  learner's: :class:`~coagents.vector_env.TorchVectorEnv` adds ``start``);
 - ``MultiBinary(shape)``: independent fair bits, ``[B, *shape]`` long;
-- ``MultiDiscrete(nvec, start)``: each entry ``start + U{0, ..., nvec-1}``,
-  ``[B, *nvec.shape]`` long;
+- ``MultiDiscrete(nvec, start)``: each entry's index ``U{0, ..., nvec-1}``,
+  ``[B, *nvec.shape]`` long (``start`` added by the vector env, as above);
 - ``Box(low, high)`` (finite bounds only): ``low + (high - low) U[0, 1)``,
-  ``[B, *shape]`` in the learner's float dtype.
+  ``[B, *shape]`` in the learner's float dtype; for an integer ``Box``, each
+  entry uniform on the integers ``{low, ..., high}``, long.
 
 It learns nothing: ``learn`` returns ``{}`` (no learning signal) and changes
 no parameter (there are none).
@@ -129,20 +131,16 @@ class RandomPolicy(torch.nn.Module):
     def _draw(self, generator: torch.Generator) -> torch.Tensor:
         space, B, device = self.action_space, self.batch_size, self.device
         if isinstance(space, spaces.Box):
+            if np.issubdtype(space.dtype, np.integer):  # (the integers low..high, each alike)
+                return _uniform_index(self.width + 1, B, generator, device) + self.low.long()
             u = torch.rand((B, *space.shape), generator=generator, device=device, dtype=self.dtype)
             return self.low + self.width * u
         if isinstance(space, spaces.Discrete):
-            n, start = int(space.n), int(space.start)
-            return start + torch.randint(n, (B,), generator=generator, device=device)
+            return torch.randint(int(space.n), (B,), generator=generator, device=device)
         if isinstance(space, spaces.MultiBinary):
             shape = tuple(int(d) for d in np.atleast_1d(space.n))
             return torch.randint(2, (B, *shape), generator=generator, device=device)
-        nvec = torch.as_tensor(space.nvec, dtype=torch.float64, device=device)
-        start = torch.as_tensor(space.start, dtype=torch.long, device=device)
-        u = torch.rand((B, *nvec.shape), generator=generator, device=device, dtype=torch.float64)
-        # floor(u n) is uniform on {0, ..., n-1}; the clamp guards u n == n in rounding
-        draw = torch.minimum((u * nvec).floor(), nvec - 1).long()
-        return start + draw
+        return _uniform_index(torch.as_tensor(space.nvec), B, generator, device)
 
     def learn(
         self,
@@ -173,3 +171,11 @@ class RandomPolicy(torch.nn.Module):
 
     def extra_repr(self) -> str:
         return f"action_space={self.action_space}"
+
+
+def _uniform_index(n: torch.Tensor, B: int, generator, device) -> torch.Tensor:
+    """``[B, *n.shape]`` long: each entry uniform on ``{0, ..., n - 1}`` (its own ``n``)."""
+    n = torch.as_tensor(n, dtype=torch.float64, device=device)
+    u = torch.rand((B, *n.shape), generator=generator, device=device, dtype=torch.float64)
+    # floor(u n) is uniform on {0, ..., n-1}; the clamp guards u n == n in rounding
+    return torch.minimum((u * n).floor(), n - 1).long()
