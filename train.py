@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import errno
 import re
-import shlex
 import sys
 import traceback
 from pathlib import Path
@@ -40,7 +39,14 @@ from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.experiment import prepare
 from coagents.hydra_callbacks import created_below
 from coagents.hydra_check import check_hydra_argv
-from coagents.resume import override_keys, resumed_config
+from coagents.resume import (
+    hydra_quote,
+    override_keys,
+    resume_command,
+    resumed_config,
+    shell_quote,
+    typed_path,
+)
 from coagents.run_dir import holds_run, new_identity, remove_empty, write_config, write_run_files
 from coagents.safe_instantiate import AllowList
 from coagents.stopping import Interrupted, StopOnSignal, exit_code
@@ -61,21 +67,23 @@ def fail_early(message: str) -> None:
 
 
 # -- before Hydra: a resume writes only into the resumed run ---------------------------------
-def _quote(value: str) -> str:
-    """A Hydra override value that stays one string whatever characters it holds."""
-    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
-
-
 def resume_argv(argv: list[str]) -> list[str]:
     """Point Hydra's run directory at the resumed run (nothing else is created or written).
 
+    The ``trainer.resume=`` argument is rewritten with its path quoted for
+    Hydra (:func:`~coagents.resume.hydra_quote`), so a path holding ``=`` or
+    ``,`` (every sweep job's directory) works typed bare, as the shell hands
+    it over, as well as quoted for Hydra (:func:`~coagents.resume.typed_path`).
+
     Refuses, before Hydra creates anything: a resume in a sweep, a run
-    directory that does not exist, and a ``hydra.run.dir`` other than the run.
+    directory that does not exist or whose path holds ``${``, and a
+    ``hydra.run.dir`` other than the run.
     """
-    given = [a for a in argv if re.match(r"^\+{0,2}trainer\.resume=", a)]
+    pattern = re.compile(r"^(\+{0,2})trainer\.resume=(.*)$", re.DOTALL)
+    given = [m for m in map(pattern.match, argv) if m]
     if not given:
         return argv
-    value = given[-1].split("=", 1)[1].strip("'\"")
+    value = typed_path(given[-1].group(2))
     if value in ("", "null", "None"):
         return argv
     if any(a in ("-m", "--multirun") for a in argv):
@@ -84,21 +92,27 @@ def resume_argv(argv: list[str]) -> list[str]:
             "directory), e.g. for d in multirun/DATE/TIME-NAME/*/; do python train.py "
             'trainer.resume="$d"; done'
         )
+    if "${" in value:
+        fail_early(
+            f"trainer.resume: {value} holds '${{', which Hydra reads as an interpolation even "
+            "quoted; rename the run directory"
+        )
     run = Path(value)
     if not run.is_dir():
         fail_early(f"trainer.resume: no run directory at {value}")
     rest = []
     for arg in argv:
         if re.match(r"^\+{0,2}hydra\.run\.dir=", arg):
-            other = arg.split("=", 1)[1].strip("'\"")
+            other = typed_path(arg.split("=", 1)[1])
             if Path(other).resolve() != run.resolve():
                 fail_early(
                     f"hydra.run.dir={other}: a resume writes only into the resumed run "
                     f"({value}); drop hydra.run.dir"
                 )
             continue
-        rest.append(arg)
-    return [*rest, f"hydra.run.dir={_quote(value)}"]
+        match = pattern.match(arg)
+        rest.append(f"{match.group(1)}trainer.resume={hydra_quote(value)}" if match else arg)
+    return [*rest, f"hydra.run.dir={hydra_quote(value)}"]
 
 
 # -- the allow-list of this call -------------------------------------------------------------
@@ -128,10 +142,6 @@ def command_line_allow(cfg: DictConfig, overrides: list[str], resume: bool) -> A
 
 
 # -- the run -----------------------------------------------------------------------------------
-def resume_command(run_dir: Path) -> str:
-    return f"python train.py trainer.resume={shlex.quote(str(run_dir))}"
-
-
 def prepare_run(cfg: DictConfig, run_dir: Path, overrides: list[str], hc) -> tuple:
     """Check everything and build, writing nothing.
 
@@ -163,7 +173,7 @@ def prepare_run(cfg: DictConfig, run_dir: Path, overrides: list[str], hc) -> tup
     if holder is not None:
         raise RunDirError(
             f"hydra.run.dir: {run_dir} already holds a run ({holder}); resume it with "
-            f"trainer.resume={run_dir}, or choose another directory"
+            f"{resume_command(run_dir)}, or choose another directory"
         )
     validate(cfg, allow)
     identity = new_identity(cfg)
@@ -209,7 +219,7 @@ def report_summary(summary: dict, run_dir: Path, stopper: StopOnSignal) -> int:
         print(f"[train] resume: {resume_command(run_dir)}")
         return exit_code(stopper.signum) if stopper.signum is not None else 0
     print(f"[train] done: {timing}; failed trials: {failed or 'none'}; outputs in {run_dir}")
-    print(f"[train] plot it: python -m coagents.plot {run_dir}")
+    print(f"[train] plot it: python -m coagents.plot {shell_quote(str(run_dir))}")
     return 0
 
 
@@ -286,7 +296,7 @@ def main(cfg: DictConfig) -> None:
         experiment.env.close()
         print(f"[train] {write_error_hint(error, run_dir)}", file=sys.stderr)
         sys.exit(EXIT_WRITE)
-    header = "python train.py " + " ".join(shlex.quote(o) for o in overrides)
+    header = "python train.py " + " ".join(shell_quote(o) for o in overrides)
     status, message = train(run_dir, experiment, ("resumed: " if resume else "") + header)
     if multirun and message is not None and status in (EXIT_DIVERGED, EXIT_WRITE, 1):
         (job_dir / "error.txt").write_text(message + "\n")  # the sweep goes on

@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import json
-import shlex
 import sys
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
+from coagents.resume import resume_command
 from coagents.run_dir import nearest_existing
 
 #: resolved run directory -> the part of it that existed before Hydra created it
@@ -95,11 +95,7 @@ class SweepReport(Callback):
         failed = {j: d for j, (s, d) in report.items() if s in ("failed", "unfinished")}
         stopped = [j for j, (s, _) in report.items() if s == "stopped"]
         for job in stopped:
-            print(
-                f"[sweep] stopped: {job.name}; resume: python train.py "
-                f"trainer.resume={shlex.quote(str(job))}",
-                file=sys.stderr,
-            )
+            print(f"[sweep] stopped: {job.name}; resume: {resume_command(job)}", file=sys.stderr)
         if not failed:
             return
         print(f"[sweep] {len(failed)} of {len(jobs)} jobs failed:", file=sys.stderr)

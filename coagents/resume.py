@@ -18,6 +18,8 @@ to the saved config (after every check), so the next resume keeps it.
 
 from __future__ import annotations
 
+import re
+import shlex
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -26,6 +28,70 @@ from omegaconf.errors import OmegaConfBaseException
 from coagents.config import Config
 from coagents.errors import ConfigError, RunDirError
 from coagents.run_dir import CONFIG_FILE, RESUMABLE
+
+#: characters a shell takes literally inside double quotes (the rest need single quotes)
+_SHELL_SPECIAL = re.compile(r'["$`\\!]')
+
+
+def hydra_quote(value: str) -> str:
+    """``value`` as a Hydra override value that parses back to exactly ``value``.
+
+    A path holding ``=``, ``,``, a quote, brackets or a leading ``~`` does not
+    parse bare (a sweep job's directory always holds ``=``), so it is
+    single-quoted: a quote is escaped, and so is each backslash of a run that
+    ends at a quote or at the closing quote (Hydra reads the others
+    literally). A value that parses bare as the same string stays bare. (A
+    ``${`` stays an interpolation even quoted: :func:`typed_path` refuses it.)
+    """
+    if _parses_bare(value):
+        return value
+    escaped = re.sub(
+        r"(\\*)('|\Z)", lambda m: m.group(1) * 2 + ("\\'" if m.group(2) else ""), value
+    )
+    return f"'{escaped}'"
+
+
+def _parses_bare(value: str) -> bool:
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        parsed = OverridesParser.create().parse_override(f"key={value}").value()
+    except Exception:  # Hydra's grammar errors
+        return False
+    return isinstance(parsed, str) and parsed == value
+
+
+def shell_quote(word: str) -> str:
+    """``word`` for a POSIX shell: bare if safe, else double quotes if they keep it, else ``'``."""
+    if word and shlex.quote(word) == word:
+        return word
+    if not _SHELL_SPECIAL.search(word):
+        return f'"{word}"'
+    return shlex.quote(word)
+
+
+def resume_command(run_dir: str | Path) -> str:
+    """The command that resumes ``run_dir``, as it runs when pasted into a shell (any path)."""
+    return "python train.py " + shell_quote(f"trainer.resume={hydra_quote(str(run_dir))}")
+
+
+def typed_path(text: str) -> str:
+    """The path an override's value ``text`` names, however it was quoted.
+
+    ``text`` itself where such a file or directory exists (the shell took the
+    quotes away, as in the loop ``trainer.resume="$d"`` over a sweep's jobs,
+    whose names hold ``=`` and ``,``); else the string Hydra parses from it
+    (``trainer.resume='a=b'``, quoted for Hydra); else ``text``.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    if not text or Path(text).exists():
+        return text
+    try:
+        parsed = OverridesParser.create().parse_override(f"key={text}").value()
+    except Exception:  # not Hydra's grammar: the path as typed
+        return text
+    return parsed if isinstance(parsed, str) else text
 
 
 def override_keys(overrides: list[str]) -> list[str]:

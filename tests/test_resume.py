@@ -8,12 +8,16 @@ overrides), 14.6 (a resume writes only into the resumed run).
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import OmegaConf
 
 import train as train_script
@@ -21,6 +25,7 @@ from coagents.checkpoint import load_checkpoint, read_checkpoint, save_atomic
 from coagents.config import register_configs
 from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.metrics import read_metrics
+from coagents.resume import hydra_quote, resume_command, shell_quote
 from coagents.run_dir import read_identity
 from coagents.trainer import Trainer
 from tests.helpers import ROOT, train
@@ -135,6 +140,84 @@ def test_resume_extends_a_finished_run(runs, tmp_path):
         (t, e) for t in range(2) for e in range(8)
     }
     assert OmegaConf.load(run / ".hydra" / "config.yaml").trainer.episodes == 8
+
+
+# -- run directories whose names Hydra's grammar would read ---------------------------------------
+def in_shell(command: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``command`` (``python train.py ...``, as printed) run by bash, train.py by its path."""
+    assert command.startswith("python train.py "), command
+    script = '"$PYTHON" "$TRAIN" ' + command.removeprefix("python train.py ")
+    env = {**os.environ, "PYTHON": sys.executable, "TRAIN": str(ROOT / "train.py")}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
+    return subprocess.run(
+        ["bash", "-c", script], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
+    )
+
+
+@pytest.mark.parametrize(
+    ("path", "quoted"),
+    [
+        ("outputs/2026-12-12/10-00-00-paper_cn-LidarRoom-v0", None),  # bare: no quotes needed
+        ("multirun/d/t/0-env=cartpole,seed=0", "'multirun/d/t/0-env=cartpole,seed=0'"),
+        ("runs/it's a=b,c", "'runs/it\\'s a=b,c'"),
+        ("runs/x=\\", "'runs/x=\\\\'"),  # a backslash before the closing quote: doubled
+        ("runs/a\\'b", "'runs/a\\\\\\'b'"),  # one before a quote: doubled, quote escaped
+        ("runs/a\\b=c", "'runs/a\\b=c'"),  # elsewhere Hydra reads a backslash as itself
+        ("runs/[1]", "'runs/[1]'"),
+        ("123", "'123'"),  # quoted: bare, Hydra would read a number
+        ("null", "'null'"),
+    ],
+)
+def test_a_path_quoted_for_hydra_parses_back_to_the_path(path, quoted):
+    assert hydra_quote(path) == (quoted or path)
+    override = OverridesParser.create().parse_override(f"trainer.resume={hydra_quote(path)}")
+    assert override.value() == path
+
+
+@pytest.mark.parametrize(
+    ("word", "quoted"),
+    [
+        ("trainer.resume=/a/b", "trainer.resume=/a/b"),
+        ("trainer.resume='m/0-env=a,seed=0'", "\"trainer.resume='m/0-env=a,seed=0'\""),
+        ("trainer.resume='a\\'b'", "'trainer.resume='\"'\"'a\\'\"'\"'b'\"'\"''"),
+        ("trainer.resume=$HOME", "'trainer.resume=$HOME'"),
+    ],
+)
+def test_a_word_quoted_for_the_shell_reaches_the_program_unchanged(word, quoted):
+    assert shell_quote(word) == quoted
+    echoed = subprocess.run(["bash", "-c", f"printf %s {quoted}"], capture_output=True, text=True)
+    assert echoed.stdout == word
+
+
+def test_a_typed_resume_path_is_quoted_for_hydra_whether_or_not_the_user_quoted_it(tmp_path):
+    """Issue 1: ``trainer.resume="$d"`` of a sweep job reaches train.py holding ``=`` and ``,``."""
+    run = tmp_path / "0-env=cartpole,seed=0"
+    run.mkdir()
+    expected = [f"trainer.resume='{run}'", "trainer.episodes=9", f"hydra.run.dir='{run}'"]
+    for typed in (str(run), f"'{run}'"):  # as the shell hands it over; quoted for Hydra
+        argv = [f"trainer.resume={typed}", "trainer.episodes=9"]
+        assert train_script.resume_argv(argv) == expected
+        argv = [f"trainer.resume={typed}", f"hydra.run.dir={typed}", "trainer.episodes=9"]
+        assert train_script.resume_argv(argv) == expected
+
+
+def test_a_run_whose_path_holds_quotes_spaces_equals_and_commas_resumes_as_printed(runs, tmp_path):
+    run = tmp_path / 'it\'s a "job" \\ 0-env=cartpole,seed=3'
+    shutil.copytree(runs["part"], run)
+    # typed bare (an argument list, as the shell hands over trainer.resume="$run")
+    result = train(f"trainer.resume={run}", "trainer.stop_after_episodes=4", cwd=tmp_path)
+    (printed,) = [
+        line.removeprefix("[train] resume: ")
+        for line in result.stdout.splitlines()
+        if line.startswith("[train] resume: ")
+    ]
+    assert printed == resume_command(run)
+    # the printed command, pasted into a shell
+    result = in_shell(printed, tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert rows(run) == rows(runs["whole"])
+    assert not json.loads((run / "summary.json").read_text())["interrupted"]
+    assert [p.name for p in tmp_path.iterdir()] == [run.name]  # nothing made elsewhere
 
 
 # -- the checks, in process -------------------------------------------------------------------

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -15,9 +17,8 @@ from coagents.metrics import read_metrics
 from envs.batched_room import BatchedLidarRoom
 from envs.task import expected_primitive_speeds
 from tests.figure_checks import assert_drawn_png
-from tests.helpers import train
+from tests.helpers import ROOT, train
 
-ROOT = Path(__file__).resolve().parents[1]
 CARTPOLE = ["env=cartpole", "logger.progress=false"]  # env=cartpole selects network=generic
 
 
@@ -225,6 +226,38 @@ def test_multirun_over_two_seeds_keeps_going_past_a_failed_job_then_exits_1(tmp_
         for j in finished
     }
     assert seeds == {0, 1}
+
+
+def in_shell(script: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``script`` run by bash, with ``python train.py`` standing for this checkout's train.py."""
+    script = script.replace("python train.py ", '"$PYTHON" "$TRAIN" ')
+    env = {**os.environ, "PYTHON": sys.executable, "TRAIN": str(ROOT / "train.py")}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
+    return subprocess.run(
+        ["bash", "-c", script], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
+    )
+
+
+def test_a_sweeps_stopped_jobs_resume_as_printed_and_with_the_loop_of_docs_runs_md(tmp_path):
+    """Issue 1: a job's directory holds ``=`` and ``,``, which Hydra's grammar refused."""
+    common = [*CARTPOLE, "trainer.trials=1", "trainer.episodes=3"]
+    result = train("-m", *common, "seed=0,1", "trainer.stop_after_episodes=1", cwd=tmp_path)
+    (sweep,) = (tmp_path / "multirun").glob("*/*-generic-CartPole-v1")
+    printed = re.findall(r"^\[sweep\] stopped: (.+?); resume: (.+)$", result.stderr, re.M)
+    names = [f"{i}-env=cartpole,seed={i},trainer.episodes=3,trainer.stop_after_episodes=1,"
+             "trainer.trials=1" for i in (0, 1)]  # fmt: skip (logger.* is not in the name)
+    assert [name for name, _ in printed] == names
+    resumed = in_shell(printed[0][1], tmp_path)  # the command as the sweep printed it
+    assert resumed.returncode == 0, resumed.stderr
+    (loop,) = re.findall(r"^ +(for d in .*done)$", (ROOT / "docs" / "runs.md").read_text(), re.M)
+    loop = loop.replace("multirun/DATE/TIME-NAME", str(sweep.relative_to(tmp_path)))
+    resumed = in_shell(loop, tmp_path)  # job 0 is done by now; job 1 resumes
+    assert resumed.returncode == 0, resumed.stderr
+    assert "has finished its 3 episodes; nothing to resume" in resumed.stdout
+    for name in names:
+        summary = json.loads((sweep / name / "summary.json").read_text())
+        assert summary["episodes_done"] == [3] and not summary["interrupted"], name
+        assert sorted(r["episode"] for r in read_metrics(sweep / name)) == [0, 1, 2]
 
 
 def test_submitit_local_launcher_runs_a_job(tmp_path):
