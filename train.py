@@ -228,37 +228,51 @@ def train(run_dir: Path, experiment, header: str) -> tuple[int, str | None]:
 
     Returns the exit status and, for a failure, its one-line message.
     """
+    started = False
+    try:
+        with tee(run_dir / "train.log", header=header), StopOnSignal() as stopper:
+            started = True
+            return _train_logged(run_dir, experiment, stopper)
+    except OSError as error:  # train.log cannot be opened (a read-only disk) or closed
+        if not started:
+            experiment.env.close()
+        message = write_error_hint(error, run_dir)
+        print(f"[train] {message}", file=sys.stderr)
+        return EXIT_WRITE, message
+
+
+def _train_logged(run_dir: Path, experiment, stopper: StopOnSignal) -> tuple[int, str | None]:
+    """The body of :func:`train`, its console already copied into ``train.log``."""
     cfg = experiment.cfg
     resume = experiment.resume
-    with tee(run_dir / "train.log", header=header), StopOnSignal() as stopper:
-        print(
-            f"[train] {cfg.name}: {cfg.trainer.trials} trial(s) x {cfg.trainer.episodes} "
-            f"episodes of {cfg.env.id} on {cfg.device}, APCA k={cfg.trainer.k}, seed {cfg.seed}"
+    print(
+        f"[train] {cfg.name}: {cfg.trainer.trials} trial(s) x {cfg.trainer.episodes} "
+        f"episodes of {cfg.env.id} on {cfg.device}, APCA k={cfg.trainer.k}, seed {cfg.seed}"
+    )
+    print(f"[train] {'resuming' if resume else 'writing'} {run_dir}")
+    try:
+        summary = experiment.run(on_trainer=stopper.attach)
+    except Interrupted as signal_error:
+        where = (
+            f"the last checkpoint is in {run_dir}: {resume_command(run_dir)}"
+            if (run_dir / "checkpoint.pt").is_file()
+            else "no checkpoint was written yet"
         )
-        print(f"[train] {'resuming' if resume else 'writing'} {run_dir}")
-        try:
-            summary = experiment.run(on_trainer=stopper.attach)
-        except Interrupted as signal_error:
-            where = (
-                f"the last checkpoint is in {run_dir}: {resume_command(run_dir)}"
-                if (run_dir / "checkpoint.pt").is_file()
-                else "no checkpoint was written yet"
-            )
-            message = f"stopped at once by {signal_error}; {where}"
-            status = exit_code(signal_error.signum)
-        except DivergenceError as error:
-            message, status = f"diverged: {one_line(error)}", EXIT_DIVERGED
-        except OSError as error:
-            message, status = write_error_hint(error, run_dir), EXIT_WRITE
-        except CHECK_ERRORS as error:  # raised by the trainer's own checks on load
-            message, status = f"cannot resume: {one_line(error)}", EXIT_CHECK
-        except Exception as error:
-            traceback.print_exc()
-            message, status = f"failed: {type(error).__name__}: {one_line(error)}", 1
-        else:
-            return report_summary(summary, run_dir, stopper), None
-        print(f"[train] {message}", file=sys.stderr)
-        return status, message
+        message = f"stopped at once by {signal_error}; {where}"
+        status = exit_code(signal_error.signum)
+    except DivergenceError as error:
+        message, status = f"diverged: {one_line(error)}", EXIT_DIVERGED
+    except OSError as error:
+        message, status = write_error_hint(error, run_dir), EXIT_WRITE
+    except CHECK_ERRORS as error:  # raised by the trainer's own checks on load
+        message, status = f"cannot resume: {one_line(error)}", EXIT_CHECK
+    except Exception as error:
+        traceback.print_exc()
+        message, status = f"failed: {type(error).__name__}: {one_line(error)}", 1
+    else:
+        return report_summary(summary, run_dir, stopper), None
+    print(f"[train] {message}", file=sys.stderr)
+    return status, message
 
 
 @hydra.main(config_path="conf", config_name="config", version_base="1.3")

@@ -142,6 +142,38 @@ def test_resume_extends_a_finished_run(runs, tmp_path):
     assert OmegaConf.load(run / ".hydra" / "config.yaml").trainer.episodes == 8
 
 
+#: runs train.py with train.log unwritable, as on a read-only disk (root ignores chmod)
+READ_ONLY_LOG = """
+import builtins, errno, os, runpy, sys
+import coagents.console_log as console_log
+def read_only(path, mode="r", *args, **kwargs):
+    if any(c in mode for c in "wax+"):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+    return builtins.open(path, mode, *args, **kwargs)
+console_log.open = read_only
+sys.argv = ["train.py", *sys.argv[1:]]
+runpy.run_path({train!r}, run_name="__main__")
+"""
+
+
+def test_a_resume_on_a_read_only_disk_is_one_line_and_exit_4(part, tmp_path):
+    """Issue 3: train.log was opened outside the handling of write errors (traceback, exit 1)."""
+    before = snapshot(part)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    code = READ_ONLY_LOG.format(train=str(ROOT / "train.py"))
+    result = subprocess.run(
+        [sys.executable, "-c", code, f"trainer.resume={part}"], cwd=tmp_path, env=env,
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert result.returncode == 4, result.stderr
+    assert result.stderr.splitlines() == [
+        f"[train] cannot write {part / 'train.log'}: Read-only file system (the run directory "
+        "is read-only; copy the run somewhere writable; the last checkpoint is intact: then "
+        f"python train.py trainer.resume={part})"
+    ]
+    assert snapshot(part) == before
+
+
 # -- run directories whose names Hydra's grammar would read ---------------------------------------
 def in_shell(command: str, cwd: Path) -> subprocess.CompletedProcess:
     """``command`` (``python train.py ...``, as printed) run by bash, train.py by its path."""
