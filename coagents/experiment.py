@@ -27,11 +27,11 @@ from coagents.config import (
     split_env_id,
     unbounded_hint,
 )
-from coagents.errors import CheckpointError, ConfigError
-from coagents.metrics import check_resume_offset
+from coagents.errors import CheckpointError, ConfigError, RunDirError
+from coagents.metrics import METRICS_NAME, check_resume_offset
 from coagents.run_dir import config_hash, read_identity
 from coagents.safe_instantiate import AllowList, safe_instantiate
-from coagents.trainer import Trainer, TrainerSettings
+from coagents.trainer import EVAL_DIR, Trainer, TrainerSettings
 from coagents.vector_env import make_vector_env
 
 
@@ -81,15 +81,12 @@ def build_env(cfg: DictConfig):
         raise ConfigError(f"env (id={cfg.env.id!r}, kwargs={kwargs}): {error}{hint}") from None
 
 
-def check_resume(cfg: DictConfig, run_dir: Path, learner, env) -> tuple[dict[str, str], list]:
-    """Check that ``run_dir``'s checkpoint can resume this learner.
+def check_saved_config(cfg: DictConfig, run_dir: Path) -> dict[str, str]:
+    """The run's identity, once ``cfg`` (its saved config) is the one the run started with.
 
-    Returns the run's identity and the trials' statuses at the checkpoint.
-
-    Refuses, each with one line naming the file: a run without identity, a
-    saved config changed since the run started, a checkpoint that is empty,
-    damaged, from another run or of other shapes than the learner, and a
-    metrics table the checkpoint does not fit.
+    Checked before anything is built from ``cfg``: an edited config (say,
+    ``_partial_: true`` under ``network:``) could otherwise fail to build with
+    a traceback instead of being refused for what it is.
     """
     identity = read_identity(run_dir)
     if config_hash(cfg) != identity["config_hash"]:
@@ -97,6 +94,25 @@ def check_resume(cfg: DictConfig, run_dir: Path, learner, env) -> tuple[dict[str
             f"{run_dir / '.hydra' / 'config.yaml'} differs from the config the run started with "
             f"(its hash does not match {run_dir / 'run.json'}); a resume runs the run's own config"
         )
+    return identity
+
+
+def check_resume(
+    cfg: DictConfig, run_dir: Path, learner, env, identity: dict[str, str] | None = None
+) -> tuple[dict[str, str], list]:
+    """Check that ``run_dir``'s checkpoint can resume this learner.
+
+    Returns the run's identity (``identity``, if :func:`check_saved_config`
+    gave it already) and the trials' statuses at the checkpoint.
+
+    Refuses, each with one line naming the file: a run without identity, a
+    saved config changed since the run started, a checkpoint that is empty,
+    damaged, from another run or of other shapes than the learner, and a
+    metrics table or evaluation table the checkpoint does not fit. All of it
+    before anything is written: the trainer cuts the tables back only after.
+    """
+    if identity is None:
+        identity = check_saved_config(cfg, run_dir)
     payload = read_checkpoint(run_dir, "cpu")
     path = run_dir / "checkpoint.pt"
     check_checkpoint_identity(payload["identity"], identity, path)
@@ -110,7 +126,28 @@ def check_resume(cfg: DictConfig, run_dir: Path, learner, env) -> tuple[dict[str
             "run cannot resume exactly"
         )
     check_resume_offset(run_dir, int(state["trainer"]["table_offset"]))
+    check_eval_offset(run_dir, state["trainer"])
     return identity, list(state["trainer"]["status"])
+
+
+def check_eval_offset(run_dir: Path, trainer_state: dict) -> None:
+    """Check that ``eval/metrics.jsonl`` holds the rows the checkpoint records.
+
+    A missing table is refused when the checkpoint records rows of it (the
+    trainer would start a new one, and the earlier rounds' rows would be
+    gone), as a missing main table is; a shorter one, or one cut inside a
+    row, is refused by :func:`~coagents.metrics.check_resume_offset`.
+    """
+    offset = int((trainer_state.get("eval") or {}).get("offset", 0))
+    path = run_dir / EVAL_DIR / METRICS_NAME
+    if not path.is_file():
+        if offset:
+            raise RunDirError(
+                f"{path} is missing: the run's evaluation table is gone, so the run cannot be "
+                f"resumed exactly (its checkpoint records {offset} bytes of evaluation rows)"
+            )
+        return
+    check_resume_offset(path.parent, offset)
 
 
 def _check_shapes(expected: dict, found: dict, path: Path) -> None:
@@ -191,10 +228,13 @@ def prepare(
 ) -> Experiment:
     """Build the env and the learner from ``cfg`` (already validated) and check them.
 
-    For a resume the run's identity is read from ``run_dir`` and checked
-    against its checkpoint; otherwise ``identity`` (a new run's) is used.
+    For a resume the run's identity is read from ``run_dir``, the saved
+    config's hash checked against it before anything is built, and the
+    checkpoint checked against both; otherwise ``identity`` (a new run's) is used.
     """
     run_dir = Path(run_dir)
+    if resume:
+        identity = check_saved_config(cfg, run_dir)  # before building anything from cfg
     torch.set_num_threads(cfg.threads)
     # Eligibility traces decay geometrically; as denormal floats they would make
     # every update tens of times slower on x86 CPUs.
@@ -206,7 +246,7 @@ def prepare(
         primitives = resolve_primitives_node(cfg, learner)
         status = []
         if resume:
-            identity, status = check_resume(cfg, run_dir, learner, env)
+            identity, status = check_resume(cfg, run_dir, learner, env, identity)
     except BaseException:
         env.close()
         raise

@@ -52,6 +52,15 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
+@pytest.fixture(scope="module")
+def eval_run(tmp_path_factory) -> Path:
+    """Stopped after 3 of 6 episodes, evaluated after every episode."""
+    run = tmp_path_factory.mktemp("eval") / "run"
+    evaluation = ["trainer.eval_every=1", "trainer.eval_episodes=1", "trainer.eval_step_cap=20"]
+    train(*COMMON, *evaluation, "trainer.stop_after_episodes=3", f"hydra.run.dir={run}")
+    return run
+
+
 @pytest.fixture
 def part(runs, tmp_path) -> Path:
     copy = tmp_path / "part"
@@ -326,6 +335,11 @@ DAMAGE = {
         ConfigError,
         "trainer.episdoes",
     ),
+    "config edited to a partial network": (  # issue 7: it was built first (AttributeError)
+        edit_config("network._partial_", True),
+        ConfigError,
+        "config.yaml differs from the config the run started with",
+    ),
     "shape mismatch": (
         lambda run: resave(run, grow("nodes.agent.weight")),
         CheckpointError,
@@ -348,6 +362,46 @@ def test_a_damaged_run_is_refused_naming_the_file_and_keeps_every_file(part, cas
         resume_in_process(part)
     assert "\n" not in str(info.value)
     assert snapshot(part) == before
+
+
+def test_an_evaluation_table_shorter_than_the_checkpoint_is_refused_before_anything_is_cut(
+    eval_run, tmp_path
+):
+    """Issue 4: the trainer cut metrics.jsonl back before its own check of the eval table."""
+    run = tmp_path / "run"
+    shutil.copytree(eval_run, run)
+    table = run / "eval" / "metrics.jsonl"
+    recorded = table.stat().st_size  # the run stopped at its checkpoint
+    assert recorded == read_checkpoint(run)["state"]["trainer"]["eval"]["offset"] > 0
+    table.write_bytes(table.read_bytes()[: recorded // 2])
+    with open(run / "metrics.jsonl", "a") as handle:  # a row past the checkpoint (a kill -9)
+        handle.write(json.dumps({"trial": 0, "episode": 3, "steps": 9}) + "\n")
+    before = snapshot(run)
+    result = train(f"trainer.resume={run}", check=False)
+    assert result.returncode == 2
+    assert result.stderr.splitlines() == [
+        f"[train] cannot run: the checkpoint records {recorded} bytes of {table}, but the table "
+        f"has {recorded // 2}: the checkpoint is not this table's; it cannot be resumed"
+    ]
+    assert snapshot(run) == before  # metrics.jsonl and train.log too
+
+
+def test_a_missing_evaluation_table_is_refused_naming_it(eval_run, tmp_path):
+    """Issue 4: a resume started a new evaluation table, the earlier rounds' rows lost."""
+    run = tmp_path / "run"
+    shutil.copytree(eval_run, run)
+    recorded = (run / "eval" / "metrics.jsonl").stat().st_size
+    (run / "eval" / "metrics.jsonl").unlink()
+    before = snapshot(run)
+    with pytest.raises(RunDirError) as info:
+        resume_in_process(run)
+    assert str(info.value) == (
+        f"{run / 'eval' / 'metrics.jsonl'} is missing: the run's evaluation table is gone, so "
+        f"the run cannot be resumed exactly (its checkpoint records {recorded} bytes of "
+        "evaluation rows)"
+    )
+    assert snapshot(run) == before
+    resume_in_process(eval_run)  # the run as it was resumes
 
 
 @pytest.mark.parametrize(
