@@ -38,7 +38,7 @@ from coagents.console_log import tee
 from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.experiment import prepare
 from coagents.hydra_callbacks import created_below
-from coagents.hydra_check import check_hydra_argv
+from coagents.hydra_check import check_hydra_node
 from coagents.resume import (
     hydra_quote,
     override_keys,
@@ -334,10 +334,89 @@ def argv_allow(argv: list[str]) -> AllowList:
     return AllowList.from_sources(values)
 
 
+def compose_or_refuse(argv: list[str]) -> list[DictConfig]:
+    """The configs ``hydra.main`` will compose for ``argv`` (with ``-m``, each job's too).
+
+    A config error exits 2 here: Hydra reports a misspelt key (``trainer.episdoes=5``), a wrong type
+    (``trainer.episodes=abc``) or an unknown group option (``env=nope``)
+    with exit 1, which docs/runs.md keeps for bugs, and in a sweep only after
+    it has written the sweep's ``multirun.yaml``. So the config is composed
+    first, as ``hydra.main`` will (nothing is built or run), and with ``-m``
+    so is every job of the basic sweeper (as Hydra itself checks them, after
+    creating the sweep directory). Each job's ``hydra:`` node is checked too
+    (an ``+experiment=a,b`` sweep may set it). Nothing when ``argv`` runs
+    nothing (``--help``, ``--cfg``, ...) or its flags do not parse: Hydra
+    answers those.
+    """
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import create_automatic_config_search_path, get_args_parser
+    from hydra.core.config_search_path import SearchPathQuery
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        args = get_args_parser().parse_args(argv)
+    except SystemExit:
+        return []
+    if args.help or args.hydra_help or args.cfg or args.info or args.shell_completion:
+        return []
+    config_name = args.config_name or "config"
+    search_path = create_automatic_config_search_path(__file__, None, args.config_path or "conf")
+    if args.config_dir is not None:
+        search_path.prepend(
+            provider="command-line",
+            path=f"file://{Path(args.config_dir).resolve()}",
+            anchor=SearchPathQuery(provider="schema"),
+        )
+    try:
+        hydra_app = Hydra.create_main_hydra2(task_name="train", config_search_path=search_path)
+        overrides = list(args.overrides)
+        mode = hydra_app.get_mode(config_name=config_name, overrides=overrides)
+        if mode is None or (args.multirun and mode == RunMode.RUN):  # as hydra.main decides
+            mode = RunMode.MULTIRUN if args.multirun else RunMode.RUN
+            overrides.append(f"hydra.mode={mode.name}")
+        cfg = hydra_app.compose_config(
+            config_name, overrides, run_mode=mode, with_log_configuration=False
+        )
+        jobs = compose_sweep_jobs(hydra_app, cfg) if mode == RunMode.MULTIRUN else []
+    except (HydraException, OmegaConfBaseException) as error:
+        message = str(error).split("\nConfig search path:")[0]  # Hydra's own paths: noise
+        cause = error.__cause__
+        if isinstance(cause, OmegaConfBaseException):  # its first line; then full_key etc.
+            message += f" ({str(cause).splitlines()[0]})"
+        fail_early(one_line(message))
+    finally:
+        GlobalHydra.instance().clear()
+    return [cfg, *jobs]
+
+
+BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+
+
+def compose_sweep_jobs(hydra_app, cfg: DictConfig) -> list[DictConfig]:
+    """Each job's config of the sweep, composed as the basic sweeper will (others: none)."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    sweeper = cfg.hydra.sweeper
+    if sweeper.get("_target_") != BASIC_SWEEPER:
+        return []
+    params = [f"{key}={value}" for key, value in (sweeper.get("params") or {}).items()]
+    parser = OverridesParser.create(config_loader=hydra_app.config_loader)
+    parsed = parser.parse_overrides([*params, *cfg.hydra.overrides.task])
+    return [
+        hydra_app.config_loader.load_sweep_config(cfg, list(job))
+        for batch in BasicSweeper.split_arguments(parsed, None)
+        for job in batch
+    ]
+
+
 if __name__ == "__main__":
     sys.argv[1:] = resume_argv(sys.argv[1:])
     try:
-        check_hydra_argv(sys.argv[1:], __file__, "conf", "config", argv_allow(sys.argv[1:]))
+        for composed in compose_or_refuse(sys.argv[1:]):  # a job may set hydra: (+experiment=)
+            check_hydra_node(composed.hydra, argv_allow(sys.argv[1:]))
     except ConfigError as error:
         fail_early(one_line(error))
     main()

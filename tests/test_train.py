@@ -193,6 +193,31 @@ def test_bad_override_fails_fast_with_the_key(tmp_path):
     assert result.returncode != 0 and "trainer.epsiodes" in result.stderr
 
 
+@pytest.mark.parametrize(
+    ("args", "line"),
+    [
+        (["trainer.episdoes=5"], "Could not override 'trainer.episdoes'. To append to your "
+         "config use +trainer.episdoes=5 (Key 'episdoes' not in 'TrainerConfig')"),
+        (["trainer.episodes=abc"], "Error merging override trainer.episodes=abc (Value 'abc' of "
+         "type 'str' could not be converted to Integer)"),
+        (["env=nope"], "In 'config': Could not find 'env/nope' Available options in 'env': "
+         "acrobot cartpole gym lidar_room lidar_room_modified mountain_car "
+         "mountain_car_continuous pendulum"),
+        (["-m", "seed=0,1", "trainer.episodes=2,abc"], "Error merging override "
+         "trainer.episodes=abc (Value 'abc' of type 'str' could not be converted to Integer)"),
+    ],
+    ids=["misspelt key", "wrong type", "unknown group option", "a sweep's second job"],
+)  # fmt: skip
+def test_a_config_error_hydra_finds_exits_2_with_one_line_and_leaves_nothing(tmp_path, args, line):
+    """Issue 6: Hydra reported these with exit 1 (a bug, docs/runs.md), a sweep after writing
+    its multirun.yaml."""
+    flags, overrides = args[:1] if args[0] == "-m" else [], [a for a in args if a != "-m"]
+    result = train(*flags, *CARTPOLE, *overrides, cwd=tmp_path, check=False)  # env=: last
+    assert result.returncode == 2
+    assert result.stderr.splitlines() == [f"[train] config error: {line}"]
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("launcher", ["joblib", "basic"])
 def test_multirun_over_two_seeds_keeps_going_past_a_failed_job_then_exits_1(tmp_path, launcher):
     """Issue 15.5: the sweep finishes every job, then exits 1 and names the failed ones.
@@ -244,8 +269,11 @@ def test_a_sweeps_stopped_jobs_resume_as_printed_and_with_the_loop_of_docs_runs_
     result = train("-m", *common, "seed=0,1", "trainer.stop_after_episodes=1", cwd=tmp_path)
     (sweep,) = (tmp_path / "multirun").glob("*/*-generic-CartPole-v1")
     printed = re.findall(r"^\[sweep\] stopped: (.+?); resume: (.+)$", result.stderr, re.M)
-    names = [f"{i}-env=cartpole,seed={i},trainer.episodes=3,trainer.stop_after_episodes=1,"
-             "trainer.trials=1" for i in (0, 1)]  # fmt: skip (logger.* is not in the name)
+    names = [
+        f"{i}-env=cartpole,seed={i},trainer.episodes=3,trainer.stop_after_episodes=1,"
+        "trainer.trials=1"
+        for i in (0, 1)
+    ]  # fmt: skip (logger.* is not in the name)
     assert [name for name, _ in printed] == names
     resumed = in_shell(printed[0][1], tmp_path)  # the command as the sweep printed it
     assert resumed.returncode == 0, resumed.stderr
