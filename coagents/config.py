@@ -378,12 +378,22 @@ def check_env(cfg: DictConfig, env) -> None:
             )
 
 
-def unbounded_hint(cfg: DictConfig, env) -> str | None:
-    """For a learner that failed to build: what to do if the observation space is unbounded."""
+#: words of a learner's error about observation bounds (the hint is about nothing else)
+_BOUNDS_ERROR = re.compile(r"bound|finite|obs_low|obs_high", re.IGNORECASE)
+
+
+def unbounded_hint(cfg: DictConfig, env, error: BaseException | str = "") -> str | None:
+    """For a learner that failed to build over an unbounded space: what to do about it.
+
+    Given only where it is true and relevant: ``error`` is about bounds, the
+    observation space is unbounded, and either no ``env.obs_low`` is set or
+    the learner's config does not read it (no ``obs_low`` key in it). An
+    unrelated error (``network.features.gamma=2.0``) gets no hint.
+    """
     from gymnasium import spaces
 
     space = env.single_observation_space
-    if not isinstance(space, spaces.Box):
+    if not isinstance(space, spaces.Box) or not _BOUNDS_ERROR.search(str(error)):
         return None
     low, high = np.asarray(space.low).ravel(), np.asarray(space.high).ravel()
     open_dims = [i for i in range(low.size) if not (np.isfinite(low[i]) and np.isfinite(high[i]))]
@@ -395,11 +405,26 @@ def unbounded_hint(cfg: DictConfig, env) -> str | None:
             f"bases cannot scale it: set env.obs_low and env.obs_high ({low.size} numbers each; "
             "values outside are clipped)"
         )
+    key = "baseline" if cfg.get("baseline") is not None else "network"
+    if _reads_obs_low(OmegaConf.to_container(cfg[key], resolve=False)):
+        return None
     return (
         f"{cfg.env.id}'s observation space is unbounded in dimensions {open_dims}; env.obs_low "
-        "and env.obs_high are set, but this learner's config does not read them "
+        f"and env.obs_high are set, but the {key} config does not read them "
         "(GenericNetwork and the baselines take obs_low: ${env.obs_low})"
     )
+
+
+def _reads_obs_low(node: Any) -> bool:
+    """Whether a learner config sets an ``obs_low`` anywhere (read from env.obs_low or given)."""
+    if isinstance(node, dict):
+        return any(
+            (key == "obs_low" and value is not None) or _reads_obs_low(value)
+            for key, value in node.items()
+        )
+    if isinstance(node, list):
+        return any(_reads_obs_low(item) for item in node)
+    return False
 
 
 def resolve_primitives_node(cfg: DictConfig, learner) -> str | None:

@@ -57,7 +57,7 @@ def build_learner(cfg: DictConfig, env, allow: AllowList | None = None) -> Any:
             device=cfg.device,
         )
     except (TypeError, ValueError) as error:
-        hint = unbounded_hint(cfg, env)
+        hint = unbounded_hint(cfg, env, error)
         message = f"{key}: {error}" + (f". {hint}" if hint else "")
         raise ConfigError(message) from None
 

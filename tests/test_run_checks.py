@@ -1,9 +1,15 @@
-"""train.py's checks before Hydra acts: a sweep is checked as a whole run is."""
+"""train.py's checks and their messages: a sweep is checked as a run is; hints only where true."""
 
 from __future__ import annotations
 
-import pytest
+from types import SimpleNamespace
 
+import numpy as np
+import pytest
+from gymnasium import spaces
+from omegaconf import OmegaConf
+
+from coagents.config import unbounded_hint
 from tests.helpers import train
 
 
@@ -34,3 +40,45 @@ def test_a_sweep_over_a_shared_experiment_cannot_run_code_through_hydra(tmp_path
         "target. A config may build only the project's own classes"
     )
     assert not marker.exists() and list(cwd.iterdir()) == []
+
+
+# -- the unbounded-observation hint: only where it is true and relevant (issue 8) ---------------
+def test_an_error_unrelated_to_bounds_gets_no_hint_about_them(tmp_path):
+    result = train("env=cartpole", "network.features.gamma=2.0", cwd=tmp_path, check=False)
+    assert result.returncode == 2
+    assert result.stderr.splitlines() == [
+        "[train] config error: network: features.gamma: values must lie in [0.0, 1.0], but "
+        "Fixed(value=2.0) ranges over [2.0, 2.0]"
+    ]
+
+
+def hint_cfg(network: dict, obs_low=(-1.0, -1.0)):
+    low = None if obs_low is None else list(obs_low)
+    high = None if obs_low is None else [1.0, 1.0]
+    return OmegaConf.create(
+        {"env": {"id": "Open-v0", "obs_low": low, "obs_high": high}, "baseline": None,
+         "network": network}
+    )  # fmt: skip
+
+
+OPEN = SimpleNamespace(single_observation_space=spaces.Box(-np.inf, np.inf, (2,)))
+BOUNDS = ValueError("basis bounds must be finite; give low/high explicitly for unbounded inputs")
+
+
+def test_the_unbounded_hint_says_only_what_is_true():
+    reads = {"_target_": "coagents.generic.GenericNetwork", "obs_low": "${env.obs_low}"}
+    ignores = {"_target_": "my.Net"}
+    assert unbounded_hint(hint_cfg(reads), OPEN, BOUNDS) is None  # read: bounds are not it
+    assert unbounded_hint(hint_cfg(ignores), OPEN, BOUNDS) == (
+        "Open-v0's observation space is unbounded in dimensions [0, 1]; env.obs_low and "
+        "env.obs_high are set, but the network config does not read them (GenericNetwork and "
+        "the baselines take obs_low: ${env.obs_low})"
+    )
+    assert unbounded_hint(hint_cfg(reads, obs_low=None), OPEN, BOUNDS) == (
+        "Open-v0's observation space is unbounded in dimensions [0, 1], so the bases cannot "
+        "scale it: set env.obs_low and env.obs_high (2 numbers each; values outside are clipped)"
+    )
+    gamma = ValueError("features.gamma: values must lie in [0.0, 1.0]")
+    assert unbounded_hint(hint_cfg(ignores, obs_low=None), OPEN, gamma) is None
+    bounded = SimpleNamespace(single_observation_space=spaces.Box(-1.0, 1.0, (2,)))
+    assert unbounded_hint(hint_cfg(ignores), bounded, BOUNDS) is None
