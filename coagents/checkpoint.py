@@ -34,6 +34,8 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import pickle
+import re
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -195,10 +197,8 @@ def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
     try:
         payload = torch.load(path, map_location=device, weights_only=True)
     except Exception as error:  # zip, pickle and weights_only errors all mean "not loadable"
-        cause = " ".join(str(error).split())[:300]
         raise CheckpointError(
-            f"{path} is damaged or not a checkpoint ({type(error).__name__}: {cause}); "
-            "it cannot be resumed"
+            f"{not_loadable(path, error, 'checkpoint')}; it cannot be resumed"
         ) from None
     meta = payload.pop(META, None) if isinstance(payload, dict) else None
     if not (isinstance(meta, dict) and meta.get("format") == FORMAT):
@@ -214,6 +214,28 @@ def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
             "(a flipped bit or a partial copy); it cannot be resumed"
         )
     return {"identity": meta.get("identity"), "checksum": meta["checksum"], "state": payload}
+
+
+def not_loadable(path: str | Path, error: Exception, what: str) -> str:
+    """Why ``torch.load(path, weights_only=True)`` failed, in our words, for one line.
+
+    A file holding pickled objects gets its own message: torch's advises
+    reloading with ``weights_only=False``, which would run whatever the file
+    holds; that is safe only for a file you made yourself.
+    """
+    text = " ".join(str(error).split())
+    if isinstance(error, pickle.UnpicklingError) and "Weights only load failed" in text:
+        named = re.search(r"GLOBAL ([\w.]+)", text)
+        if named:
+            return (
+                f"{path} holds objects ({named.group(1)}) that a weights-only load refuses; it "
+                "was not loaded (nothing in it ran), and it is not safe to load with "
+                "weights_only=False unless you made the file yourself"
+            )
+        detail = re.search(r"WeightsUnpickler error: (.*?) Check the documentation", text)
+        reason = detail.group(1) if detail else "unreadable"
+        return f"{path} is damaged or not a {what} (a weights-only load found: {reason})"
+    return f"{path} is damaged or not a {what} ({type(error).__name__}: {text[:300]})"
 
 
 def check_identity(found: dict | None, expected: dict, path: str | Path) -> None:

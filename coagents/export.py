@@ -33,7 +33,7 @@ from gymnasium import spaces
 from omegaconf import OmegaConf
 
 from coagents.checkpoint import check_identity as check_checkpoint_identity
-from coagents.checkpoint import checksum, read_checkpoint, write_bytes_atomic
+from coagents.checkpoint import checksum, not_loadable, read_checkpoint, write_bytes_atomic
 from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.safe_instantiate import AllowList, safe_instantiate
 
@@ -174,8 +174,7 @@ def load_policy(path: str | Path, device: str = "cpu", allow: AllowList | None =
     try:
         data = torch.load(path, map_location=device, weights_only=True)
     except Exception as error:
-        cause = " ".join(str(error).split())[:300]
-        raise CheckpointError(f"{path} is damaged or not a policy file ({cause})") from None
+        raise CheckpointError(not_loadable(path, error, "policy file")) from None
     if not (isinstance(data, dict) and data.get("format") == FORMAT):
         raise CheckpointError(f"{path} is not a coagents policy file (format {FORMAT!r})")
     if data.get("version") != VERSION:

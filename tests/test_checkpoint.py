@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import os
 import pickle
+from pathlib import Path
 
 import pytest
 import torch
@@ -85,6 +86,7 @@ def test_empty_or_garbage_checkpoint_gives_one_line_naming_the_file(tmp_path, co
     with pytest.raises(CheckpointError, match=message) as info:
         load_checkpoint(tmp_path)
     assert str(tmp_path / CHECKPOINT_NAME) in str(info.value) and "\n" not in str(info.value)
+    assert "weights_only" not in str(info.value)  # torch's advice to reload unsafely: not quoted
 
 
 def test_truncated_checkpoint_is_refused(tmp_path):
@@ -95,14 +97,26 @@ def test_truncated_checkpoint_is_refused(tmp_path):
 
 
 class Payload:
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
     def __reduce__(self):
-        return (os.system, ("echo should-not-run",))
+        return (os.system, (f"touch {self.marker}",))
 
 
 def test_a_pickle_that_runs_code_is_refused_without_running(tmp_path):
-    torch.save({"learner": Payload()}, tmp_path / CHECKPOINT_NAME)
-    with pytest.raises(CheckpointError, match="not a checkpoint"):
+    """Issue 10: the refusal quoted torch's advice to reload with weights_only=False, cut short
+    at 300 characters before "from a trusted source"; it says why in its own words now."""
+    marker = tmp_path / "PWNED"
+    torch.save({"learner": Payload(marker)}, tmp_path / CHECKPOINT_NAME)
+    with pytest.raises(CheckpointError) as info:
         load_checkpoint(tmp_path)
+    assert str(info.value) == (
+        f"{tmp_path / CHECKPOINT_NAME} holds objects ({os.system.__module__}.system) that a "
+        "weights-only load refuses; it was not loaded (nothing in it ran), and it is not safe to "
+        "load with weights_only=False unless you made the file yourself; it cannot be resumed"
+    )
+    assert not marker.exists()
 
 
 def test_foreign_identity_is_refused(tmp_path):

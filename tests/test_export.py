@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import os
 
 import pytest
 import torch
@@ -93,3 +94,25 @@ def test_the_exported_trial_acts_greedily_as_it_did_inside_the_run(run, tmp_path
         assert torch.equal(together[trial : trial + 1], alone)
         obs = env.step(together)[0]
     env.close()
+
+
+class Payload:
+    def __init__(self, marker) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_policy_file_holding_a_pickle_is_refused_in_our_words(tmp_path):
+    """Issue 10: torch's advice to reload with weights_only=False was quoted, cut short."""
+    marker, path = tmp_path / "PWNED", tmp_path / "p.pt"
+    torch.save({"format": "coagents-policy", "state": Payload(marker)}, path)
+    with pytest.raises(CheckpointError) as info:
+        load_policy(path)
+    assert str(info.value) == (
+        f"{path} holds objects ({os.system.__module__}.system) that a weights-only load refuses; "
+        "it was not loaded (nothing in it ran), and it is not safe to load with "
+        "weights_only=False unless you made the file yourself"
+    )
+    assert not marker.exists()
