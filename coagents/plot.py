@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import warnings
 from pathlib import Path
 
@@ -51,6 +52,7 @@ import yaml  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from coagents.checkpoint import load_checkpoint  # noqa: E402
+from coagents.errors import CheckpointError  # noqa: E402
 from coagents.metrics import METRICS_NAME, read_metrics  # noqa: E402
 
 TASK_NAME = "task.json"
@@ -58,12 +60,21 @@ TASK_NAME = "task.json"
 RUN_CONTROL = ("seed", "logger.", "hydra/", "hydra.", "trainer.resume", "trainer.stop_after")
 
 
+class PlotError(Exception):
+    """An argument that does not fit the runs (one line for the command)."""
+
+
 def save_figure(fig, out: Path) -> Path:
-    """Save ``fig`` as ``out`` atomically (a temporary file renamed over it) and close it."""
+    """Save ``fig`` as ``out`` atomically (a temporary file renamed over it) and close it.
+
+    A failed write names ``out``, not the temporary file.
+    """
     tmp = out.with_name(f".{out.name}.tmp{out.suffix}")
     try:
         fig.savefig(tmp, dpi=150, bbox_inches="tight")
         tmp.replace(out)
+    except OSError as error:
+        raise OSError(error.errno, error.strerror or str(error), str(out)) from None
     finally:
         tmp.unlink(missing_ok=True)
         plt.close(fig)
@@ -332,6 +343,8 @@ def plot_primitives(run_dir: Path, label: str, out_dir: Path, trial: int = 0) ->
     probs = primitive_probabilities(run_dir)
     if probs is None or probs.shape[-1] != 50:
         return None
+    if not 0 <= trial < probs.shape[0]:
+        raise PlotError(f"--trial {trial}: {run_dir} has trials 0..{probs.shape[0] - 1}")
     cfg = run_config(run_dir)
     modified = cfg is not None and "Modified" in str(cfg.env.id)
     room = BatchedLidarRoom(1, modified=modified)
@@ -389,9 +402,30 @@ def main(argv: list[str] | None = None) -> list[Path]:
             parser.error(f"{run}: not a directory")
         if not is_run(run) and not sweep_jobs(run):
             parser.error(f"{run}: no metrics.jsonl here nor in any job directory below it")
+    out_dir = args.out or args.runs[0]
+    try:
+        written = _plot(args, parser, out_dir)
+    except (PlotError, CheckpointError) as error:  # --trial out of range, a damaged checkpoint
+        print(f"[plot] {' '.join(str(error).split())}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except OSError as error:  # a read-only or full disk
+        where = error.filename or out_dir
+        print(
+            f"[plot] cannot write {where}: {error.strerror or error} (choose a writable "
+            "directory with --out)",
+            file=sys.stderr,
+        )
+        raise SystemExit(4) from None
+    for path in written:
+        print(path)
+    return written
+
+
+def _plot(args, parser, out_dir: Path) -> list[Path]:
+    """The figures of :func:`main`, written into ``out_dir``."""
+    labels = args.labels
     task = task_description(args.runs[0])
     envs = {e for e in (env_id(run) for run in args.runs) if e}
-    out_dir = args.out or args.runs[0]
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for key in args.metric:
@@ -415,8 +449,6 @@ def main(argv: list[str] | None = None) -> list[Path]:
             path = plot_primitives(run, labels[index] if labels else run.name, out_dir, args.trial)
             if path is not None:
                 written.append(path)
-    for path in written:
-        print(path)
     return written
 
 

@@ -3,11 +3,15 @@ seeds, by hand), titles, smoothing, the legend outside the curves, censored epis
 
 from __future__ import annotations
 
+import errno
 import json
 import math
+import os
 
+import matplotlib.figure
 import numpy as np
 import pytest
+import torch
 
 import coagents.plot as plot
 from coagents.plot import config_key, main, metric_figure, run_curve, sweep_curves
@@ -127,3 +131,52 @@ def test_command_writes_the_figures_for_runs_and_sweeps(tmp_path):
         assert_drawn_png(path)
     with pytest.raises(SystemExit):
         main([str(tmp_path / "figs")])  # neither a run nor a sweep
+
+
+# -- one line, not a traceback (issue 9) --------------------------------------------------------
+def lidar_run(path, trials=2):
+    """A LIDAR-room run with a checkpoint of ``trials`` trials' motor primitives (10 x 50)."""
+    from coagents.checkpoint import save_atomic
+
+    write_run(path, {t: [40, 30] for t in range(trials)}, task=GOAL)
+    state = {"learner": {"nodes.primitives.weight": torch.zeros(trials, 500, 2)}}
+    save_atomic(state, path / "checkpoint.pt")
+    return path
+
+
+def test_a_trial_the_run_does_not_have_is_one_line_naming_the_argument(tmp_path, capsys):
+    run = lidar_run(tmp_path / "run")
+    assert (tmp_path / "run" / "primitives_run.png") in main([str(run), "--trial", "1"])
+    with pytest.raises(SystemExit) as info:
+        main([str(run), "--trial", "2"])
+    assert info.value.code == 2
+    assert capsys.readouterr().err.splitlines() == [f"[plot] --trial 2: {run} has trials 0..1"]
+
+
+def test_a_damaged_checkpoint_is_one_line_naming_the_file(tmp_path, capsys):
+    run = lidar_run(tmp_path / "run")
+    (run / "checkpoint.pt").write_bytes(b"\x00garbage" * 10)
+    with pytest.raises(SystemExit) as info:
+        main([str(run)])
+    assert info.value.code == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"[plot] {run / 'checkpoint.pt'} is damaged or not a checkpoint")
+
+
+def test_an_unwritable_output_directory_is_one_line_naming_the_figure(
+    tmp_path, capsys, monkeypatch
+):
+    run = write_run(tmp_path / "run", {0: [10, 20]}, task=NO_GOAL)
+
+    def read_only(self, path, **kwargs):  # as on a read-only disk (root ignores chmod)
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", read_only)
+    with pytest.raises(SystemExit) as info:
+        main([str(run)])
+    assert info.value.code == 4
+    assert capsys.readouterr().err.splitlines() == [
+        f"[plot] cannot write {run / 'episode_length.png'}: Read-only file system (choose a "
+        "writable directory with --out)"
+    ]
+    assert sorted(p.name for p in run.iterdir()) == ["metrics.jsonl", "task.json"]
