@@ -6,9 +6,10 @@ but their settings may nest ``_target_``s), the logging configs (Python's
 ``logging.config.dictConfig`` calls any ``class`` or ``()`` it names) and
 ``job.env_set`` (environment variables for the job and the processes it
 starts). A config file can set all of these (an experiment with ``# @package
-_global_``), so a shared YAML could run code there. :func:`check_hydra_argv`
-composes the config as ``hydra.main`` will (nothing is built or run while
-composing) and refuses, naming the key:
+_global_``), so a shared YAML could run code there. ``train.py`` composes the
+config as ``hydra.main`` will (``compose_or_refuse``; nothing is built or run
+while composing; with ``-m``, every job of the sweep) and
+:func:`check_hydra_node` refuses, naming the key:
 
 - a callback other than ``coagents.hydra_callbacks.*`` and allowed targets;
 - a ``_target_`` nested inside the launcher's or sweeper's settings that is
@@ -24,9 +25,7 @@ Hydra's own plugins, config search path and the primary config
 
 from __future__ import annotations
 
-import os
 import re
-from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
@@ -71,54 +70,3 @@ def _check_logging(node: Any, key: str, allow: AllowList) -> None:
     elif isinstance(node, list):
         for index, child in enumerate(node):
             _check_logging(child, f"{key}[{index}]", allow)
-
-
-def compose_like_main(argv: list[str], calling_file: str, config_path: str, config_name: str):
-    """The config ``hydra.main`` would compose for ``argv`` (with its ``hydra`` node), or None.
-
-    ``None`` when ``argv`` runs nothing (``--help``, ``--cfg``, ...) or does
-    not compose; Hydra then reports the latter itself.
-    """
-    from hydra._internal.hydra import Hydra
-    from hydra._internal.utils import create_automatic_config_search_path, get_args_parser
-    from hydra.core.global_hydra import GlobalHydra
-
-    try:
-        args = get_args_parser().parse_args(argv)
-    except SystemExit:
-        return None
-    if args.help or args.hydra_help or args.cfg or args.info or args.shell_completion:
-        return None
-    config_name = args.config_name or config_name
-    config_path = args.config_path or config_path
-    search_path = create_automatic_config_search_path(calling_file, None, config_path)
-    if args.config_dir is not None:
-        from hydra.core.config_search_path import SearchPathQuery
-
-        search_path.prepend(
-            provider="command-line",
-            path=f"file://{os.path.abspath(args.config_dir)}",
-            anchor=SearchPathQuery(provider="schema"),
-        )
-    try:
-        hydra = Hydra.create_main_hydra2(
-            task_name=Path(calling_file).stem, config_search_path=search_path
-        )
-        mode = hydra.get_mode(config_name=config_name, overrides=args.overrides)
-        cfg = hydra.compose_config(
-            config_name, args.overrides, run_mode=mode, with_log_configuration=False
-        )
-    except Exception:
-        return None
-    finally:
-        GlobalHydra.instance().clear()
-    return cfg
-
-
-def check_hydra_argv(
-    argv: list[str], calling_file: str, config_path: str, config_name: str, allow: AllowList
-) -> None:
-    """:func:`check_hydra_node` on the config ``hydra.main`` would compose for ``argv``."""
-    cfg = compose_like_main(argv, calling_file, config_path, config_name)
-    if cfg is not None:
-        check_hydra_node(cfg.hydra, allow)
