@@ -31,7 +31,7 @@ from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.metrics import METRICS_NAME, check_resume_offset
 from coagents.run_dir import config_hash, read_identity
 from coagents.safe_instantiate import AllowList, safe_instantiate
-from coagents.trainer import EVAL_DIR, Trainer, TrainerSettings
+from coagents.trainer import EVAL_DIR, Trainer, TrainerSettings, copy_for_eval
 from coagents.vector_env import make_vector_env
 
 
@@ -182,6 +182,9 @@ class Experiment:
     identity: dict[str, str] | None = None
     #: for a resume: the trials' statuses at the checkpoint
     resumed_status: list = dataclasses.field(default_factory=list)
+    #: the evaluation env (``trainer.eval_every``): made here, so that an env that
+    #: cannot be copied is refused before anything is written
+    eval_env: Any = None
 
     def settings(self) -> TrainerSettings:
         """The trainer's settings, each read from ``trainer.<name>`` or ``logger.<name>``."""
@@ -200,6 +203,7 @@ class Experiment:
         kwargs = dict(seed=cfg.seed, tensorboard=cfg.logger.tensorboard)
         kwargs["flush_secs"] = cfg.logger.flush_secs
         kwargs["identity"] = self.identity
+        kwargs["eval_env"] = self.eval_env
         trainer = Trainer(self.learner, self.env, self.run_dir, self.settings(), **kwargs)
         if on_trainer is not None:
             on_trainer(trainer)
@@ -217,6 +221,8 @@ class Experiment:
             )
         finally:
             self.env.close()
+            if self.eval_env is not None:
+                self.eval_env.close()
 
 
 def prepare(
@@ -247,10 +253,18 @@ def prepare(
         status = []
         if resume:
             identity, status = check_resume(cfg, run_dir, learner, env, identity)
+        eval_env = None
+        if cfg.trainer.eval_every:
+            try:
+                eval_env = copy_for_eval(env)
+            except TypeError as error:
+                raise ConfigError(str(error)) from None
     except BaseException:
         env.close()
         raise
-    return Experiment(cfg, run_dir, env, learner, resume, primitives, identity, status)
+    return Experiment(
+        cfg, run_dir, env, learner, resume, primitives, identity, status, eval_env=eval_env
+    )
 
 
 def run_experiment(

@@ -79,3 +79,30 @@ def test_an_env_that_cannot_be_copied_is_refused_before_anything_is_written(tmp_
     assert not (tmp_path / "run").exists()
     twin = copy_for_eval(_room("native"))  # the room stepped in C is copied
     assert twin.unwrapped.backend == "native"
+
+
+def test_the_run_s_evaluation_env_is_made_before_its_files(tmp_path, monkeypatch):
+    # (the Trainer is built when training starts, after the run's files are written: an env
+    # that cannot be copied for evaluation must fail when the run is prepared)
+    from hydra import compose, initialize_config_dir
+
+    from coagents import experiment
+    from coagents.config import register_configs
+    from coagents.errors import ConfigError
+    from tests.helpers import ROOT
+
+    register_configs()
+    overrides = ["env=cartpole", "trainer.trials=1", "trainer.episodes=1", "trainer.eval_every=1"]
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=overrides)
+    made = experiment.prepare(cfg, tmp_path / "run")
+    assert made.eval_env is not None and made.eval_env is not made.env
+    made.env.close()
+
+    def refuse(env):
+        raise TypeError("trainer.eval_every: the environment cannot be deep-copied (a lock)")
+
+    monkeypatch.setattr(experiment, "copy_for_eval", refuse)
+    with pytest.raises(ConfigError, match="cannot be deep-copied"):
+        experiment.prepare(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
