@@ -71,6 +71,9 @@ class EnvConfig:
     #: initial Q-values for value-based agents of generic networks: an optimistic
     #: guess of the return drives early exploration (CartPole: +1 per step)
     optimistic_value: float = 0.0
+    #: how K&S (baseline=ks) scores this task's episodes: "return", or "neg_steps"
+    #: where the return misleads (the LIDAR rooms: docs/baselines.md)
+    ks_score: str = "return"
 
 
 @dataclass
@@ -301,6 +304,12 @@ def validate(cfg: DictConfig, allow: AllowList | None = None) -> None:
     container = plain(task, "config")
     check_finite(container, "")
     _at_least(cfg, "trainer.k", 0)
+    if cfg.trainer.k and cfg.get("baseline") is not None:  # (it would be reported, not used)
+        target = str(cfg.baseline.get("_target_", "the baseline")).rsplit(".", 1)[-1]
+        raise ConfigError(
+            f"trainer.k={cfg.trainer.k}: APCA(k) makes a coagent network's groups of nodes "
+            f"take turns, and a baseline ({target}) has none; use trainer.k=0"
+        )
     _at_least(cfg, "trainer.episodes", 1)
     _at_least(cfg, "trainer.trials", 1)
     _at_least(cfg, "trainer.episode_step_cap", 1, optional=True)

@@ -81,3 +81,16 @@ def test_basis_spec_parsing_and_errors():
     with pytest.raises(ValueError, match="obs_low"):
         make_basis("identity", 1, unbounded)
     assert make_basis("identity", 1, unbounded, [-1.0, -2.0], [1.0, 2.0]).n_features == 3
+
+
+def test_bounds_of_another_length_are_refused_by_name():
+    space = spaces.Box(-math.inf, math.inf, (4,))
+    with pytest.raises(ValueError, match=r"obs_low must be one number or 4 .* got 3"):
+        make_basis("fourier", 1, space, obs_low=[0.0, 0.0, 0.0], obs_high=[1.0] * 4)
+    with pytest.raises(ValueError, match=r"obs_high must be one number or 4 .* got 2"):
+        make_basis("fourier", 1, space, obs_low=-1.0, obs_high=[1.0, 2.0])
+    basis = make_basis("identity", 1, space, obs_low=-1.0, obs_high=[1.0, 2.0, 3.0, 4.0])
+    torch.testing.assert_close(
+        basis(torch.tensor([[0.0, 0.5, 1.0, 1.5]], dtype=torch.float64)).double()[0, -4:],
+        torch.tensor([0.5, 0.5, 0.5, 0.5], dtype=torch.float64),
+    )

@@ -89,6 +89,32 @@ def tags(run: Path) -> dict[str, list[str]]:
     return acc.Tags()
 
 
+@pytest.mark.parametrize(
+    ("overrides", "score"),
+    [
+        (["env=cartpole"], "return"),  # (once neg_steps everywhere: K&S learned to fail fast)
+        (["env=gym", "env.id=Acrobot-v1"], "return"),
+        ([], "neg_steps"),  # the LIDAR room, the default env
+        (["env=lidar_room_modified"], "neg_steps"),
+        (["+experiment=ks_fig2"], "neg_steps"),
+        (["env=cartpole", "baseline.score=neg_steps"], "neg_steps"),
+    ],
+)
+def test_ks_scores_by_the_env_s_choice(overrides, score):
+    cfg = composed("baseline=ks", *overrides)
+    assert cfg.baseline.score == score
+
+
+@pytest.mark.parametrize("name", ["ks", "nac", "random"])
+def test_apca_k_is_refused_for_a_baseline(name):
+    # (it was accepted, printed in the header and logged as apca_k, and did nothing)
+    from coagents.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"trainer.k=2: APCA\(k\).*use trainer.k=0"):
+        validate(composed(f"baseline={name}", "env=cartpole", "trainer.k=2"))
+    validate(composed(f"baseline={name}", "env=cartpole", "trainer.k=0"))
+
+
 def test_both_baselines_train_resume_exactly_and_plot_with_the_network(tmp_path):
     runs = {}
     for name, extra in (("ks", ["baseline.t=2"]), ("nac", ["baseline.update_every=40"])):

@@ -100,8 +100,16 @@ def make_basis(
                 "obs_high (the bounds the basis scales by; values outside are clipped)"
             )
     else:
-        low = np.broadcast_to(np.asarray(obs_low, dtype=np.float64).flatten(), (d,)).copy()
-        high = np.broadcast_to(np.asarray(obs_high, dtype=np.float64).flatten(), (d,)).copy()
+        bounds = []
+        for name, value in (("obs_low", obs_low), ("obs_high", obs_high)):
+            value = np.asarray(value, dtype=np.float64).flatten()
+            if value.size not in (1, d):
+                raise ValueError(
+                    f"{name} must be one number or {d} (one per observation entry of "
+                    f"{observation_space}), got {value.size}"
+                )
+            bounds.append(np.broadcast_to(value, (d,)).copy())
+        low, high = bounds
     return Basis(
         kind,
         low,

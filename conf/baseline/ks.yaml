@@ -11,9 +11,10 @@ t: 10                # perturbed policies per iteration
 eta: 0.1             # L2 length of every step
 epsilon: 0.1         # perturbation of every parameter
 episodes_per_policy: 1
-# minus the episode length: on the LIDAR room the (misleading) shaping makes the
-# undiscounted return grow with episode length; use `return` on other envs
-score: neg_steps
+# the env's choice (env.ks_score): `return`, but minus the episode length on the
+# LIDAR rooms, where the (misleading) shaping makes the undiscounted return grow
+# with episode length (docs/baselines.md)
+score: ${env.ks_score}
 gamma: 0.99          # only for score=discounted_return
 empty_zero_group: skip   # an empty +/0/- group zeroes that dimension (t <= 2 never steps)
 resample_first_action: true

@@ -8,3 +8,4 @@ kwargs:
                         # episodic and undiscounted (see docs/paper_network.md)
   noise: 0.1            # velocities scaled by U[0.9, 1.1] per step
 render: true          # periodic frames of room 0 in TensorBoard (drawn only then)
+ks_score: neg_steps      # K&S scores an episode by minus its length here (docs/baselines.md)

@@ -7,3 +7,4 @@ kwargs:
   gamma: 1.0            # see lidar_room.yaml
   noise: 0.1
 render: true          # periodic frames of room 0 in TensorBoard (drawn only then)
+ks_score: neg_steps      # K&S scores an episode by minus its length here (docs/baselines.md)
