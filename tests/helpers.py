@@ -87,3 +87,14 @@ def train(
     if check and result.returncode != 0:
         raise AssertionError(f"train.py failed:\n{result.stdout}\n{result.stderr}")
     return result
+
+
+class TouchPayload:
+    """Unpickled with ``weights_only=False``, this runs ``touch marker``: a load that runs
+    code from a file leaves the marker behind."""
+
+    def __init__(self, marker) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import errno
 import os
 import pickle
-from pathlib import Path
 
 import pytest
 import torch
@@ -21,6 +20,7 @@ from coagents.checkpoint import (
 )
 from coagents.errors import CheckpointError, RunDirError
 from coagents.metrics import check_resume_offset
+from tests.helpers import TouchPayload
 
 IDENTITY = {"run_id": "a" * 32, "config_hash": "b" * 64}
 
@@ -96,19 +96,11 @@ def test_truncated_checkpoint_is_refused(tmp_path):
         load_checkpoint(tmp_path)
 
 
-class Payload:
-    def __init__(self, marker: Path) -> None:
-        self.marker = marker
-
-    def __reduce__(self):
-        return (os.system, (f"touch {self.marker}",))
-
-
 def test_a_pickle_that_runs_code_is_refused_without_running(tmp_path):
     """Issue 10: the refusal quoted torch's advice to reload with weights_only=False, cut short
     at 300 characters before "from a trusted source"; it says why in its own words now."""
     marker = tmp_path / "PWNED"
-    torch.save({"learner": Payload(marker)}, tmp_path / CHECKPOINT_NAME)
+    torch.save({"learner": TouchPayload(marker)}, tmp_path / CHECKPOINT_NAME)
     with pytest.raises(CheckpointError) as info:
         load_checkpoint(tmp_path)
     assert str(info.value) == (

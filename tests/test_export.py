@@ -13,7 +13,7 @@ from coagents.errors import CheckpointError, ConfigError
 from coagents.export import FORMAT, export_trial, load_policy, main
 from coagents.network import CoagentNetwork
 from coagents.resume import load_saved_config
-from tests.helpers import train
+from tests.helpers import TouchPayload, train
 
 TRIALS = 4
 
@@ -96,18 +96,10 @@ def test_the_exported_trial_acts_greedily_as_it_did_inside_the_run(run, tmp_path
     env.close()
 
 
-class Payload:
-    def __init__(self, marker) -> None:
-        self.marker = marker
-
-    def __reduce__(self):
-        return (os.system, (f"touch {self.marker}",))
-
-
 def test_a_policy_file_holding_a_pickle_is_refused_in_our_words(tmp_path):
     """Issue 10: torch's advice to reload with weights_only=False was quoted, cut short."""
     marker, path = tmp_path / "PWNED", tmp_path / "p.pt"
-    torch.save({"format": "coagents-policy", "state": Payload(marker)}, path)
+    torch.save({"format": "coagents-policy", "state": TouchPayload(marker)}, path)
     with pytest.raises(CheckpointError) as info:
         load_policy(path)
     assert str(info.value) == (
