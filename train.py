@@ -47,7 +47,13 @@ from coagents.resume import (
     shell_quote,
     typed_path,
 )
-from coagents.run_dir import holds_run, new_identity, remove_empty, write_config, write_run_files
+from coagents.run_dir import (
+    holds_run,
+    new_identity,
+    remove_empty,
+    write_resumed_config,
+    write_run_files,
+)
 from coagents.safe_instantiate import AllowList
 from coagents.stopping import Interrupted, StopOnSignal, exit_code
 from coagents.trainer import DivergenceError
@@ -166,7 +172,7 @@ def prepare_run(cfg: DictConfig, run_dir: Path, overrides: list[str], hc) -> tup
 
         def write() -> None:
             if changed:
-                write_config(run_dir, cfg)
+                write_resumed_config(run_dir, cfg)
 
         return experiment, write
     holder = holds_run(run_dir)

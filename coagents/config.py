@@ -115,6 +115,10 @@ class LoggerConfig:
 
 @dataclass
 class Config:
+    """The whole schema. A setting added here later must default to the behaviour the
+    code had without it: a run saved before it resumes with that default
+    (:func:`coagents.run_dir.saved_config_hash`)."""
+
     env: EnvConfig = field(default_factory=EnvConfig)
     network: Any = MISSING
     #: a baseline learner (conf/baseline/); when set, it is trained instead of the network

@@ -29,7 +29,7 @@ from coagents.config import (
 )
 from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.metrics import METRICS_NAME, check_resume_offset
-from coagents.run_dir import config_hash, read_identity
+from coagents.run_dir import read_identity, saved_config_hash
 from coagents.safe_instantiate import AllowList, safe_instantiate
 from coagents.trainer import EVAL_DIR, Trainer, TrainerSettings, copy_for_eval
 from coagents.vector_env import make_vector_env
@@ -81,15 +81,15 @@ def build_env(cfg: DictConfig):
         raise ConfigError(f"env (id={cfg.env.id!r}, kwargs={kwargs}): {error}{hint}") from None
 
 
-def check_saved_config(cfg: DictConfig, run_dir: Path) -> dict[str, str]:
-    """The run's identity, once ``cfg`` (its saved config) is the one the run started with.
+def check_saved_config(run_dir: Path) -> dict[str, str]:
+    """The run's identity, once its saved config is the one the run started with.
 
-    Checked before anything is built from ``cfg``: an edited config (say,
+    Checked before anything is built from it: an edited config (say,
     ``_partial_: true`` under ``network:``) could otherwise fail to build with
     a traceback instead of being refused for what it is.
     """
     identity = read_identity(run_dir)
-    if config_hash(cfg) != identity["config_hash"]:
+    if saved_config_hash(run_dir) != identity["config_hash"]:
         raise ConfigError(
             f"{run_dir / '.hydra' / 'config.yaml'} differs from the config the run started with "
             f"(its hash does not match {run_dir / 'run.json'}); a resume runs the run's own config"
@@ -112,7 +112,7 @@ def check_resume(
     before anything is written: the trainer cuts the tables back only after.
     """
     if identity is None:
-        identity = check_saved_config(cfg, run_dir)
+        identity = check_saved_config(run_dir)
     payload = read_checkpoint(run_dir, "cpu")
     path = run_dir / "checkpoint.pt"
     check_checkpoint_identity(payload["identity"], identity, path)
@@ -240,7 +240,7 @@ def prepare(
     """
     run_dir = Path(run_dir)
     if resume:
-        identity = check_saved_config(cfg, run_dir)  # before building anything from cfg
+        identity = check_saved_config(run_dir)  # before building anything from cfg
     torch.set_num_threads(cfg.threads)
     # Eligibility traces decay geometrically; as denormal floats they would make
     # every update tens of times slower on x86 CPUs.

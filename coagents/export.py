@@ -55,7 +55,11 @@ def space_to_dict(space: spaces.Space) -> dict[str, Any]:
     if isinstance(space, spaces.MultiBinary):
         return {"kind": "MultiBinary", "n": np.asarray(space.n).tolist()}
     if isinstance(space, spaces.MultiDiscrete):
-        return {"kind": "MultiDiscrete", "nvec": torch.as_tensor(space.nvec)}
+        return {
+            "kind": "MultiDiscrete",
+            "nvec": torch.as_tensor(space.nvec),
+            "start": torch.as_tensor(space.start),
+        }
     raise TypeError(f"cannot save a {type(space).__name__} space (Box, Discrete, MultiBinary, ...)")
 
 
@@ -69,7 +73,10 @@ def space_from_dict(data: dict[str, Any]) -> spaces.Space:
     if kind == "MultiBinary":
         return spaces.MultiBinary(data["n"])
     if kind == "MultiDiscrete":
-        return spaces.MultiDiscrete(data["nvec"].numpy())
+        start = data.get("start")  # (files of before it was saved: 0)
+        return spaces.MultiDiscrete(
+            data["nvec"].numpy(), start=None if start is None else start.numpy()
+        )
     raise ValueError(f"unknown space kind {kind!r}")
 
 
@@ -112,14 +119,14 @@ def export_trial(
     from coagents.config import validate
     from coagents.experiment import build_env, build_learner
     from coagents.resume import load_saved_config
-    from coagents.run_dir import config_hash, read_identity
+    from coagents.run_dir import read_identity, saved_config_hash
 
     run_dir = Path(run_dir)
     cfg = load_saved_config(run_dir)
     cfg.trainer.resume = None
     validate(cfg, allow)
     identity = read_identity(run_dir)
-    if config_hash(cfg) != identity["config_hash"]:
+    if saved_config_hash(run_dir) != identity["config_hash"]:
         raise ConfigError(f"{run_dir}/.hydra/config.yaml differs from the config the run started")
     trials = int(cfg.trainer.trials)
     if not 0 <= trial < trials:

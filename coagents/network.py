@@ -892,6 +892,9 @@ class CoagentNetwork(_Node):
             "apca": self.schedule.state_dict(),
             "group_was_learning": list(self._group_was_learning),
             "acts": self._acts,
+            # (whether the transition that ends at the latest act was learned: a copy or a
+            # loaded state must neither learn it again nor refuse to learn it)
+            "learned": self.__dict__.get("_learned_at") == self._acts,
         }
         if self.noise is not None and self.node_name == "network":
             state["noise"] = self.noise.state_dict()
@@ -901,6 +904,7 @@ class CoagentNetwork(_Node):
         self.schedule.load_state_dict(state["apca"])
         self._group_was_learning = list(state["group_was_learning"])
         self._acts = int(state["acts"])
+        self.__dict__["_learned_at"] = self._acts if state.get("learned") else None
         if "noise" in state and self.noise is not None:
             self.noise.load_state_dict(state["noise"])
 

@@ -62,6 +62,31 @@ def config_hash(cfg: DictConfig | dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def saved_config_hash(run_dir: str | Path) -> str:
+    """:func:`config_hash` of ``RUN/.hydra/config.yaml`` as saved: what ``run.json`` recorded
+    when the run started (the file holds the resolved config it hashed).
+
+    Taken from the file, not from the config a resume builds (the file merged onto
+    today's schema): a setting added to the schema since the run started is not in
+    the file, and takes its default, which keeps the behaviour the run had
+    (:class:`coagents.config.Config` says so for every new setting).
+    """
+    return config_hash(OmegaConf.to_container(OmegaConf.load(Path(run_dir) / CONFIG_FILE)))
+
+
+def write_resumed_config(run_dir: str | Path, cfg: DictConfig) -> Path:
+    """Rewrite ``RUN/.hydra/config.yaml`` with the :data:`RESUMABLE` settings of ``cfg``
+    (a resume that extends the run), every other line as the run saved it: settings the
+    schema gained since stay out of the file, so its hash stays the run's."""
+    path = Path(run_dir) / CONFIG_FILE
+    saved = OmegaConf.load(path)
+    for key in RESUMABLE:
+        value = OmegaConf.select(cfg, key, default=None)
+        if value is not None or OmegaConf.select(saved, key, default=None) is not None:
+            OmegaConf.update(saved, key, value, merge=False, force_add=True)
+    return write_text_atomic(OmegaConf.to_yaml(saved), path)
+
+
 def new_identity(cfg: DictConfig) -> dict[str, str]:
     return {"run_id": uuid.uuid4().hex, "config_hash": config_hash(cfg)}
 

@@ -78,8 +78,11 @@ class TorchVectorEnv:
         self._action_start = _start(act_space)  # (what to add to a learner's index)
         if isinstance(self._action_start, torch.Tensor):
             self._action_start = self._action_start.to(device)
-        # a numpy env's Box action in its space's dtype (an integer Box: rounded)
+        # a numpy env's Box action in its space's dtype (an integer Box: rounded), and then
+        # in its bounds (a float32 bound cast to float64 may lie just outside the space's)
         self._box_dtype = np.dtype(act_space.dtype) if self.box_action else None
+        if self.box_action:
+            self._box_bounds = (np.asarray(act_space.low), np.asarray(act_space.high))
         discrete_obs = isinstance(obs_space, (spaces.Discrete, spaces.MultiBinary))
         self.obs_dtype = torch.long if discrete_obs else torch.float32
         self._obs_start = int(obs_space.start) if isinstance(obs_space, spaces.Discrete) else 0
@@ -130,7 +133,7 @@ class TorchVectorEnv:
             if self._box_dtype is not None and action.dtype != self._box_dtype:
                 if np.issubdtype(self._box_dtype, np.integer) and action.dtype.kind == "f":
                     action = np.rint(action)
-                action = action.astype(self._box_dtype)
+                action = np.clip(action.astype(self._box_dtype), *self._box_bounds)
         obs, reward, terminated, truncated, info = self.env.step(action)
         obs = self._obs(obs)
         if "_final_obs" in info:
@@ -178,7 +181,12 @@ class TorchVectorEnv:
 
     # -- state for exact resume ---------------------------------------------------------
     def get_state(self) -> dict[str, Any] | None:
-        """Everything needed to continue exactly, or ``None`` if this env cannot say."""
+        """Everything needed to continue exactly, or ``None`` if this env cannot say.
+
+        For a numpy vector env: each copy's plain attributes (:func:`_plain_state`: its
+        position, ``state`` for classic control or ``s`` for toy text, and every other
+        number, flag or numeric array), its random generator and its time limit's count.
+        """
         if self.batched:
             return self.env.get_state() if hasattr(self.env, "get_state") else None
         if not hasattr(self.env, "envs"):  # (copies in other processes, or no copies at all)
@@ -186,12 +194,13 @@ class TorchVectorEnv:
         copies = []
         for sub in self.env.envs:
             inner = sub.unwrapped
-            if not hasattr(inner, "state") or inner.state is None:
+            plain = _plain_state(inner)
+            if plain is None:
                 return None
             elapsed = _find_attr(sub, "_elapsed_steps")
             copies.append(
                 {
-                    "state": torch.as_tensor(np.asarray(inner.state, dtype=np.float64)),
+                    "attrs": plain,
                     "rng": _plain(inner.np_random.bit_generator.state),
                     "elapsed": -1 if elapsed is None else int(elapsed),
                 }
@@ -205,11 +214,47 @@ class TorchVectorEnv:
         self.env.reset()  # arms Gymnasium's wrappers; every copy's state is then overwritten
         for sub, saved in zip(self.env.envs, state["copies"], strict=True):
             inner = sub.unwrapped
-            inner.state = saved["state"].numpy().astype(np.asarray(inner.state).dtype)
+            if "attrs" in saved:
+                for name, value in saved["attrs"].items():
+                    setattr(inner, name, _as_before(value, getattr(inner, name)))
+            else:  # (a checkpoint of before the plain attributes: the position only)
+                inner.state = saved["state"].numpy().astype(np.asarray(inner.state).dtype)
             inner.np_random.bit_generator.state = saved["rng"]
             if saved["elapsed"] >= 0:
                 _set_attr(sub, "_elapsed_steps", saved["elapsed"])
         self.env._autoreset_envs[:] = False
+
+
+#: where Gymnasium's envs keep their position: classic control, toy text
+_POSITIONS = ("state", "s")
+
+
+def _plain_state(env) -> dict[str, Any] | None:
+    """``env``'s attributes that hold a number, a bool or a numeric array, copied (tensors
+    for arrays: a checkpoint loads with ``weights_only``); ``None`` when it keeps no
+    position under a name of :data:`_POSITIONS` (its state is then unknown here).
+
+    Constants (a grid's size, a threshold) come along and are restored to what they
+    were; what changes (the position, a step count, Taxi's ``fickle_step``) is exact.
+    """
+    if all(getattr(env, name, None) is None for name in _POSITIONS):
+        return None
+    plain = {}
+    for name, value in vars(env).items():
+        if isinstance(value, (bool, int, float, np.bool_, np.number)):
+            plain[name] = value.item() if isinstance(value, np.generic) else value
+        elif isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
+            plain[name] = torch.as_tensor(value.copy())
+    return plain
+
+
+def _as_before(value, current):
+    """A saved plain attribute in the type the env holds it in now (numpy stays numpy)."""
+    if isinstance(value, torch.Tensor):
+        return value.numpy().astype(np.asarray(current).dtype)
+    if isinstance(current, np.generic):
+        return type(current)(value)
+    return value
 
 
 def _find_attr(env, name):
@@ -251,7 +296,8 @@ def check_autoreset(env) -> None:
     """Raise ``ValueError`` unless vector env ``env`` runs with ``AutoresetMode.SAME_STEP``
     (its ``metadata["autoreset_mode"]``; unsaid means ``NEXT_STEP``, as for Gymnasium)."""
     mode = getattr(env, "metadata", {}).get("autoreset_mode", AutoresetMode.NEXT_STEP)
-    if mode in (AutoresetMode.SAME_STEP, AutoresetMode.SAME_STEP.value):  # (the enum, or its name)
+    same = AutoresetMode.SAME_STEP
+    if mode in (same, same.value, same.name):  # (the enum, its value "SameStep" or its name)
         return
     raise ValueError(
         f"TorchVectorEnv: the vector env ({type(env).__name__}) runs with autoreset mode "

@@ -5,8 +5,10 @@ from __future__ import annotations
 import io
 import os
 
+import numpy as np
 import pytest
 import torch
+from gymnasium import spaces
 
 from coagents.checkpoint import checksum, load_checkpoint
 from coagents.errors import CheckpointError, ConfigError
@@ -108,3 +110,19 @@ def test_a_policy_file_holding_a_pickle_is_refused_in_our_words(tmp_path):
         "weights_only=False unless you made the file yourself"
     )
     assert not marker.exists()
+
+
+@pytest.mark.parametrize(
+    "space",
+    [
+        spaces.Box(np.float32([-1, 0]), np.float32([1, np.inf]), dtype=np.float32),
+        spaces.Discrete(4, start=-2),
+        spaces.MultiBinary([2, 3]),
+        spaces.MultiDiscrete([2, 5], start=[1, -2]),  # (its start was dropped)
+    ],
+)
+def test_a_policy_file_keeps_its_spaces_whole(space):
+    from coagents.export import space_from_dict, space_to_dict
+
+    again = space_from_dict(space_to_dict(space))
+    assert again == space and type(again) is type(space)

@@ -160,3 +160,33 @@ def test_a_move_to_the_meta_device_is_refused_before_anything_moves():
         net.to("meta")
     assert all(t.device.type == "cpu" for t in [*net.parameters(), *net.buffers()])
     net.act(torch.zeros(B, 2))  # (still whole)
+
+
+def test_whether_the_latest_transition_was_learned_is_part_of_the_state():
+    # (it lived outside the state: a trial taken out, or a state loaded into a fresh network,
+    # learned the transition again; a state from before the learn loaded back was refused)
+    obs, reward, done = torch.zeros(B, 2), torch.ones(B), torch.zeros(B, dtype=torch.bool)
+    net = _network()
+    net.act(obs)
+    net.act(obs)
+    before = copy.deepcopy(net.state_dict())
+    net.learn(reward, done, None)
+    after = net.state_dict()
+    for learned in (net.select_trials([1]), _network()):
+        if learned.batch_size == B:
+            learned.load_state_dict(after)
+        with pytest.raises(RuntimeError, match="already applied the transition"):
+            learned.learn(reward[: learned.batch_size], done[: learned.batch_size], None)
+    net.load_state_dict(before)  # (the transition not learned yet: it learns)
+    net.learn(reward, done, None)
+
+
+def test_learn_arguments_as_lists_are_read_alike_on_both_paths():
+    obs = torch.zeros(B, 2)
+    nets = [_network(), _network()]
+    for net in nets:
+        net.act(obs)
+        net.act(obs)
+    a = nets[0].learn([1.0, 0.0, -1.0], [False, True, False], None)
+    b = nets[1].learn(torch.tensor([1.0, 0.0, -1.0]), torch.tensor([False, True, False]), None)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

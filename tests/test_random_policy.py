@@ -105,8 +105,10 @@ gym.register("coagents-test/Checked-v0", entry_point=_Checked)
         spaces.Discrete(3, start=-1),
         spaces.MultiDiscrete([2, 5], start=[1, -2]),
         spaces.Box(np.array([-1, 0]), np.array([1, 3]), dtype=np.int32),
+        spaces.Box(2**24 + 1, 2**24 + 3, (1,), dtype=np.int64),  # (float32 bounds: 2^24 + 2)
+        spaces.Box(-0.1, 0.1, (2,), dtype=np.float64),  # (float32 -0.1 lies below -0.1)
     ],
-    ids=["discrete", "multidiscrete", "integer-box"],
+    ids=["discrete", "multidiscrete", "integer-box", "large-integer-box", "float64-box"],
 )
 def test_the_env_gets_valid_actions_of_spaces_with_a_start_or_integers(space):
     vec = gym.make_vec("coagents-test/Checked-v0", 2, vectorization_mode="sync", space=space,
@@ -114,7 +116,7 @@ def test_the_env_gets_valid_actions_of_spaces_with_a_start_or_integers(space):
     env = TorchVectorEnv(vec, torch.device("cpu"))
     p = RandomPolicy().setup(env.single_observation_space, space, batch_size=2, seed=0)
     obs = env.reset(seed=0)
-    for _ in range(30):
+    for _ in range(300):
         env.step(p.act(obs))
     env.close()
 

@@ -7,6 +7,7 @@ overrides), 14.6 (a resume writes only into the resumed run).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -21,6 +22,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import OmegaConf
 
 import train as train_script
+from coagents import config as schema
 from coagents.checkpoint import load_checkpoint, read_checkpoint, save_atomic
 from coagents.config import register_configs
 from coagents.errors import CheckpointError, ConfigError, RunDirError
@@ -428,3 +430,47 @@ def test_extending_and_run_control_overrides_are_accepted_and_saved(part):
     saved = OmegaConf.load(part / ".hydra" / "config.yaml")
     assert (saved.trainer.episodes, saved.trainer.checkpoint_every) == (9, 2)
     resume_in_process(part)  # the identity still holds after the rewrite
+
+
+def test_a_run_saved_before_the_schema_gained_a_setting_resumes(tmp_path, monkeypatch):
+    # (the hash was taken of the saved config merged onto today's schema: a setting added
+    # since, env.ks_score, refused every run saved before it as "differs")
+    from coagents import resume
+    from coagents.experiment import check_saved_config
+    from coagents.run_dir import read_identity, write_resumed_config
+
+    run = tmp_path / "run"
+    train(*COMMON, "threads=1", "trainer.stop_after_episodes=1", f"hydra.run.dir={run}")
+    monkeypatch.setattr(resume, "Config", LaterConfig)
+    cfg = resume.load_saved_config(run)
+    assert cfg.env.added_later == "what the code did before"
+    assert check_saved_config(run) == read_identity(run)
+    cfg.trainer.episodes = 5  # (an extended resume rewrites the file: still the run's)
+    write_resumed_config(run, cfg)
+    assert "added_later" not in (run / ".hydra" / "config.yaml").read_text()
+    assert check_saved_config(run) == read_identity(run)
+
+
+@dataclasses.dataclass
+class LaterEnv(schema.EnvConfig):
+    """The env settings with one added after a run was saved."""
+
+    added_later: str = "what the code did before"
+
+
+@dataclasses.dataclass
+class LaterConfig(schema.Config):
+    env: LaterEnv = dataclasses.field(default_factory=LaterEnv)
+
+
+@pytest.mark.parametrize("env_id", ["FrozenLake-v1", "Taxi-v4"])
+def test_a_toy_text_task_resumes_exactly(tmp_path, env_id):
+    # (these keep their position in `s`, not `state`: their checkpoints held no env state,
+    # and the resume command a stop printed was refused)
+    args = ["env=gym", f"env.id={env_id}", "logger.progress=false", "threads=1",
+            "trainer.trials=2", "trainer.episodes=6", "trainer.episode_step_cap=40"]  # fmt: skip
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(*args, f"hydra.run.dir={full}")
+    train(*args, "trainer.stop_after_episodes=3", f"hydra.run.dir={part}")
+    train(f"trainer.resume={part}")
+    assert rows(part) == rows(full) and len(rows(full)) == 12

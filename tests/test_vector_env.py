@@ -342,3 +342,43 @@ class _Cycle(gym.Env):
 
 
 gym.register("coagents-test/Cycle-v0", entry_point=_Cycle)
+
+
+class _Box64(gym.Env):
+    """A float64 Box action space that checks its actions."""
+
+    observation_space = spaces.Box(-1.0, 1.0, (1,))
+    action_space = spaces.Box(-0.1, 0.1, (2,), dtype=np.float64)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        assert self.action_space.contains(action), action
+        self.action = action
+        return np.zeros(1, np.float32), 0.0, False, False, {}
+
+
+gym.register("coagents-test/Box64-v0", entry_point=_Box64)
+
+
+def test_a_float32_action_at_a_bound_reaches_a_float64_space_inside_it():
+    # (float32 -0.1 is -0.10000000149: cast to float64 it lay below the space's -0.1, and
+    # an actor clipped to its bounds gives exactly such actions)
+    env = TorchVectorEnv(_sync("coagents-test/Box64-v0", 2, AutoresetMode.SAME_STEP), "cpu")
+    try:
+        env.reset(seed=0)
+        env.step(torch.tensor([[-0.1, 0.1], [0.05, -0.1]]))
+        sent = np.stack([e.unwrapped.action for e in env.env.envs])
+        assert sent.dtype == np.float64
+        assert sent.tolist() == [[-0.1, 0.1], [np.float32(0.05), -0.1]]
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, "SameStep", "SAME_STEP"])
+def test_same_step_autoreset_is_recognised_as_the_enum_its_value_or_its_name(mode):
+    raw = _NumpyEnv()
+    raw.metadata = {"autoreset_mode": mode}
+    assert TorchVectorEnv(raw, torch.device("cpu")).num_envs == 2

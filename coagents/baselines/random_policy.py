@@ -101,8 +101,11 @@ class RandomPolicy(torch.nn.Module):
         self.generator = torch.Generator(device=self.device).manual_seed(self.seed + 1)
         self.eval_generator = torch.Generator(device=self.device)
         if isinstance(action_space, spaces.Box):
-            low = torch.as_tensor(action_space.low, dtype=dtype, device=self.device)
-            high = torch.as_tensor(action_space.high, dtype=dtype, device=self.device)
+            # (an integer Box's bounds in float64: exact integers up to 2^53, not float32's 2^24)
+            integer = np.issubdtype(action_space.dtype, np.integer)
+            bounds = dict(dtype=torch.float64 if integer else dtype, device=self.device)
+            low = torch.as_tensor(action_space.low, **bounds)
+            high = torch.as_tensor(action_space.high, **bounds)
             self.register_buffer("low", low, persistent=False)
             self.register_buffer("width", high - low, persistent=False)
         return self

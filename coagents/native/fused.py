@@ -768,9 +768,7 @@ def _per_replica(value, dtype, B: int, name: str) -> tuple[torch.Tensor, int]:
     pointer = ready(value, dtype)
     if pointer and value.shape == (B,):
         return value, pointer  # (what the trainer passes: every check in one go)
-    if not isinstance(value, torch.Tensor):
-        raise TypeError(f"learn(): {name} must be a tensor of shape ({B},), got {type(value)}")
-    value = as_c_tensor(value, dtype, f"learn(): {name}")
+    value = as_c_tensor(value, dtype, f"learn(): {name}")  # (a list or an array too, as eager)
     if value.shape != (B,):
         if value.numel() != B:
             raise ValueError(f"learn(): {name} must have shape ({B},), got {tuple(value.shape)}")
