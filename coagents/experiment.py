@@ -122,8 +122,8 @@ def check_resume(
     _check_shapes(learner.state_dict(), state["learner"], path)
     if state["env"] is None:
         raise CheckpointError(
-            f"{path} holds no environment state (this environment cannot save one), so the "
-            "run cannot resume exactly"
+            f"{path} holds no environment state (the environment could not save one when it "
+            "was written), so the run cannot resume exactly"
         )
     check_resume_offset(run_dir, int(state["trainer"]["table_offset"]))
     check_eval_offset(run_dir, state["trainer"])

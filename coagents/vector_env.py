@@ -245,12 +245,26 @@ def _plain_state(env) -> dict[str, Any] | None:
             plain[name] = value.item() if isinstance(value, np.generic) else value
         elif isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
             plain[name] = torch.as_tensor(value.copy())
+    for name in _POSITIONS:  # (a position held otherwise, e.g. a tuple: as numbers, or none)
+        value = getattr(env, name, None)
+        if value is not None and name not in plain:
+            try:
+                plain[name] = torch.as_tensor(np.asarray(value, dtype=np.float64))
+            except (TypeError, ValueError):
+                return None
     return plain
 
 
 def _as_before(value, current):
-    """A saved plain attribute in the type the env holds it in now (numpy stays numpy)."""
+    """A saved plain attribute in the type the env holds it in now (numpy stays numpy, a
+    tuple a tuple)."""
     if isinstance(value, torch.Tensor):
+        if current is None:
+            return value.numpy()
+        if isinstance(current, (tuple, list)):
+            return type(current)(value.tolist())
+        if isinstance(current, torch.Tensor):
+            return value.to(current.dtype)
         return value.numpy().astype(np.asarray(current).dtype)
     if isinstance(current, np.generic):
         return type(current)(value)

@@ -382,3 +382,47 @@ def test_same_step_autoreset_is_recognised_as_the_enum_its_value_or_its_name(mod
     raw = _NumpyEnv()
     raw.metadata = {"autoreset_mode": mode}
     assert TorchVectorEnv(raw, torch.device("cpu")).num_envs == 2
+
+
+class _TuplePosition(gym.Env):
+    """A walk whose position is kept as a tuple (not an array)."""
+
+    observation_space = spaces.Box(-10.0, 10.0, (1,))
+    action_space = spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.state = (0.0,)
+        return np.float32([0.0]), {}
+
+    def step(self, action):
+        x = self.state[0] + (1.0 if action else -1.0) * self.np_random.uniform()
+        self.state = (x,)
+        return np.float32([x]), 0.0, False, False, {}
+
+
+gym.register("coagents-test/TuplePosition-v0", entry_point=_TuplePosition)
+
+
+def test_a_position_kept_as_a_tuple_is_saved_and_restored():
+    # (the plain attributes once left it out: a resume restored the generator, not the position)
+    def make():
+        vec = _sync("coagents-test/TuplePosition-v0", 2, AutoresetMode.SAME_STEP)
+        return TorchVectorEnv(vec, torch.device("cpu"))
+
+    env, twin = make(), make()
+    try:
+        env.reset(seed=0)
+        for _ in range(5):
+            env.step(torch.tensor([1, 0]))
+        twin.set_state(env.get_state())
+        assert [e.unwrapped.state for e in twin.env.envs] == [
+            e.unwrapped.state for e in env.env.envs
+        ]
+        assert isinstance(twin.env.envs[0].unwrapped.state, tuple)
+        for _ in range(5):
+            action = torch.tensor([0, 1])
+            assert torch.equal(env.step(action)[0], twin.step(action)[0])
+    finally:
+        env.close()
+        twin.close()
