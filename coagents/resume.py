@@ -145,6 +145,23 @@ def _refuse_interpolations(node, path: Path, key: str) -> None:
         )
 
 
+_ABSENT = object()
+
+
+def _same_as_saved(key: str, composed: DictConfig, saved: DictConfig) -> bool:
+    """Whether the override of ``key`` gives the value the run saved (the command that
+    started the run, with ``trainer.resume=`` added, changes nothing: it is accepted)."""
+    mine = OmegaConf.select(composed, key, default=_ABSENT)
+    theirs = OmegaConf.select(saved, key, default=_ABSENT)
+    if mine is _ABSENT or theirs is _ABSENT:
+        return False
+
+    def plain(value):
+        return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+
+    return plain(mine) == plain(theirs)
+
+
 def resumed_config(
     run_dir: str | Path, composed: DictConfig, overrides: list[str]
 ) -> tuple[DictConfig, bool, bool]:
@@ -161,16 +178,18 @@ def resumed_config(
         when ``trainer.episodes`` grew.
 
     Raises:
-        ConfigError: naming an override a resume would ignore, or fewer episodes.
+        ConfigError: naming an override a resume would ignore (one that gives the saved
+            value changes nothing and is accepted), or fewer episodes.
     """
     cfg = load_saved_config(run_dir)
     given = override_keys(overrides)
     for key in given:
-        if key not in RESUMABLE:
+        if key not in RESUMABLE and not _same_as_saved(key, composed, cfg):
             raise ConfigError(
                 f"{key}: a resume runs the saved config of {run_dir} and would ignore this "
                 f"override; it accepts only {', '.join(RESUMABLE)} (trainer.episodes to "
-                "extend the run); start a new run to change anything else"
+                "extend the run), and overrides that give the saved values; start a new run "
+                "to change anything else"
             )
     saved_episodes = int(cfg.trainer.episodes)
     changed = False

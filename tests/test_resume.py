@@ -421,6 +421,15 @@ def test_overrides_a_resume_would_ignore_are_refused(part, override, message):
         resume_in_process(part, override)
 
 
+def test_the_run_s_own_command_with_a_resume_added_is_accepted(part):
+    # (overrides that give the saved values change nothing: they were refused all the same,
+    # so re-running the command that started a run with trainer.resume= added failed)
+    experiment, _ = resume_in_process(part, *COMMON, "seed=3", "trainer.k=0")
+    assert experiment.resume and experiment.cfg.seed == 3
+    with pytest.raises(ConfigError, match="seed: a resume runs the saved config"):
+        resume_in_process(part, *COMMON, "seed=4")
+
+
 def test_extending_and_run_control_overrides_are_accepted_and_saved(part):
     experiment, write = resume_in_process(
         part, "trainer.episodes=9", "trainer.checkpoint_every=2", "trainer.stop_after_episodes=4"
