@@ -421,8 +421,9 @@ def compose_sweep_jobs(hydra_app, cfg: DictConfig) -> list[DictConfig]:
 if __name__ == "__main__":
     sys.argv[1:] = resume_argv(sys.argv[1:])
     try:
+        allow = argv_allow(sys.argv[1:])
         for composed in compose_or_refuse(sys.argv[1:]):  # a job may set hydra: (+experiment=)
-            check_hydra_node(composed.hydra, argv_allow(sys.argv[1:]))
+            check_hydra_node(composed.hydra, allow)
     except ConfigError as error:
         fail_early(one_line(error))
     main()

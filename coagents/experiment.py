@@ -98,21 +98,19 @@ def check_saved_config(run_dir: Path) -> dict[str, str]:
 
 
 def check_resume(
-    cfg: DictConfig, run_dir: Path, learner, env, identity: dict[str, str] | None = None
+    cfg: DictConfig, run_dir: Path, learner, env, identity: dict[str, str]
 ) -> tuple[dict[str, str], list]:
     """Check that ``run_dir``'s checkpoint can resume this learner.
 
-    Returns the run's identity (``identity``, if :func:`check_saved_config`
-    gave it already) and the trials' statuses at the checkpoint.
+    Returns the run's identity (``identity``, from :func:`check_saved_config`)
+    and the trials' statuses at the checkpoint.
 
-    Refuses, each with one line naming the file: a run without identity, a
-    saved config changed since the run started, a checkpoint that is empty,
-    damaged, from another run or of other shapes than the learner, and a
-    metrics table or evaluation table the checkpoint does not fit. All of it
+    Refuses, each with one line naming the file (the run's identity and saved
+    config checked already): a checkpoint that is empty, damaged, from
+    another run or of other shapes than the learner, and a metrics table or
+    evaluation table the checkpoint does not fit. All of it
     before anything is written: the trainer cuts the tables back only after.
     """
-    if identity is None:
-        identity = check_saved_config(run_dir)
     payload = read_checkpoint(run_dir, "cpu")
     path = run_dir / "checkpoint.pt"
     check_checkpoint_identity(payload["identity"], identity, path)

@@ -51,14 +51,20 @@ def hydra_quote(value: str) -> str:
     return f"'{escaped}'"
 
 
-def _parses_bare(value: str) -> bool:
+def _hydra_string(text: str) -> str | None:
+    """The string Hydra parses from the override value ``text`` (``None``: not a string,
+    or not Hydra's grammar)."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     try:
-        parsed = OverridesParser.create().parse_override(f"key={value}").value()
+        parsed = OverridesParser.create().parse_override(f"key={text}").value()
     except Exception:  # Hydra's grammar errors
-        return False
-    return isinstance(parsed, str) and parsed == value
+        return None
+    return parsed if isinstance(parsed, str) else None
+
+
+def _parses_bare(value: str) -> bool:
+    return _hydra_string(value) == value
 
 
 def shell_quote(word: str) -> str:
@@ -83,15 +89,10 @@ def typed_path(text: str) -> str:
     whose names hold ``=`` and ``,``); else the string Hydra parses from it
     (``trainer.resume='a=b'``, quoted for Hydra); else ``text``.
     """
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
     if not text or Path(text).exists():
         return text
-    try:
-        parsed = OverridesParser.create().parse_override(f"key={text}").value()
-    except Exception:  # not Hydra's grammar: the path as typed
-        return text
-    return parsed if isinstance(parsed, str) else text
+    parsed = _hydra_string(text)
+    return text if parsed is None else parsed
 
 
 def override_keys(overrides: list[str]) -> list[str]:

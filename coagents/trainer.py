@@ -85,7 +85,7 @@ from tqdm.auto import tqdm
 from coagents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_atomic, write_text_atomic
 from coagents.episodes import EpisodeStats, finite_sum
 from coagents.logger import RunLogger, padded, scalar_values
-from coagents.metrics import MetricsTable
+from coagents.metrics import MetricsTable, read_metrics
 from coagents.task import TaskContext, find_hook, resolve_task
 from coagents.threads import TorchThreads
 from coagents.vector_env import TorchVectorEnv
@@ -368,7 +368,7 @@ class Trainer:
             self.table = MetricsTable(self.run_dir, resume_offset=self.table_offset)
             if self._final_rows is None:  # (an older checkpoint: the rows are in the table)
                 self._final_rows = {}
-                self._keep_final(_table_rows(self.table.path, self.table_offset))
+                self._keep_final(read_metrics(self.table.path))  # (cut back to the offset)
             action = self._extend(action)
         else:
             self.table = MetricsTable(self.run_dir)
@@ -998,17 +998,6 @@ def _eval_table(run_dir: Path, offset: int | None) -> MetricsTable:
     directory = run_dir / EVAL_DIR
     exists = (directory / "metrics.jsonl").is_file()
     return MetricsTable(directory, resume_offset=offset if offset is not None and exists else None)
-
-
-def _table_rows(path: Path, offset: int):
-    """The rows in the first ``offset`` bytes of the table at ``path``."""
-    with open(path, "rb") as handle:
-        read = 0
-        for line in handle:
-            read += len(line)
-            if read > offset:
-                return
-            yield json.loads(line)
 
 
 def _renders(env) -> bool:
