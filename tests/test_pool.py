@@ -38,29 +38,51 @@ def test_the_kernels_build_wherever_a_compiler_is_found():
 needs_kernels = pytest.mark.skipif(native.library() is None, reason="no C compiler")
 
 
+def _shared(call: list[tuple[bool, int]]) -> bool:
+    """Whether both the calling thread and a worker did trials of ``call``."""
+    return len({by_caller for by_caller, _ in call}) == 2
+
+
 def _calls(
-    n: int, threads: int, count: int, pause: float = 0.001, wait_for_workers: float = 0.0
+    n: int,
+    threads: int,
+    count: int,
+    pause: float = 0.001,
+    wait_for_workers: float = 0.0,
+    shared_wanted: int = 0,
+    most: int = 10_000,
 ) -> list[list[tuple[bool, int]]]:
-    """``count`` calls of ``parallel`` over ``n`` trials: per call, in claim order,
-    (done by the calling thread, trial); each trial takes ``pause`` seconds, and the
-    caller's first trial of a call up to ``wait_for_workers`` more, until a worker has
-    claimed one (on a busy machine a worker may otherwise not run for many calls)."""
+    """``count`` calls of ``parallel`` over ``n`` trials, and more (``most`` in all)
+    until ``shared_wanted`` of them were shared with a worker: per call, in claim
+    order, (done by the calling thread, trial). Each trial takes ``pause`` seconds,
+    and the caller's first trial of a call up to ``wait_for_workers`` more, until a
+    worker has claimed one (on a busy machine a worker may otherwise not run for
+    many calls).
+
+    While the pool backs off (pool.c keeps score: after workers that cost more
+    than they saved it runs up to 4,096 calls on the calling thread alone, and an
+    earlier test in this process on a busy machine can have set that going), a
+    call takes no pause: it is still recorded and its order checked, but nothing
+    is there to share, so it need not wait."""
     lib = native.library()
     parallel = lib.parallel
     parallel.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int, RANGE_FN, ctypes.c_void_p]
     parallel.restype = None
+    lib.pool_backoff.argtypes = [ctypes.c_void_p]
+    lib.pool_backoff.restype = ctypes.c_int64
     caller = threading.get_ident()
     lock = threading.Lock()
     calls: list[list[tuple[bool, int]]] = []
+    waits = {"pause": pause, "for_workers": wait_for_workers}
 
     def record(args, b0, b1):
         mine = threading.get_ident() == caller
         with lock:
             first = mine and not any(by_caller for by_caller, _ in calls[-1])
             calls[-1].extend((mine, b) for b in range(b0, b1))
-        if pause:
-            time.sleep(pause)  # (a trial's work, without the GIL: the workers get their share)
-        deadline = time.monotonic() + wait_for_workers
+        if waits["pause"]:
+            time.sleep(waits["pause"])  # (a trial's work, without the GIL: workers get theirs)
+        deadline = time.monotonic() + waits["for_workers"]
         while first and time.monotonic() < deadline:
             with lock:
                 if not all(by_caller for by_caller, _ in calls[-1]):
@@ -68,7 +90,10 @@ def _calls(
             time.sleep(0.0005)
 
     callback = RANGE_FN(record)
-    for _ in range(count):
+    while len(calls) < count or (sum(map(_shared, calls)) < shared_wanted and len(calls) < most):
+        backing_off = lib.pool_backoff(None) > 0
+        waits["pause"] = 0.0 if backing_off else pause
+        waits["for_workers"] = 0.0 if backing_off else wait_for_workers
         calls.append([])
         parallel(n, BIG_WORK, threads, callback, None)
     return calls
@@ -102,7 +127,9 @@ def test_one_thread_goes_forward_and_back():
 @needs_kernels
 def test_the_caller_and_the_workers_claim_from_the_two_ends_and_start_where_they_ended():
     n = 11
-    calls = _calls(n, 2, 60, wait_for_workers=0.05)  # (so that calls are shared when busy)
+    # (waits for a worker, and calls on until some calls are shared, so that a busy
+    # machine, or a back-off an earlier test set going, still gives shared calls)
+    calls = _calls(n, 2, 60, wait_for_workers=0.05, shared_wanted=3)
     shared, previous_last, previous_direction = 0, None, None
     for call in calls:
         assert sorted(b for _, b in call) == list(range(n))  # every trial once
@@ -114,7 +141,7 @@ def test_the_caller_and_the_workers_claim_from_the_two_ends_and_start_where_they
             assert _arc(theirs, n) is not None, theirs
             direction = direction or -_arc(theirs, n)
             assert _arc(theirs, n) == -direction, (mine, theirs)
-        if mine and theirs:
+        if _shared(call):
             shared += 1
             assert theirs[0] == (mine[0] - (direction or 1)) % n or direction is None, (
                 mine,
@@ -127,7 +154,7 @@ def test_the_caller_and_the_workers_claim_from_the_two_ends_and_start_where_they
                 assert direction == -previous_direction
         previous_last = mine[-1] if mine else None
         previous_direction = direction
-    assert shared >= 1  # the workers took part in some calls
+    assert shared >= 3  # the workers took part in some calls
 
 
 @needs_kernels
