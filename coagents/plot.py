@@ -3,12 +3,16 @@
 For every metric asked for (default: the episode length and the return) one
 figure, ``<metric>.png``: the metric per episode, one curve per run with the
 mean +- standard error across its trials, smoothed by a trailing moving
-average (default 10 episodes, as the README's Figure 2), with a title saying
-what is plotted, a y-label that follows the task and the legend outside the
-curves. Labels come from the run's ``task.json`` (written by the trainer from
-the task hook): lengths are "steps to goal" only for tasks with a goal (the
-LIDAR room; file ``steps_to_goal.png``, log y), otherwise "episode length"
-(``episode_length.png``); ``--goal`` / ``--no-goal`` override it.
+average (default 10 episodes, as the README's Figure 2; over the episodes so
+far where fewer have been run), with a title saying what is plotted, a
+y-label that follows the task and the legend outside the curves; the legend's
+n is the number of trials with a value at an episode (a range, ``n = 1–3
+trials``, where trials reach different lengths). Labels come from the runs'
+``task.json`` (written by the trainer from the task hook; every run and every
+job of a sweep): lengths are "steps to goal" only if every task has a goal
+(the LIDAR room; file ``steps_to_goal.png``, log y), otherwise "episode
+length" (``episode_length.png``); ``--goal`` / ``--no-goal`` override it. The
+title names the env where every run has the same one.
 
 A **multirun directory** (Hydra's ``-m`` output: job directories with
 ``metrics.jsonl``) is plotted as one curve per config: jobs whose overrides
@@ -49,6 +53,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import yaml  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from coagents.checkpoint import load_checkpoint  # noqa: E402
@@ -110,24 +115,42 @@ def mean_and_sem(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def smooth(values: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average over ``window`` episodes (1: none)."""
-    if window <= 1:
+    """Trailing moving average over ``window`` episodes (1: none).
+
+    The value at episode ``i`` is the mean of the episodes ``i - window + 1 .. i``
+    that have a value (fewer at the start: the mean of those so far; NaN where
+    none has one), so a run shorter than the window is averaged over what it has,
+    not padded with its first episode, and one missing value does not blank
+    ``window`` episodes.
+    """
+    values = np.asarray(values, dtype=float)
+    if window <= 1 or values.size == 0:
         return values
-    kernel = np.ones(window) / window
-    padded = np.concatenate([np.full(window - 1, values[0]), values])
-    return np.convolve(padded, kernel, mode="valid")
+    known = ~np.isnan(values)
+    total = np.concatenate([[0.0], np.cumsum(np.where(known, values, 0.0))])
+    count = np.concatenate([[0], np.cumsum(known)])
+    end = np.arange(1, len(values) + 1)
+    start = np.maximum(end - window, 0)
+    n = count[end] - count[start]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, (total[end] - total[start]) / np.maximum(n, 1), np.nan)
 
 
 # -- runs and sweeps --------------------------------------------------------------------
 class Curve:
     """One curve: a label, per-episode mean and s.e., and what the spread is over."""
 
-    def __init__(self, label: str, mean, sem, n: int, unit: str, censored: int) -> None:
+    def __init__(
+        self, label: str, mean, sem, n: int, unit: str, censored: int, n_min: int | None = None
+    ) -> None:
         self.label, self.mean, self.sem = label, mean, sem
         self.n, self.unit, self.censored = n, unit, censored
+        #: the fewest with a value at any plotted episode (``n``: at the most)
+        self.n_min = n if n_min is None else n_min
 
     def legend(self) -> str:
-        text = f"{self.label} (n = {self.n} {self.unit}"
+        n = f"{self.n_min}–{self.n}" if self.n_min < self.n else f"{self.n}"
+        text = f"{self.label} (n = {n} {self.unit}"
         if self.censored:
             text += f"; {self.censored} censored ep."
         return text + ")"
@@ -165,11 +188,19 @@ def config_key(overrides: list[str]) -> str:
     return ", ".join(sorted(kept)) or "defaults"
 
 
+def _counts(matrix: np.ndarray) -> tuple[int, int]:
+    """(fewest, most) rows with a value at an episode some row has a value at."""
+    count = np.sum(~np.isnan(matrix), axis=0)
+    count = count[count > 0]
+    return (int(count.min()), int(count.max())) if count.size else (0, 0)
+
+
 def run_curve(label: str, rows: list[dict], key: str) -> Curve:
     matrix = episode_matrix(rows, key)
     mean, sem = mean_and_sem(matrix)
     censored = sum(bool(r.get("censored")) for r in rows)
-    return Curve(label, mean, sem, matrix.shape[0], "trials", censored)
+    low, high = _counts(matrix)
+    return Curve(label, mean, sem, high, "trials", censored, low)
 
 
 def sweep_curves(path: Path, key: str, label: str | None = None) -> list[Curve]:
@@ -195,7 +226,8 @@ def sweep_curves(path: Path, key: str, label: str | None = None) -> list[Curve]:
         for i, m in enumerate(per_seed):
             stacked[i, : len(m)] = m
         mean, sem = mean_and_sem(stacked)
-        curves.append(Curve(text, mean, sem, len(tables), "seeds", censored))
+        low, high = _counts(stacked)
+        curves.append(Curve(text, mean, sem, high, "seeds", censored, low))
     return curves
 
 
@@ -214,22 +246,49 @@ def curves_for(paths: list[Path], labels: list[str] | None, key: str) -> list[Cu
 
 # -- labels from the task ------------------------------------------------------------------
 def task_description(path: Path) -> dict | None:
-    """The ``task.json`` of a run (or of the first job of a sweep), if any."""
-    for run in [path] if is_run(path) else sweep_jobs(path)[:1]:
+    """The ``task.json`` of a run (or of the first job of a sweep that has one), if any."""
+    tasks = task_descriptions(path)
+    return tasks[0] if tasks else None
+
+
+def task_descriptions(path: Path) -> list[dict]:
+    """The ``task.json`` of a run, or of every job of a sweep that has one."""
+    out = []
+    for run in [path] if is_run(path) else sweep_jobs(path):
         file = run / TASK_NAME
         if file.is_file():
-            return json.loads(file.read_text())
-    return None
+            out.append(json.loads(file.read_text()))
+    return out
 
 
 def env_id(path: Path) -> str | None:
     """The env id in the run's (or first job's) saved config, read as YAML only."""
-    for run in [path] if is_run(path) else sweep_jobs(path)[:1]:
+    ids = env_ids(path)
+    return ids[0] if ids else None
+
+
+def env_ids(path: Path) -> list[str]:
+    """The env id of a run, or of every job of a sweep, from the saved config (YAML only)."""
+    out = []
+    for run in [path] if is_run(path) else sweep_jobs(path):
         cfg = run_config(run)
         if cfg is not None:
             value = OmegaConf.select(cfg, "env.id", default=None, throw_on_missing=False)
-            return None if value is None else str(value)
-    return None
+            if value is not None:
+                out.append(str(value))
+    return out
+
+
+def common_task(paths: list[Path]) -> dict | None:
+    """The task of the runs for their labels: lengths are "steps to goal" only if every
+    run (every job of a sweep) has a goal; other labels from the first that has one."""
+    tasks = [t for path in paths for t in task_descriptions(path)]
+    if not tasks:
+        return None
+    labels: dict[str, str] = {}
+    for task in reversed(tasks):
+        labels.update(task.get("labels", {}))
+    return {**tasks[0], "goal": all(t.get("goal") for t in tasks), "labels": labels}
 
 
 def metric_label(key: str, task: dict | None, goal: bool | None) -> str:
@@ -278,11 +337,27 @@ def metric_figure(
     for curve in curves:
         mean, sem = smooth(curve.mean, window), smooth(curve.sem, window)
         episodes = np.arange(1, len(mean) + 1)
+        # a marker where a point has no neighbour to draw a line to (a one-episode run,
+        # an episode between missing values): a line alone would leave it invisible
+        known = np.concatenate([[False], ~np.isnan(mean), [False]])
+        alone = known[1:-1] & ~known[:-2] & ~known[2:]
         (line,) = ax.plot(episodes, mean, label=curve.legend(), lw=1.2)
+        if alone.any():
+            ax.plot(episodes[alone], mean[alone], "o", ms=4, color=line.get_color())
         low = np.maximum(mean - sem, 1e-3) if log else mean - sem
         ax.fill_between(episodes, low, mean + sem, color=line.get_color(), alpha=0.25, lw=0)
+        if alone.any():
+            ax.errorbar(
+                episodes[alone],
+                mean[alone],
+                yerr=[(mean - low)[alone], sem[alone]],
+                fmt="none",
+                ecolor=line.get_color(),
+                alpha=0.5,
+            )
     if log:
         ax.set_yscale("log")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))  # whole episodes
     ax.set_xlabel("episode")
     ax.set_ylabel(f"{label} (mean ± s.e.)")
     ax.grid(True, which="both", alpha=0.3)
@@ -424,8 +499,8 @@ def main(argv: list[str] | None = None) -> list[Path]:
 def _plot(args, parser, out_dir: Path) -> list[Path]:
     """The figures of :func:`main`, written into ``out_dir``."""
     labels = args.labels
-    task = task_description(args.runs[0])
-    envs = {e for e in (env_id(run) for run in args.runs) if e}
+    task = common_task(args.runs)
+    envs = {e for run in args.runs for e in env_ids(run)}
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for key in args.metric:

@@ -180,3 +180,51 @@ def test_an_unwritable_output_directory_is_one_line_naming_the_figure(
         "writable directory with --out)"
     ]
     assert sorted(p.name for p in run.iterdir()) == ["metrics.jsonl", "task.json"]
+
+
+# -- short, uneven and mixed runs (review of what a researcher does with finished runs) ---------
+def test_the_moving_average_averages_the_episodes_so_far_and_skips_missing_values():
+    # at the start the window holds only the episodes so far (it was padded with
+    # episode 0: 10, 11, 13 for a 10-episode window, a curve that was never measured)
+    np.testing.assert_allclose(plot.smooth(np.array([10.0, 20.0, 30.0]), 10), [10, 15, 20])
+    np.testing.assert_allclose(plot.smooth(np.array([1.0, 2, 3, 4, 5]), 2), [1, 1.5, 2.5, 3.5, 4.5])
+    # a missing value (a null return) leaves its neighbours' averages (it blanked the window)
+    np.testing.assert_allclose(
+        plot.smooth(np.array([1.0, np.nan, 3.0, 5.0]), 2), [1.0, 1.0, 3.0, 4.0]
+    )
+    assert np.isnan(plot.smooth(np.array([np.nan, 1.0]), 1)[0])
+
+
+def test_the_legend_gives_the_range_of_n_where_trials_reach_different_lengths(tmp_path):
+    run = write_run(tmp_path / "run", {0: [10, 20, 30], 1: [12], 2: [14, 16]})
+    curve = run_curve("CN", plot.read_metrics(run), "steps")
+    np.testing.assert_allclose(curve.mean, [12.0, 18.0, 30.0])
+    assert curve.legend() == "CN (n = 1\u20133 trials)"  # episode 3 is trial 0's alone
+    # a trial without a finished episode is not counted (trial 1 here: n was 3)
+    rows = [r for r in plot.read_metrics(run) if r["trial"] != 1]
+    assert run_curve("CN", rows, "steps").legend() == "CN (n = 1\u20132 trials)"
+
+
+def test_a_run_of_one_episode_is_drawn_as_a_point_on_whole_episode_ticks():
+    rows = [{"trial": t, "episode": 0, "steps": 300 + t, "censored": True} for t in range(3)]
+    fig = metric_figure([run_curve("CN", rows, "steps")], "steps to goal")
+    ax = fig.axes[0]
+    points = [line for line in ax.get_lines() if line.get_marker() not in ("None", None, "")]
+    assert points and list(points[0].get_ydata()) == [pytest.approx(301.0)]
+    fig.canvas.draw()
+    assert all(float(t).is_integer() for t in ax.get_xticks())
+
+
+def test_a_sweep_over_two_tasks_is_titled_and_labelled_for_both(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(plot, "plot_metric", lambda c, out, label, w, title: calls.append(
+        (label, title)) or out)  # fmt: skip
+    sweep = tmp_path / "sweep"
+    for job, (name, task, env) in enumerate(
+        [("env=lidar_room", GOAL, "LidarRoom-v0"), ("env=cartpole", NO_GOAL, "CartPole-v1")]
+    ):
+        path = write_run(sweep / f"{job}-{name}", {0: [40, 30]}, task=task, overrides=[name])
+        (path / ".hydra" / "config.yaml").write_text(f"env:\n  id: {env}\n")
+    main([str(sweep), "--no-primitives", "--metric", "steps"])
+    # the first job's task and env named both curves: "steps to goal", "..., LidarRoom-v0"
+    assert calls == [("episode length", "Episode length per episode")]
