@@ -115,6 +115,11 @@ def read_metrics(path: str | Path) -> list[dict]:
     """Rows of a table (``path`` is the file or its run directory).
 
     A last line without its newline (a crash mid-write) is ignored.
+
+    Raises:
+        FileNotFoundError: there is no table.
+        RunDirError: a line is not a JSON object (a damaged or foreign file),
+            naming the file and the line.
     """
     path = Path(path)
     if path.is_dir():
@@ -122,9 +127,18 @@ def read_metrics(path: str | Path) -> list[dict]:
     if not path.is_file():
         raise FileNotFoundError(f"no metrics table at {path}")
     rows = []
-    with open(path) as handle:
-        for line in handle:
+    with open(path, encoding="utf-8", errors="replace") as handle:
+        for number, line in enumerate(handle, 1):
             if not line.endswith("\n"):
                 break
-            rows.append(json.loads(line))
+            try:
+                row = json.loads(line)
+            except ValueError:
+                row = None
+            if not isinstance(row, dict):
+                raise RunDirError(
+                    f"{path}, line {number}: not a metrics row (a JSON object per line): "
+                    f"{line.strip()[:40]!r}; the table is damaged or not a metrics table"
+                )
+            rows.append(row)
     return rows

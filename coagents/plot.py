@@ -57,7 +57,7 @@ from matplotlib.ticker import MaxNLocator  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from coagents.checkpoint import load_checkpoint  # noqa: E402
-from coagents.errors import CheckpointError  # noqa: E402
+from coagents.errors import CheckpointError, RunDirError  # noqa: E402
 from coagents.metrics import METRICS_NAME, read_metrics  # noqa: E402
 
 TASK_NAME = "task.json"
@@ -156,6 +156,24 @@ class Curve:
         return text + ")"
 
 
+def table_rows(run: Path) -> list[dict]:
+    """The rows of ``run``'s metrics table, each with a whole ``trial`` and ``episode``.
+
+    Raises:
+        RunDirError: a line is not a row of a metrics table (naming the file and line).
+    """
+    rows = read_metrics(run)
+    for number, row in enumerate(rows, 1):
+        for key in ("trial", "episode"):
+            value = row.get(key)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+                raise RunDirError(
+                    f"{run / METRICS_NAME}, row {number}: {key} = {value!r}, not an index "
+                    "from 0; the table is damaged or not a metrics table"
+                )
+    return rows
+
+
 def is_run(path: Path) -> bool:
     return (path / METRICS_NAME).is_file()
 
@@ -210,7 +228,7 @@ def sweep_curves(path: Path, key: str, label: str | None = None) -> list[Curve]:
         groups.setdefault(config_key(job_overrides(job)), []).append(job)
     curves = []
     for name, jobs in groups.items():
-        tables = [rows for rows in (read_metrics(job) for job in jobs) if rows]
+        tables = [rows for rows in (table_rows(job) for job in jobs) if rows]
         if not tables:
             continue
         text = name if label is None else (label if len(groups) == 1 else f"{label}: {name}")
@@ -236,7 +254,7 @@ def curves_for(paths: list[Path], labels: list[str] | None, key: str) -> list[Cu
     for index, path in enumerate(paths):
         label = labels[index] if labels else None
         if is_run(path):
-            rows = read_metrics(path)
+            rows = table_rows(path)
             if rows:
                 out.append(run_curve(label or path.name, rows, key))
         else:
@@ -480,7 +498,8 @@ def main(argv: list[str] | None = None) -> list[Path]:
     out_dir = args.out or args.runs[0]
     try:
         written = _plot(args, parser, out_dir)
-    except (PlotError, CheckpointError) as error:  # --trial out of range, a damaged checkpoint
+    # --trial out of range, a damaged checkpoint or metrics table
+    except (PlotError, CheckpointError, RunDirError) as error:
         print(f"[plot] {' '.join(str(error).split())}", file=sys.stderr)
         raise SystemExit(2) from None
     except OSError as error:  # a read-only or full disk

@@ -50,13 +50,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from coagents.checkpoint import write_text_atomic
+from coagents.errors import CheckpointError, RunDirError
 from coagents.metrics import read_metrics
-from coagents.plot import episode_matrix, plot_primitives, plot_steps
+from coagents.plot import PlotError, episode_matrix, plot_primitives, plot_steps, table_rows
 
 PAPER_SPEED = {"original": 2.91, "modified": 3.03}
 RANDOM_SPEED = {"original": 0.78, "modified": 1.02}
@@ -240,13 +242,39 @@ def main(argv: list[str] | None = None) -> str:
         if not path:
             parser.error(f"--baseline wants LABEL=RUN, got {item!r}")
         runs[label] = Path(path)
+    if args.smooth < 1:
+        parser.error(f"--smooth must be >= 1, got {args.smooth}")
+    tables = {}
     for label, path in runs.items():
         if not (path / "metrics.jsonl").is_file():
             parser.error(f"{label}: no metrics.jsonl in {path}")
+        try:
+            tables[label] = table_rows(path)
+        except RunDirError as error:
+            parser.error(f"{label}: {error}")
+        if not tables[label]:
+            parser.error(f"{label}: {path / 'metrics.jsonl'} has no finished episode yet")
+    try:
+        text = _write(args, runs, tables)
+    except (PlotError, CheckpointError) as error:  # a damaged checkpoint
+        print(f"[report] {' '.join(str(error).split())}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except OSError as error:  # a read-only or full disk
+        print(
+            f"[report] cannot write {error.filename or args.out}: {error.strerror or error} "
+            "(choose a writable directory with --out)",
+            file=sys.stderr,
+        )
+        raise SystemExit(4) from None
+    print(text)
+    return text
 
+
+def _write(args, runs: dict[str, Path], tables: dict[str, list[dict]]) -> str:
+    """The figures and the table of :func:`main`, written into ``args.out``."""
     args.out.mkdir(parents=True, exist_ok=True)
     plot_steps(
-        [(label, read_metrics(path)) for label, path in runs.items()],
+        list(tables.items()),
         args.out / "figure2.png",
         window=args.smooth,
         label="steps to goal",
@@ -265,7 +293,6 @@ def main(argv: list[str] | None = None) -> str:
     text = table(numbers)
     write_text_atomic(text, args.out / "results.md")
     write_text_atomic(json.dumps(numbers, indent=2) + "\n", args.out / "results.json")
-    print(text)
     return text
 
 

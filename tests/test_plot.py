@@ -228,3 +228,22 @@ def test_a_sweep_over_two_tasks_is_titled_and_labelled_for_both(tmp_path, monkey
     main([str(sweep), "--no-primitives", "--metric", "steps"])
     # the first job's task and env named both curves: "steps to goal", "..., LidarRoom-v0"
     assert calls == [("episode length", "Episode length per episode")]
+
+
+@pytest.mark.parametrize(
+    "content, says",
+    [
+        ("garbage\n", "line 1: not a metrics row"),
+        ('{"trial": 0, "episode": 0, "steps": 5}\n\0\0\0\n', "line 2: not a metrics row"),
+        ('{"steps": 5}\n', "row 1: trial = None, not an index from 0"),
+    ],
+)
+def test_a_damaged_table_is_one_line_naming_it(tmp_path, capsys, content, says):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text(content)
+    with pytest.raises(SystemExit) as info:
+        main([str(run), "--out", str(tmp_path / "figs")])
+    assert info.value.code == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"[plot] {run / 'metrics.jsonl'}, ") and says in line

@@ -97,3 +97,48 @@ def test_table_heads_say_which_speed_is_which(tmp_path):
     from coagents import report
 
     assert "actually moved at" not in report.__doc__.split("**speed moved**")[0]
+
+
+# -- runs that cannot be reported: one line naming the argument, nothing written ------------------
+def _one_line(capsys, info, code):
+    assert info.value.code == code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "Traceback" not in "\n".join(err)
+    return err[-1]
+
+
+@pytest.mark.parametrize(
+    "content, says",
+    [
+        ("", "has no finished episode yet"),
+        ("garbage\n", "line 1: not a metrics row"),
+        ('{"trial": 0, "episode": 0, "steps": 5}\n\0\0\0\n', "line 2: not a metrics row"),
+        ('{"steps": 5}\n', "row 1: trial = None, not an index from 0"),
+    ],
+)
+def test_an_empty_or_damaged_table_is_one_line_naming_it(tmp_path, capsys, content, says):
+    run = tmp_path / "cn"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text(content)
+    with pytest.raises(SystemExit) as info:
+        main(["--original", str(run), "--out", str(tmp_path / "out")])
+    line = _one_line(capsys, info, 2)
+    assert line.startswith(f"python -m coagents.report: error: CN: {run / 'metrics.jsonl'}")
+    assert says in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_damaged_checkpoint_or_an_unwritable_output_is_one_line(tmp_path, capsys):
+    run = write_run(tmp_path / "cn", {0: [(40, 1.0, 10), (30, 2.0, 10)]})
+    (run / "task.json").write_text(json.dumps({"task": "lidar_room", "goal": True}))
+    (run / "checkpoint.pt").write_bytes(b"\x00garbage" * 10)
+    with pytest.raises(SystemExit) as info:
+        main(["--original", str(run), "--out", str(tmp_path / "out")])
+    assert _one_line(capsys, info, 2).startswith(f"[report] {run / 'checkpoint.pt'} is damaged")
+    (run / "checkpoint.pt").unlink()
+    blocked = tmp_path / "file"
+    blocked.write_text("not a directory\n")
+    with pytest.raises(SystemExit) as info:
+        main(["--original", str(run), "--out", str(blocked / "out")])
+    assert _one_line(capsys, info, 4).startswith(f"[report] cannot write {blocked / 'out'}")
+    assert blocked.read_text() == "not a directory\n"
