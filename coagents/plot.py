@@ -40,7 +40,6 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import warnings
@@ -52,13 +51,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-import yaml  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from coagents.checkpoint import load_checkpoint  # noqa: E402
 from coagents.errors import CheckpointError, RunDirError  # noqa: E402
 from coagents.metrics import METRICS_NAME, read_metrics  # noqa: E402
+from coagents.run_dir import read_data  # noqa: E402
 
 TASK_NAME = "task.json"
 #: overrides that do not make a different config (run control, not the experiment)
@@ -193,7 +192,10 @@ def job_overrides(job: Path) -> list[str]:
     path = job / ".hydra" / "overrides.yaml"
     if not path.is_file():
         return [job.name]
-    return [str(item) for item in (yaml.safe_load(path.read_text()) or [])]
+    items = read_data(path, "yaml") or []
+    if not isinstance(items, list):
+        raise RunDirError(f"{path}: not a list of overrides")
+    return [str(item) for item in items]
 
 
 def config_key(overrides: list[str]) -> str:
@@ -275,7 +277,10 @@ def task_descriptions(path: Path) -> list[dict]:
     for run in [path] if is_run(path) else sweep_jobs(path):
         file = run / TASK_NAME
         if file.is_file():
-            out.append(json.loads(file.read_text()))
+            task = read_data(file, "json")
+            if not isinstance(task, dict):
+                raise RunDirError(f"{file}: not a task description (a JSON object)")
+            out.append(task)
     return out
 
 
@@ -403,7 +408,7 @@ def plot_steps(
 # -- primitives ------------------------------------------------------------------------
 def run_config(run_dir: Path):
     path = run_dir / ".hydra" / "config.yaml"
-    return OmegaConf.load(path) if path.is_file() else None
+    return read_data(path, "omegaconf") if path.is_file() else None
 
 
 def primitive_probabilities(run_dir: Path, node: str = "primitives") -> torch.Tensor | None:

@@ -59,6 +59,7 @@ from coagents.checkpoint import write_text_atomic
 from coagents.errors import CheckpointError, RunDirError
 from coagents.metrics import read_metrics
 from coagents.plot import PlotError, episode_matrix, plot_primitives, plot_steps, table_rows
+from coagents.run_dir import read_data
 
 PAPER_SPEED = {"original": 2.91, "modified": 3.03}
 RANDOM_SPEED = {"original": 0.78, "modified": 1.02}
@@ -84,9 +85,7 @@ def run_numbers(run: Path, count: int = 100) -> dict:
     """The table's figures for one run directory (see the module docstring)."""
     rows = read_metrics(run)
     tail = last_episodes(rows, count)
-    summary = (
-        json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}
-    )
+    summary = read_data(run / "summary.json") if (run / "summary.json").is_file() else {}
     trials = sorted({r["trial"] for r in rows})
     per_trial = {t: [r for r in tail if r["trial"] == t] for t in trials}
     per_trial_all = {t: [r for r in rows if r["trial"] == t] for t in trials}
@@ -256,7 +255,7 @@ def main(argv: list[str] | None = None) -> str:
             parser.error(f"{label}: {path / 'metrics.jsonl'} has no finished episode yet")
     try:
         text = _write(args, runs, tables)
-    except (PlotError, CheckpointError) as error:  # a damaged checkpoint
+    except (PlotError, CheckpointError, RunDirError) as error:  # a damaged checkpoint or file
         print(f"[report] {' '.join(str(error).split())}", file=sys.stderr)
         raise SystemExit(2) from None
     except OSError as error:  # a read-only or full disk

@@ -169,3 +169,27 @@ def remove_empty(run_dir: str | Path, existed: str | Path) -> None:
         except OSError:
             return
         path = path.parent
+
+
+def read_data(path: str | Path, kind: str = "auto"):
+    """A run directory's JSON or YAML file (``kind``: ``json``, ``yaml``, ``omegaconf``,
+    or ``auto`` from the suffix), read as data only (safe YAML: a ``!!python`` tag is an
+    error, nothing runs).
+
+    Raises:
+        RunDirError: the file cannot be read or parsed, naming it (one line).
+    """
+    import yaml
+
+    path = Path(path)
+    if kind == "auto":
+        kind = "json" if path.suffix == ".json" else "yaml"
+    try:
+        if kind == "omegaconf":
+            return OmegaConf.load(path)
+        text = path.read_text(encoding="utf-8")
+        return json.loads(text) if kind == "json" else yaml.safe_load(text)
+    except (OSError, UnicodeDecodeError, ValueError, yaml.YAMLError) as error:
+        message = " ".join(str(error).split())
+        what = "JSON" if kind == "json" else "YAML"
+        raise RunDirError(f"{path} is not a readable {what} file ({message})") from None

@@ -80,6 +80,7 @@ from omegaconf import OmegaConf  # noqa: E402
 from coagents.checkpoint import write_text_atomic  # noqa: E402
 from coagents.metrics import read_metrics  # noqa: E402
 from coagents.report import PAPER_SPEED  # noqa: E402
+from coagents.run_dir import read_data  # noqa: E402
 
 #: the paper's steps-to-goal target: within this factor of the straight-line steps
 RATIO_TARGET = 2.5
@@ -164,7 +165,7 @@ def _mean_sem(values: list[float]) -> tuple[float | None, float | None]:
 
 def read_job(path: Path, last: int = 100) -> Job:
     """A job's figures over each trial's last ``last`` episodes (see the module docstring)."""
-    cfg = OmegaConf.load(path / ".hydra" / "config.yaml")
+    cfg = read_data(path / ".hydra" / "config.yaml", "omegaconf")
     env_id = OmegaConf.select(cfg, "env.id")
     if env_id not in TASKS:
         raise ValueError(f"{path}: env.id {env_id!r} is not one of the paper's tasks {list(TASKS)}")
@@ -181,7 +182,7 @@ def read_job(path: Path, last: int = 100) -> Job:
     if not (path / "summary.json").is_file() or not (path / "metrics.jsonl").is_file():
         job.error = "no summary.json or metrics.jsonl (the job did not finish)"
         return job
-    summary = json.loads((path / "summary.json").read_text())
+    summary = read_data(path / "summary.json")
     status = list(summary["status"])
     job.trials, job.episodes = len(status), int(summary["episodes"])
     job.complete_trials = sum(s == "done" for s in status)

@@ -35,10 +35,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 
 from coagents.metrics import read_metrics  # noqa: E402
 from coagents.plot import save_figure  # noqa: E402
+from coagents.run_dir import read_data  # noqa: E402
 
 #: the stock tasks in the order of the README's table
 TASK_ORDER = (
@@ -92,7 +92,7 @@ def learner_name(cfg: dict) -> str:
 
 def command_of(path: Path) -> str:
     """``python train.py`` with the run's overrides, less where and how loudly it wrote."""
-    overrides = yaml.safe_load((path / ".hydra" / "overrides.yaml").read_text()) or []
+    overrides = read_data(path / ".hydra" / "overrides.yaml") or []
     kept = [o for o in overrides if not str(o).startswith(QUIET_PREFIXES)]
     return " ".join(["python train.py", *map(str, kept)])
 
@@ -104,11 +104,11 @@ def read_run(path: str | Path) -> Run:
     config_file = path / ".hydra" / "config.yaml"
     if not config_file.is_file():
         raise ValueError(f"{path}: not a run directory (no {config_file})")
-    cfg = yaml.safe_load(config_file.read_text())
+    cfg = read_data(config_file)
     summary_file = path / "summary.json"
     if not summary_file.is_file():
         raise ValueError(f"{path}: the run has not finished (no {summary_file})")
-    summary = json.loads(summary_file.read_text())
+    summary = read_data(summary_file)
     if summary.get("interrupted"):
         raise ValueError(f"{summary_file}: the run was interrupted; resume it first")
     eval_file = path / "eval" / "metrics.jsonl"

@@ -142,3 +142,30 @@ def test_a_damaged_checkpoint_or_an_unwritable_output_is_one_line(tmp_path, caps
         main(["--original", str(run), "--out", str(blocked / "out")])
     assert _one_line(capsys, info, 4).startswith(f"[report] cannot write {blocked / 'out'}")
     assert blocked.read_text() == "not a directory\n"
+
+
+def test_a_run_file_that_is_not_data_is_one_line_in_every_report_and_runs_nothing(tmp_path, capsys):
+    """A shared run directory whose config holds a ``!!python`` tag, or whose
+    summary is not JSON: each command names the file in one line (exit 2), no code runs."""
+    from coagents import plot, sensitivity, stock_report
+
+    marker = tmp_path / "PWNED"
+    run = write_run(tmp_path / "cn", {0: [(40, 1.0, 10), (30, 2.0, 10)]})
+    (run / ".hydra").mkdir()
+    config = run / ".hydra" / "config.yaml"
+    config.write_text(f'env:\n  id: !!python/object/apply:os.system ["touch {marker}"]\n')
+    (run / ".hydra" / "overrides.yaml").write_text("- seed=0\n")
+    (run / "summary.json").write_text("{not json")
+    for command, argv in [
+        (plot.main, [str(run), "--out", str(tmp_path / "a")]),
+        (sensitivity.main, [str(run), "--out", str(tmp_path / "b")]),
+        (stock_report.main, [str(run), "--out", str(tmp_path / "c")]),
+        (main, ["--original", str(run), "--out", str(tmp_path / "d")]),
+    ]:
+        with pytest.raises(SystemExit) as info:
+            command(argv)
+        line = _one_line(capsys, info, 2)
+        assert f"{config} is not a readable YAML file" in line or (
+            command is main and f"{run / 'summary.json'} is not a readable JSON file" in line
+        ), line
+    assert not marker.exists()
