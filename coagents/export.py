@@ -122,6 +122,8 @@ def export_trial(
     from coagents.run_dir import read_identity, saved_config_hash
 
     run_dir = Path(run_dir)
+    if not (run_dir / ".hydra" / "config.yaml").is_file():
+        raise RunDirError(_not_a_run(run_dir))
     cfg = load_saved_config(run_dir)
     cfg.trainer.resume = None
     validate(cfg, allow)
@@ -163,6 +165,19 @@ def export_trial(
     buffer = io.BytesIO()
     torch.save({"format": FORMAT, "version": VERSION, "checksum": checksum(body), **body}, buffer)
     return write_bytes_atomic(buffer.getbuffer(), out)
+
+
+def _not_a_run(path: Path) -> str:
+    """Why ``path`` cannot be exported: missing, a multirun directory, or no run at all."""
+    if not path.is_dir():
+        return f"{path}: no such run directory"
+    jobs = sorted(p.parent.parent for p in path.glob("*/.hydra/config.yaml"))
+    if jobs:
+        return (
+            f"{path} is not a run but holds {len(jobs)} (a multirun directory?): export one of "
+            f"them, e.g. {jobs[0]}"
+        )
+    return f"{path} is not a run directory (no .hydra/config.yaml; train.py's output is one)"
 
 
 def load_policy(path: str | Path, device: str = "cpu", allow: AllowList | None = None):

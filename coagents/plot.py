@@ -322,6 +322,8 @@ def metric_label(key: str, task: dict | None, goal: bool | None) -> str:
     if key == "return":
         return "return"
     labels = (task or {}).get("labels", {})
+    if key not in labels and key.startswith("td_abs/"):  # (metrics.py: the learning signals)
+        return f"mean |TD error| of {key.split('/', 1)[1]}"
     return labels.get(key, key.replace("_", " "))
 
 

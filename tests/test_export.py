@@ -126,3 +126,21 @@ def test_a_policy_file_keeps_its_spaces_whole(space):
 
     again = space_from_dict(space_to_dict(space))
     assert again == space and type(again) is type(space)
+
+
+def test_a_directory_that_is_not_a_run_is_one_line_saying_what_it_is(run, tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    (sweep / "0-seed=0" / ".hydra").mkdir(parents=True)
+    (sweep / "0-seed=0" / ".hydra" / "config.yaml").write_text("seed: 0\n")
+    for path, says in [
+        (sweep, f"{sweep} is not a run but holds 1 (a multirun directory?): export one of them, "
+         f"e.g. {sweep / '0-seed=0'}"),
+        (tmp_path / "nowhere", f"{tmp_path / 'nowhere'}: no such run directory"),
+        (tmp_path, f"{tmp_path} is not a run directory (no .hydra/config.yaml"),
+    ]:  # fmt: skip
+        with pytest.raises(SystemExit) as info:
+            main([str(path), "--out", str(tmp_path / "p.pt")])
+        assert info.value.code == 2
+        (line,) = capsys.readouterr().err.splitlines()
+        assert line.startswith(f"[export] {says}") and "resumed" not in line, line
+    assert not (tmp_path / "p.pt").exists()

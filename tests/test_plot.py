@@ -247,3 +247,8 @@ def test_a_damaged_table_is_one_line_naming_it(tmp_path, capsys, content, says):
     assert info.value.code == 2
     (line,) = capsys.readouterr().err.splitlines()
     assert line.startswith(f"[plot] {run / 'metrics.jsonl'}, ") and says in line
+
+
+def test_a_td_error_column_is_labelled_with_what_it_measures():
+    assert plot.metric_label("td_abs/agent", NO_GOAL, None) == "mean |TD error| of agent"
+    assert plot.file_name("td_abs/agent", "mean |TD error| of agent") == "td_abs_agent"
