@@ -28,7 +28,7 @@ from coagents import native
 from coagents.native.fused import FusedNode
 from coagents.network import CoagentNetwork, Wire
 from coagents.node import OutputSpec
-from coagents.nodes import BasisNode, Multiplexer
+from coagents.nodes import BasisNode, Concat, Multiplexer
 from coagents.noise import UniformNoise
 from coagents.units import BernoulliActor, QLambda, SoftmaxActor, TDCritic
 from tests.helpers import ROOT, build_node
@@ -996,3 +996,28 @@ def test_step_arguments_on_another_device_are_copied_to_the_cpu():
     with pytest.raises(RuntimeError, match=r"replicas \[2\] were truncated.*final_obs"):
         cut = torch.tensor([False, False, True]).cuda()
         other.act_learn(obs.cuda(), reward.cuda(), done.cuda(), cut)
+
+
+def test_an_eager_node_after_a_fused_segment_reads_this_steps_outputs():
+    # act's steps: eager 'e1', the fused segment of 'q', eager 'cat' (reads q). The torch
+    # code's copies of fused outputs were taken once, at 'e1', before q's segment ran, so
+    # 'cat' read q's output of the step before (zeros at the first): the network's output
+    # was one step late, and the critic over it learned from the wrong features
+    def network(kernel):
+        nodes = {
+            "e1": Wire(QLambda(2, 2, exploration="softmax"), ["obs"]),  # no kernel
+            "q": Wire(QLambda(3, 2, init_std=1.0, epsilon=0.5, kernel=kernel), ["obs"]),
+            "cat": Wire(Concat(), ["q"]),  # no kernel
+            "critic": Wire(TDCritic(kernel=kernel), ["cat"]),
+            "out": Wire(BernoulliActor(2, kernel=kernel), ["cat"], critic="critic"),
+        }
+        return CoagentNetwork(nodes, "out", observation_space=_space(2), batch_size=B, seed=2)
+
+    eager, mixed = network("eager"), network("auto")
+    assert mixed.kernels() == {
+        "e1": "eager", "q": "native", "cat": "eager", "critic": "native", "out": "native",
+    }  # fmt: skip
+    obs = torch.rand(B, 2) * 2 - 1
+    mixed.act(obs)
+    assert torch.equal(mixed.nodes["critic"].x_cur[:, :3], mixed.nodes["q"].a_cur.float())
+    _same_steps(eager, network("auto"), 2, steps=30, rtol=1e-5)

@@ -531,6 +531,8 @@ class Plan(_Owner):
                         ops[0].enabled = 1
                 else:
                     self._run(step, work)
+                if values is not None:  # (copies taken before this segment: its outputs anew)
+                    self._refresh(values, step)
             else:  # a node without a kernel, on its torch code
                 values = self._eager_act(step, values)
         if self.output is not None:
@@ -559,6 +561,15 @@ class Plan(_Owner):
             for name, slot in self.slots.items()
             if slot.tensor is not None
         }
+
+    def _refresh(self, values: dict, segment: _Segment) -> None:
+        """Copy anew into ``values`` the outputs that ``segment``'s ops have just written
+        (an eager node after it must read this step's, not the copy an earlier eager
+        node's :meth:`_values` took before the segment ran)."""
+        bound, slots = self.bound, self.slots
+        for name in segment.names:
+            if name in bound and name in slots:
+                values[name] = slots[name].value().clone()
 
     def _eager_act(self, name: str, values):
         if values is None:
