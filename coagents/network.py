@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import copy
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -158,8 +159,62 @@ def _topological_order(graph: dict[str, Wire]) -> list[str]:
                     ready.append(other)
     if len(order) < len(graph):
         stuck = sorted(set(graph) - set(order))
+        served = _critic_downstream(graph, stuck)
+        if served is not None:  # (the inputs alone have no cycle: a critic edge closes it)
+            name, path = served
+            critic = graph[name].critic
+            raise ValueError(
+                f"node '{name}' learns from critic '{critic}', but '{critic}' reads its output "
+                f"({' -> '.join(path)}), so the inputs have no cycle but the critic edge closes "
+                f"one: a critic is ordered before the nodes it serves, and one whose state "
+                f"holds an actor's own action values that action, not the state, so its TD "
+                f"error is no advantage for the actor; wire '{critic}' to nodes upstream of "
+                f"'{name}', or give '{name}' a critic of its own"
+            )
         raise ValueError(f"the network has a cycle through nodes {stuck}")
     return order
+
+
+def _critic_downstream(graph: dict[str, Wire], stuck: list[str]):
+    """``(actor, path from it to its critic)`` if the input edges alone have no cycle and
+    some actor's critic reads the actor's output (through ``path``); else ``None``."""
+    readers: dict[str, list[str]] = {name: [] for name in graph}
+    for name, node in graph.items():
+        for source in node.inputs:
+            if source != INPUT:
+                readers[source].append(name)
+    state: dict[str, int] = {}  # a depth-first search for a cycle of input edges
+
+    def cyclic(name: str) -> bool:
+        state[name] = 1
+        for reader in readers[name]:
+            if state.get(reader) == 1 or (reader not in state and cyclic(reader)):
+                return True
+        state[name] = 2
+        return False
+
+    if any(name not in state and cyclic(name) for name in graph):
+        return None
+    for name in stuck:
+        critic = graph[name].critic
+        if critic is None:
+            continue
+        parents, frontier = {name: None}, [name]  # breadth first, from the actor
+        while frontier and critic not in parents:
+            nxt = []
+            for node in frontier:
+                for reader in readers[node]:
+                    if reader not in parents:
+                        parents[reader] = node
+                        nxt.append(reader)
+            frontier = nxt
+        if critic in parents:
+            path, node = [], critic
+            while node is not None:
+                path.append(node)
+                node = parents[node]
+            return name, path[::-1]
+    return None
 
 
 class CoagentNetwork(_Node):
@@ -276,7 +331,18 @@ class CoagentNetwork(_Node):
         unknown = set(apca) - {"k", "groups"}
         if unknown:
             raise ValueError(f"apca: unknown keys {sorted(unknown)}; expected k, groups")
-        groups = [list(g) for g in (apca.get("groups") or [])]
+        raw_groups = apca.get("groups") or []
+        if isinstance(raw_groups, str) or not isinstance(raw_groups, Sequence):
+            raise TypeError(
+                f"apca.groups must be a list of lists of node names, got {raw_groups!r}"
+            )
+        for index, group in enumerate(raw_groups):
+            if isinstance(group, str) or not isinstance(group, Sequence):
+                raise TypeError(
+                    f"apca.groups[{index}] must be a list of node names, got {group!r} (each "
+                    f"group is a list: groups=[['agent'], ['features', 'primitives']])"
+                )
+        groups = [list(g) for g in raw_groups]
         seen: dict[str, int] = {}
         for index, group in enumerate(groups):
             if not group:
@@ -296,7 +362,14 @@ class CoagentNetwork(_Node):
                 if not module.learns:
                     raise ValueError(f"apca.groups[{index}]: node '{name}' does not learn")
                 seen[name] = index
-        schedule = APCASchedule(k=int(apca.get("k", 0)), n_groups=max(len(groups), 1))
+        k = apca.get("k", 0)
+        try:  # (an integer of any kind, numpy's included; not 2.5, "3" or True)
+            k = operator.index(k) if not isinstance(k, bool) else None
+        except TypeError:
+            k = None
+        if k is None:
+            raise ValueError(f"apca: k must be an integer >= 0, got {apca.get('k')!r}")
+        schedule = APCASchedule(k=k, n_groups=max(len(groups), 1))
         if schedule.k and len(groups) < 2:
             given = "no groups" if not groups else f"one group, {groups[0]}"
             raise ValueError(

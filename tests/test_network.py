@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
@@ -283,6 +284,24 @@ def test_cycle_is_reported():
         build(nodes)
 
 
+def test_a_critic_that_reads_an_actor_it_serves_is_refused_with_the_path():
+    # no cycle of inputs: the critic edge closes it (it had been reported as "a cycle
+    # through nodes [...]" of every node on the way, with nothing to say why)
+    nodes = small_paper_nodes()
+    nodes["critic"] = Wire(TDCritic(), ["action"])
+    with pytest.raises(
+        ValueError,
+        match=r"node 'primitives' learns from critic 'critic', but 'critic' reads its output "
+        r"\(primitives -> action -> critic\), so the inputs have no cycle",
+    ):
+        build(nodes)
+    nodes = small_paper_nodes()  # a cycle of inputs stays a cycle
+    nodes["features"].inputs = ["agent"]
+    nodes["critic"] = Wire(TDCritic(), ["action"])
+    with pytest.raises(ValueError, match=r"the network has a cycle through nodes"):
+        build(nodes)
+
+
 def test_shape_mismatch_names_the_node():
     nodes = small_paper_nodes()
     nodes["critic"] = Wire(TDCritic(in_features=999), ["features"])
@@ -330,6 +349,22 @@ def test_bad_apca_groups():
         build(small_paper_nodes(), apca={"k": 1, "groups": [["agent"], ["feat"]]})
     with pytest.raises(ValueError, match="is a critic"):
         build(small_paper_nodes(), apca={"k": 1, "groups": [["agent"], ["critic"]]})
+
+
+def test_apca_k_that_is_not_an_integer_and_groups_that_are_not_lists_are_refused():
+    # int() had made k=2.5 APCA(2) and k=True APCA(1), silently; a group given as a name
+    # was split into its letters ("agent" -> unknown node 'a'), or, for one-letter names,
+    # taken as a group of that node
+    groups = [["agent"], ["features", "primitives"]]
+    for k in (2.5, "3", True, None):
+        with pytest.raises(ValueError, match=f"apca: k must be an integer >= 0, got {k!r}"):
+            build(small_paper_nodes(), apca={"k": k, "groups": groups})
+    with pytest.raises(TypeError, match=r"apca.groups\[0\] must be a list of node names, "
+                       r"got 'agent'"):  # fmt: skip
+        build(small_paper_nodes(), apca={"k": 1, "groups": ["agent", "features"]})
+    with pytest.raises(TypeError, match=r"apca.groups must be a list of lists"):
+        build(small_paper_nodes(), apca={"k": 1, "groups": "agent"})
+    assert build(small_paper_nodes(), apca={"k": np.int64(3), "groups": groups}).schedule.k == 3
 
 
 def test_apca_with_nothing_to_alternate_is_an_error_that_names_the_fix():
