@@ -261,6 +261,7 @@ class CoagentNetwork(_Node):
         if output not in graph:
             raise ValueError(f"output '{output}' is not a node; nodes: {sorted(graph)}")
         self._check_learning_signals(graph)
+        self._check_credit_gates(graph)
         self.order = _topological_order(graph)
         self.graph = graph
         self.output_name = output
@@ -307,6 +308,24 @@ class CoagentNetwork(_Node):
                     f"node '{name}' ({type(module).__name__}) computes its own learning signal; "
                     f"it cannot take a TD error from critic '{node.critic}'"
                 )
+
+    @staticmethod
+    def _check_credit_gates(graph: dict[str, Wire]) -> None:
+        """A nested network takes no credit gates (its units are its own nodes'), so a
+        gating multiplexer over one would let its unselected units learn, silently."""
+        for name, node in graph.items():
+            module = node.module
+            if not isinstance(module, Multiplexer) or not module.gate_credit:
+                continue
+            for source in node.inputs[1:]:
+                if source in graph and isinstance(graph[source].module, CoagentNetwork):
+                    raise ValueError(
+                        f"node '{name}' (Multiplexer, gate_credit=True): its source '{source}' "
+                        "is a nested CoagentNetwork, which cannot tell which of its units were "
+                        "selected, so its unselected units would learn from every step; set "
+                        "gate_credit=False (every unit then learns from every step, openly), "
+                        f"or wire the units of '{source}' into this network"
+                    )
 
     @staticmethod
     def _parse_apca(apca, graph: dict[str, Wire]) -> tuple[APCASchedule, list[list[str]]]:

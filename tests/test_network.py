@@ -302,6 +302,29 @@ def test_a_critic_that_reads_an_actor_it_serves_is_refused_with_the_path():
         build(nodes)
 
 
+def test_a_gating_multiplexer_over_nested_networks_is_refused():
+    # a nested network's learn ignored the gates: its unselected units learned from every
+    # step, while the same units wired flat did not
+    def sub():
+        return CoagentNetwork(
+            {"c": Wire(TDCritic(), ["obs"]), "b": Wire(BernoulliActor(3), ["obs"], critic="c")},
+            "b",
+        )
+
+    def nodes(gate_credit):
+        return {
+            "sel": Wire(QLambda(1, 2), ["obs"]),
+            "s0": Wire(sub(), ["obs"]),
+            "s1": Wire(sub(), ["obs"]),
+            "mux": Wire(Multiplexer(gate_credit=gate_credit), ["sel", "s0", "s1"]),
+        }
+
+    said = r"node 'mux' \(Multiplexer, gate_credit=True\): its source 's0' is a nested Coag"
+    with pytest.raises(ValueError, match=said + r"entNetwork.*set gate_credit=False"):
+        CoagentNetwork(nodes(True), "mux")
+    assert CoagentNetwork(nodes(False), "mux").setup(spaces.Box(-1.0, 1.0, (2,))).output
+
+
 def test_shape_mismatch_names_the_node():
     nodes = small_paper_nodes()
     nodes["critic"] = Wire(TDCritic(in_features=999), ["features"])
