@@ -398,6 +398,8 @@ def compose_or_refuse(argv: list[str]) -> list[DictConfig]:
 
 
 BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+#: from this many jobs on, the check of a sweep's configs says that it is under way
+MANY_JOBS = 200
 
 
 def compose_sweep_jobs(hydra_app, cfg: DictConfig) -> list[DictConfig]:
@@ -411,11 +413,14 @@ def compose_sweep_jobs(hydra_app, cfg: DictConfig) -> list[DictConfig]:
     params = [f"{key}={value}" for key, value in (sweeper.get("params") or {}).items()]
     parser = OverridesParser.create(config_loader=hydra_app.config_loader)
     parsed = parser.parse_overrides([*params, *cfg.hydra.overrides.task])
-    return [
-        hydra_app.config_loader.load_sweep_config(cfg, list(job))
-        for batch in BasicSweeper.split_arguments(parsed, None)
-        for job in batch
-    ]
+    jobs = [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+    if len(jobs) >= MANY_JOBS:  # (0.13-0.15 s each here: 15 minutes for ks_grid)
+        print(
+            f"[train] checking the configs of the sweep's {len(jobs)} jobs before any starts",
+            file=sys.stderr,
+            flush=True,
+        )
+    return [hydra_app.config_loader.load_sweep_config(cfg, list(job)) for job in jobs]
 
 
 if __name__ == "__main__":

@@ -82,3 +82,21 @@ def test_the_unbounded_hint_says_only_what_is_true():
     assert unbounded_hint(hint_cfg(ignores, obs_low=None), OPEN, gamma) is None
     bounded = SimpleNamespace(single_observation_space=spaces.Box(-1.0, 1.0, (2,)))
     assert unbounded_hint(hint_cfg(ignores), bounded, BOUNDS) is None
+
+
+# -- a big sweep's check says it is under way ----------------------------------------------------
+def test_the_check_of_a_big_sweep_says_it_is_under_way(monkeypatch, capsys):
+    """Each job's config is composed before any job starts (0.13-0.15 s a job here), so a grid
+    of thousands waits minutes: from ``MANY_JOBS`` on, one line says why, with the count."""
+    import train as train_script
+
+    monkeypatch.setattr(train_script, "MANY_JOBS", 3)
+    configs = train_script.compose_or_refuse(["-m", "env=cartpole", "seed=0,1"])
+    assert len(configs) == 3 and capsys.readouterr().err == ""  # the sweep's and 2 jobs'
+    configs = train_script.compose_or_refuse(
+        ["-m", "env=cartpole", "seed=0,1", "trainer.trials=1,2"]
+    )
+    assert [c.seed for c in configs[1:]] == [0, 0, 1, 1]
+    assert capsys.readouterr().err == (
+        "[train] checking the configs of the sweep's 4 jobs before any starts\n"
+    )
