@@ -118,10 +118,11 @@ def test_one_thread_goes_forward_and_back():
     calls = _calls(n, 1, 4)
     orders = [[b for _, b in call] for call in calls]
     assert all(by_caller for call in calls for by_caller, _ in call)
-    forward, backward = list(range(n)), list(range(n - 1, -1, -1))
-    # each call begins with the trial the last one ended with, the other way round
-    assert orders[1:] in ([backward, forward, backward], [forward, backward, forward])
-    assert orders[0] == orders[2]
+    # each call goes once round the circle (from wherever an earlier call of 13 trials in
+    # this process left the order: 0 when none did), and the next begins with the trial
+    # it ended with, the other way round
+    assert all(sorted(order) == list(range(n)) and _arc(order, n) for order in orders)
+    assert all(later == earlier[::-1] for earlier, later in zip(orders, orders[1:]))
 
 
 @needs_kernels
