@@ -444,3 +444,40 @@ def test_tabular_learner_checks_its_discount_and_sizes():
 def test_other_arguments_get_clear_errors(call, message):
     with pytest.raises(ValueError, match=re.escape(message)):
         call()
+
+
+# ----- rounding floors and input precision ----------------------------------------------
+
+
+def test_python_floats_are_read_as_float64_not_rounded_to_float32():
+    # torch.as_tensor makes a list of Python floats float32: P, R and d0 lost ~1e-8 and
+    # V ~2e-7, and a list row off by 1e-7 passed under the float32 floor despite tol=1e-9
+    listed = FiniteMDP(MDP.P.tolist(), MDP.R.tolist(), MDP.d0.tolist(), MDP.gamma, MDP.terminal)
+    for field in ("P", "R", "d0"):
+        assert torch.equal(getattr(listed, field), getattr(MDP, field)), field
+    assert torch.equal(evaluate_policy(MDP, POLICY.tolist()), evaluate_policy(MDP, POLICY))
+    with pytest.raises(ValueError, match=re.escape("policy[0, :] (s=0) sums to 1.0000001")):
+        evaluate_policy(MDP, [[0.5, 0.5 + 1e-7]] * S)
+
+
+@pytest.mark.parametrize("tol", [0.0, 1e-17])
+def test_tol_0_constructions_do_not_fail_on_their_own_rounding(tol):
+    # "R is the mean" and "PR = P R" had no rounding floor: with tol = 0 conjugate_mdp and
+    # augmented_mdp refused their own output ("PR[0, 0, 3] = -0.2233 but P * R there is -0.2233")
+    for base in (MDP, random_mdp(5, 3, seed=0)):  # with and without a reward distribution
+        m = dataclasses.replace(base, tol=tol)
+        n, a = m.n_states, m.n_actions
+        m_c = conjugate_mdp(m, rows((n, U, a), 5))
+        m_a = augmented_mdp(m, rows((n, U), 6))
+        conjugate_mdp(m_a, rows((n * U, 2, a), 7))  # M^C of M^A: a PR built from a PR
+        assert m_c.tol == m_a.tol == tol
+    with pytest.raises(ValueError, match=re.escape("PR[0, 0, 0] = ")):  # still a floor
+        FiniteMDP(MDP.P, MDP.R, MDP.d0, 0.9, tol=0.0, PR=MDP.weighted_R + 1e-12)
+
+
+def test_float32_reward_distribution_with_its_float32_mean_is_accepted():
+    values, probs = MDP.reward_values.float(), MDP.reward_probs.float()
+    m = FiniteMDP(MDP.P.float(), probs @ values, MDP.d0.float(), 0.9, MDP.terminal, values, probs)
+    assert (m.R - MDP.R).abs().max() < 1e-6
+    with pytest.raises(ValueError, match="R must be the expected reward"):  # a floor, not a licence
+        FiniteMDP(MDP.P, probs @ values + 1e-5, MDP.d0, 0.9, MDP.terminal, values, probs)

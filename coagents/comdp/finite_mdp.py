@@ -48,10 +48,13 @@ from coagents.comdp.validation import (  # noqa: F401  (re-exported: the package
     _index,
     as_distributions,
     as_float64,
+    as_tensor,
     check_distributions,
     check_finite,
     check_gamma,
+    check_int,
     check_shape,
+    rounding_tol,
 )
 
 TERMINAL_HINT = (
@@ -111,6 +114,8 @@ class FiniteMDP:
             raise ValueError(f"tol must be a number >= 0, got {tol}")
         put("tol", tol)
 
+        # the dtypes the inputs came in: the floor of the "R is the mean" and "PR = P R" checks
+        dtypes = {"P": as_tensor("P", self.P).dtype, "R": as_tensor("R", self.R).dtype}
         P = as_float64("P", self.P)
         if P.dim() != 3 or P.shape[0] != P.shape[2]:
             raise ValueError(f"P must have shape [S, A, S], got {list(P.shape)}")
@@ -137,8 +142,19 @@ class FiniteMDP:
             check_shape("terminal", terminal, (S,), "[S]")
         put("terminal", terminal)
 
-        self._check_reward_distribution(S, A)
-        self._check_PR(S, A)
+        self._check_reward_distribution(S, A, dtypes)
+        self._check_PR(S, A, dtypes)
+
+    def _rounding_allowance(self, dtypes: list[torch.dtype], n_terms: int) -> float:
+        """``max(tol, rounding_tol(least precise of dtypes and float64, n_terms))``.
+
+        The floor of the "R is the mean" and "PR = P R" checks: ``n_terms``
+        roundings in the least precise dtype among the inputs compared (as the
+        "sums to 1" checks have), so ``tol = 0`` or float32 inputs do not turn one
+        ulp of rounding into an error.
+        """
+        floor = max(rounding_tol(d, n_terms) for d in [*dtypes, DTYPE])
+        return max(self.tol, floor)
 
     def _reward_scale(self) -> float:
         """``max(1, max |R|)``: the scale of the "R is the mean" and "PR = P R" checks."""
@@ -147,12 +163,16 @@ class FiniteMDP:
             scale = max(scale, float(self.reward_values.detach().abs().max()))
         return max(1.0, scale)
 
-    def _check_reward_distribution(self, S: int, A: int) -> None:
+    def _check_reward_distribution(self, S: int, A: int, dtypes: dict) -> None:
         values, probs = self.reward_values, self.reward_probs
         if values is None and probs is None:
             return
         if values is None or probs is None:
             raise ValueError("reward_values and reward_probs must be given together")
+        dtypes = dtypes | {
+            "reward_values": as_tensor("reward_values", values).dtype,
+            "reward_probs": as_tensor("reward_probs", probs).dtype,
+        }
         values = as_float64("reward_values", values)
         if values.dim() != 1 or values.shape[0] == 0:
             raise ValueError(
@@ -164,7 +184,11 @@ class FiniteMDP:
         object.__setattr__(self, "reward_values", values)
         object.__setattr__(self, "reward_probs", probs)
         mean = probs @ values
-        off = (mean - self.R).abs() > self.tol * self._reward_scale()
+        # K products summed, plus the renormalisation of probs and the rounding of R
+        allowed = self._rounding_allowance(
+            [dtypes[n] for n in ("R", "reward_values", "reward_probs")], 2 * K + 2
+        )
+        off = (mean - self.R).detach().abs() > allowed * self._reward_scale()
         if off.any():
             idx = _index(off.detach())
             raise ValueError(
@@ -172,14 +196,17 @@ class FiniteMDP:
                 f"distribution there is {mean[idx].item():.12g}; R must be the expected reward"
             )
 
-    def _check_PR(self, S: int, A: int) -> None:
+    def _check_PR(self, S: int, A: int, dtypes: dict) -> None:
         if self.PR is None:  # stays None (so dataclasses.replace with a new R stays right)
             return
         product = self.P * self.R
+        dtypes = dtypes | {"PR": as_tensor("PR", self.PR).dtype}
         PR = as_float64("PR", self.PR)
         check_shape("PR", PR, (S, A, S), "[S, A, S]")
         check_finite("PR", PR)
-        off = (PR - product).detach().abs() > self.tol * self._reward_scale()
+        # a product and a quotient apart (M^C's R^C = PR^C / P^C), in the inputs' dtypes
+        allowed = self._rounding_allowance([dtypes[n] for n in ("P", "R", "PR")], 4)
+        off = (PR - product).detach().abs() > allowed * self._reward_scale()
         if off.any():
             idx = _index(off)
             raise ValueError(

@@ -58,11 +58,19 @@ def _label(index: tuple[int, ...], axes: tuple[str, ...] | None) -> str:
 
 
 def as_tensor(name: str, value: object) -> Tensor:
-    """``value`` as a tensor of its own dtype (a tensor as is); a clear error if impossible."""
+    """``value`` as a tensor of its own dtype (a tensor as is); a clear error if impossible.
+
+    Python floats (lists, nested lists, scalars) are float64: ``torch.as_tensor``
+    would make them torch's default float32, rounding every value to float32 and
+    giving the row checks float32's rounding floor. Arrays keep their dtype.
+    """
     if isinstance(value, Tensor):
         return value
     try:
-        return torch.as_tensor(value)
+        tensor = torch.as_tensor(value)
+        if tensor.is_floating_point() and getattr(value, "dtype", None) is None:
+            tensor = torch.as_tensor(value, dtype=DTYPE)  # Python floats are doubles
+        return tensor
     except (TypeError, ValueError, RuntimeError) as err:
         raise ValueError(f"{name} must be convertible to a tensor: {err}") from err
 
