@@ -481,3 +481,33 @@ def test_float32_reward_distribution_with_its_float32_mean_is_accepted():
     assert (m.R - MDP.R).abs().max() < 1e-6
     with pytest.raises(ValueError, match="R must be the expected reward"):  # a floor, not a licence
         FiniteMDP(MDP.P, probs @ values + 1e-5, MDP.d0, 0.9, MDP.terminal, values, probs)
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        # random_mdp's sizes (were: a TypeError from torch.zeros, a torch RuntimeError,
+        # a message about n_terminal for n_states = 0, and n_reward_values = -1 accepted)
+        (lambda: random_mdp(2.5, 2), "n_states must be an integer >= 1, got 2.5"),
+        (lambda: random_mdp(0, 2), "n_states must be an integer >= 1, got 0"),
+        (lambda: random_mdp(3, -1), "n_actions must be an integer >= 1, got -1"),
+        (lambda: random_mdp(3, 2, n_reward_values=-1), "n_reward_values must be an integer >= 0"),
+        (lambda: random_mdp(3, 2, n_terminal=-1), "n_terminal must be an integer >= 0, got -1"),
+        (lambda: random_mdp(3, 2, seed=0.5), "seed must be an integer"),
+        # an agent with no codes (was: "P must have at least one state and one action", of M^C)
+        (lambda: conjugate_mdp(MDP, torch.zeros(S, 0, A)), "pi must have every size in [S, U, A]"),
+        (lambda: augmented_mdp(MDP, torch.zeros(S, 0)), "f must have every size in [S, U] >= 1"),
+        # a row of -inf logits (was: "pi[0, 0, 0] = nan is not finite", an internal name)
+        (
+            lambda: joint_return(MDP, torch.full((S, U, A), -float("inf")), torch.zeros(S, U)),
+            "theta[0, 0, :] is all -inf",
+        ),
+        (
+            lambda: conjugate_return(MDP, PI, torch.full((S, U), -float("inf"))),
+            "theta_c[0, :] is all -inf",
+        ),
+    ],
+)
+def test_sizes_and_logit_rows_get_clear_errors(call, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        call()

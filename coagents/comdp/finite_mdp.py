@@ -316,8 +316,15 @@ def random_mdp(
     ``d0`` is Dirichlet(1) over the non-terminal states. ``R`` is also drawn where
     ``P = 0`` (it must not matter there).
     """
+    n_states = check_int("n_states", n_states, 1)
+    n_actions = check_int("n_actions", n_actions, 1)
+    n_terminal = check_int("n_terminal", n_terminal, 0)
+    n_reward_values = check_int("n_reward_values", n_reward_values, 0)
+    if branching is not None:
+        branching = check_int("branching", branching, 1)
+    seed = check_int("seed", seed, -(2**63))  # (torch takes negative seeds too)
     gamma = check_gamma(gamma)
-    if n_terminal < 0 or n_terminal >= n_states:
+    if n_terminal >= n_states:
         raise ValueError(
             f"n_terminal must be in [0, n_states), got {n_terminal} with n_states={n_states}"
         )

@@ -40,6 +40,13 @@ def check_logits(name: str, logits: object, shape: tuple[int | None, ...], dims:
     if bad.any():
         idx = tuple(int(i) for i in torch.nonzero(bad)[0])
         raise ValueError(f"{name}{list(idx)} = {logits[idx].item()} is not a valid logit")
+    dead = (logits.detach() == float("-inf")).all(dim=-1)
+    if dead.any():  # its softmax is 0/0: no distribution
+        idx = ", ".join(str(int(i)) for i in torch.nonzero(dead)[0])
+        raise ValueError(
+            f"{name}[{idx}, :] is all -inf; a row of logits needs a finite entry "
+            "(-inf is probability 0)"
+        )
     return logits
 
 

@@ -205,6 +205,8 @@ def as_distributions(
     source_dtype = tensor.dtype
     tensor = as_float64(name, tensor)
     names = check_shape_pattern(name, tensor, shape, dims, batch=batch)
+    if 0 in tensor.shape[tensor.dim() - len(shape) :]:
+        raise ValueError(f"{name} must have every size in {dims} >= 1, got {list(tensor.shape)}")
     n_lead = tensor.dim() - len(shape)
     axes: list[str] = []
     for n in names:  # [S, A, S] -> s, a, s' (a repeated axis is primed)
