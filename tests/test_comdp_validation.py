@@ -10,6 +10,7 @@ and check that the list of functions is complete (a new public function taking
 import dataclasses
 import inspect
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -511,3 +512,33 @@ def test_float32_reward_distribution_with_its_float32_mean_is_accepted():
 def test_sizes_and_logit_rows_get_clear_errors(call, message):
     with pytest.raises(ValueError, match=re.escape(message)):
         call()
+
+
+def _two_state_chain(gamma, terminal=None):
+    """s0 <-> s1 forever (or into an absorbing s2 with ``terminal``), reward 1 on leaving s0."""
+    P = torch.zeros(3, 1, 3, dtype=torch.float64)
+    P[0, 0, :2] = torch.tensor([0.7, 0.3], dtype=torch.float64)
+    P[1, 0, :2] = torch.tensor([0.6, 0.4], dtype=torch.float64)
+    if terminal:
+        P[1, 0] = torch.tensor([0.25, 0.25, 0.5], dtype=torch.float64)
+    P[2, 0, 2] = 1.0
+    R = torch.zeros(3, 1, 3, dtype=torch.float64)
+    R[0, 0, 1] = 1.0
+    return FiniteMDP(P, R, [1.0, 0.0, 0.0], gamma, torch.tensor([False, False, bool(terminal)]))
+
+
+def test_ill_conditioned_solves_near_gamma_1_warn():
+    # gamma just below 1 with no termination: I - gamma P_pi has condition ~2 / (1 - gamma);
+    # at gamma = 1 - 1e-16 V came back 33% off (and d summed to half of 1 / (1 - gamma)), silently
+    policy = torch.ones(3, 1, dtype=torch.float64)
+    for function in (evaluate_policy, discounted_state_distribution, expected_return):
+        with pytest.warns(RuntimeWarning, match="ill-conditioned .* relative error up to ~"):
+            function(_two_state_chain(1 - 1e-12), policy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        evaluate_policy(_two_state_chain(1 - 1e-6), policy)  # about 1e-11 off: no warning
+        # with termination the live block is well conditioned at any gamma < 1
+        near_one = float(np.nextafter(1.0, 0.0))
+        V = evaluate_policy(_two_state_chain(near_one, terminal=True), policy)
+        d = discounted_state_distribution(_two_state_chain(near_one, terminal=True), policy)
+    assert V[2] == 0 and float(d.sum()) == pytest.approx(1 / (1 - near_one), rel=1e-9)

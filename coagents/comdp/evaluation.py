@@ -17,11 +17,45 @@ package, the policy's rows are renormalised, so the derivative is that of
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torch import Tensor
 
 from coagents.comdp.finite_mdp import DTYPE, FiniteMDP, as_float64, check_finite, check_mdp
 from coagents.comdp.validation import as_distributions, check_int
+
+ILL_CONDITIONED = 1e-6
+"""Warn when ``cond(I - gamma P_pi) * eps`` (a bound on the solve's relative error) exceeds this."""
+
+
+def _warn_if_ill_conditioned(mdp: FiniteMDP, matrix: Tensor, steps: Tensor, where: str) -> None:
+    """Warn when ``matrix = I - gamma P_pi`` is too ill-conditioned for float64.
+
+    ``steps = matrix^-1 1_live`` is each state's discounted expected number of steps
+    before termination; its maximum is the inf-norm of the inverse of the live
+    block of ``matrix`` (a non-negative matrix), so ``(1 + gamma) max(steps)`` is
+    that block's condition number (terminal rows are exact: ``V = 0`` there). It
+    is at most ``(1 + gamma) / (1 - gamma)`` and large only when ``gamma`` is near
+    1 and the policy rarely terminates: then the values, of size ``1 / (1 -
+    gamma)``, carry a relative error up to about ``cond * eps``.
+    """
+    cond = (1 + mdp.gamma) * float(steps.detach().abs().max()) if steps.numel() else 0.0
+    bound = cond * torch.finfo(DTYPE).eps
+    if not bound <= ILL_CONDITIONED:  # (also NaN/inf)
+        warnings.warn(
+            f"{where}: I - gamma P_pi is ill-conditioned (condition number ~{cond:.3g} at "
+            f"gamma = {mdp.gamma!r}; the policy rarely reaches a terminal state): the result "
+            f"may have a relative error up to ~{bound:.2g} in float64. Use a smaller gamma "
+            "or terminal states",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+
+
+def _live_ones(mdp: FiniteMDP, batch_shape: torch.Size) -> Tensor:
+    """``1`` on non-terminal states, ``0`` on terminal ones, shape ``[..., S, 1]``."""
+    return (~mdp.terminal).to(DTYPE).expand(*batch_shape, mdp.n_states).unsqueeze(-1)
 
 
 def check_policy(mdp: FiniteMDP, policy: object, *, batch: bool = True) -> Tensor:
@@ -52,7 +86,12 @@ def evaluate_policy(mdp: FiniteMDP, policy: Tensor) -> Tensor:
     """``V^policy[..., S]`` by one linear solve: ``(I - gamma P_pi) V = r_pi`` (eq. 2)."""
     P_pi, r_pi = policy_dynamics(mdp, policy)
     eye = torch.eye(mdp.n_states, dtype=DTYPE)
-    return torch.linalg.solve(eye - mdp.gamma * P_pi, r_pi.unsqueeze(-1)).squeeze(-1)
+    matrix = eye - mdp.gamma * P_pi
+    # one factorisation, two right-hand sides: r_pi, and 1 on live states (for the warning)
+    rhs = torch.cat([r_pi.unsqueeze(-1), _live_ones(mdp, r_pi.shape[:-1])], dim=-1)
+    solution = torch.linalg.solve(matrix, rhs)
+    _warn_if_ill_conditioned(mdp, matrix, solution[..., 1], "evaluate_policy")
+    return solution[..., 0]
 
 
 def action_values(mdp: FiniteMDP, V: Tensor) -> Tensor:
@@ -96,9 +135,12 @@ def discounted_state_distribution(mdp: FiniteMDP, policy: Tensor) -> Tensor:
     """
     P_pi, _ = policy_dynamics(mdp, policy)
     eye = torch.eye(mdp.n_states, dtype=DTYPE)
-    A = (eye - mdp.gamma * P_pi).transpose(-1, -2)
+    matrix = eye - mdp.gamma * P_pi
+    with torch.no_grad():
+        steps = torch.linalg.solve(matrix, _live_ones(mdp, P_pi.shape[:-2])).squeeze(-1)
+    _warn_if_ill_conditioned(mdp, matrix, steps, "discounted_state_distribution")
     d0 = mdp.d0.expand(*P_pi.shape[:-1]).unsqueeze(-1)
-    return torch.linalg.solve(A, d0).squeeze(-1)
+    return torch.linalg.solve(matrix.transpose(-1, -2), d0).squeeze(-1)
 
 
 def greedy_actions(Q: Tensor) -> Tensor:
