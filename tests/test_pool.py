@@ -122,7 +122,7 @@ def test_one_thread_goes_forward_and_back():
     # this process left the order: 0 when none did), and the next begins with the trial
     # it ended with, the other way round
     assert all(sorted(order) == list(range(n)) and _arc(order, n) for order in orders)
-    assert all(later == earlier[::-1] for earlier, later in zip(orders, orders[1:]))
+    assert all(later == earlier[::-1] for earlier, later in zip(orders, orders[1:], strict=False))
 
 
 @needs_kernels
