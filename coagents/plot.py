@@ -319,8 +319,8 @@ def metric_label(key: str, task: dict | None, goal: bool | None) -> str:
         if goal is None:
             goal = bool(task and task.get("goal"))
         return "steps to goal" if goal else "episode length"
-    if key == "return":
-        return "return"
+    if key == "return":  # (metrics.py: the sum of the rewards of the episode)
+        return "undiscounted return"
     labels = (task or {}).get("labels", {})
     if key not in labels and key.startswith("td_abs/"):  # (metrics.py: the learning signals)
         return f"mean |TD error| of {key.split('/', 1)[1]}"

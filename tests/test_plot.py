@@ -85,7 +85,7 @@ def test_labels_follow_the_task_and_files_are_named_after_them(tmp_path, monkeyp
     main([str(goal), "--no-primitives"])
     assert calls == [
         ("steps_to_goal.png", "steps to goal", 10, "Steps to goal per episode"),
-        ("return.png", "return", 10, "Return per episode"),
+        ("return.png", "undiscounted return", 10, "Undiscounted return per episode"),
     ]
     calls.clear()
     main([str(plain), "--no-primitives", "--metric", "steps"])
