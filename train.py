@@ -41,7 +41,6 @@ from coagents.hydra_callbacks import created_below
 from coagents.hydra_check import check_hydra_node
 from coagents.resume import (
     hydra_quote,
-    override_keys,
     resume_command,
     resumed_config,
     shell_quote,
@@ -122,14 +121,52 @@ def resume_argv(argv: list[str]) -> list[str]:
 
 
 # -- the allow-list of this call -------------------------------------------------------------
-def command_line_allow(cfg: DictConfig, overrides: list[str], resume: bool) -> AllowList:
+def typed_keys(overrides: list[str], swept: dict | None = None) -> list[str]:
+    """The keys of ``overrides`` that the command line set.
+
+    In a sweep, a job's overrides hold those of the config's
+    ``hydra.sweeper.params`` too (the basic sweeper puts them first, then the
+    command line's, one per key: a key typed on the command line replaces
+    the config's). A config file may set ``hydra.sweeper.params``, so a
+    job's override that carries one of those values is the config's, not typed.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    from_config: dict[str, set[str] | None] = {}
+    for name, value in (swept or {}).items():
+        try:
+            param = parser.parse_override(f"{name}={value}")
+            key = param.get_key_element()
+            if param.is_discrete_sweep():
+                values = set(param.sweep_string_iterator())
+            else:
+                values = {param.get_value_element_as_str()}
+        except Exception:  # (Hydra refuses it itself; here: the key is the config's)
+            key, values = str(name), None
+        from_config[key] = values
+    keys = []
+    for override in parser.parse_overrides(list(overrides)):
+        key = override.get_key_element()
+        if key in from_config:
+            values = from_config[key]
+            if values is None or override.get_value_element_as_str() in values:
+                continue
+        keys.append(override.key_or_group)
+    return keys
+
+
+def command_line_allow(
+    cfg: DictConfig, overrides: list[str], resume: bool, swept: dict | None = None
+) -> AllowList:
     """Targets and env modules allowed beyond the project's own, from this command line only.
 
     ``allow_targets`` must come from the command line (a config file could
     otherwise allow itself anything); a ``_target_`` or a ``module:Id`` env
-    id typed on the command line is allowed as typed.
+    id typed on the command line is allowed as typed; one that a config's
+    ``hydra.sweeper.params`` (``swept``) put in a sweep job's overrides is not.
     """
-    keys = override_keys(overrides)
+    keys = typed_keys(overrides, swept)
     if "allow_targets" not in keys and list(cfg.allow_targets):
         raise ConfigError(
             "allow_targets is set in a config file; it is honoured only on the command line "
@@ -156,7 +193,10 @@ def prepare_run(cfg: DictConfig, run_dir: Path, overrides: list[str], hc) -> tup
     run resumed without more episodes.
     """
     resume = cfg.trainer.resume is not None
-    allow = command_line_allow(cfg, overrides, resume)
+    swept = None
+    if hc is not None and hc.mode == RunMode.MULTIRUN:  # (only a sweep applies the params)
+        swept = OmegaConf.to_container(hc.sweeper, resolve=False).get("params")
+    allow = command_line_allow(cfg, overrides, resume, swept)
     if resume:
         run_dir = Path(cfg.trainer.resume)
         cfg, changed, extended = resumed_config(run_dir, cfg, overrides)

@@ -17,7 +17,8 @@ while composing; with ``-m``, every job of the sweep) and
 - a logging handler, formatter or filter ``class`` outside ``logging`` (and
   Hydra's ``colorlog``), or any ``()`` factory, unless allowed;
 - ``job.env_set`` of a variable that changes how programs load code
-  (``LD_*``, ``DYLD_*``, ``PYTHON*``, ``PATH``).
+  (``LD_*``, ``DYLD_*``, ``PYTHON*``, ``PATH``), or of ``COAGENTS_ALLOW_TARGETS``
+  (the job would read it as the user's own allow-list).
 
 Hydra's own plugins, config search path and the primary config
 (``conf/config.yaml``) are trusted: they are the installation, not data.
@@ -31,7 +32,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from coagents.errors import ConfigError
-from coagents.safe_instantiate import AllowList, check_targets
+from coagents.safe_instantiate import ALLOW_ENV, AllowList, check_targets
 
 HYDRA_ALLOW = ("coagents.hydra_callbacks.*",)
 _LOGGING_CLASSES = re.compile(r"^(logging(\.handlers)?\.[A-Za-z_]+|colorlog\.[A-Za-z_]+)$")
@@ -56,6 +57,12 @@ def check_hydra_node(hydra: DictConfig | dict, allow: AllowList | None = None) -
             raise ConfigError(
                 f"hydra.job.env_set.{variable}: a config may not set {variable}, which changes "
                 "how the job and the processes it starts load code"
+            )
+        if str(variable) == ALLOW_ENV:  # (the job would read it back as the user's own list)
+            raise ConfigError(
+                f"hydra.job.env_set.{variable}: a config may not set {ALLOW_ENV}, which "
+                "allows targets and env modules; set it in the shell, or give "
+                "allow_targets=[...] on the command line"
             )
 
 

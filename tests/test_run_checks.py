@@ -42,6 +42,100 @@ def test_a_sweep_over_a_shared_experiment_cannot_run_code_through_hydra(tmp_path
     assert not marker.exists() and list(cwd.iterdir()) == []
 
 
+MARKER_ENV = """
+import pathlib
+pathlib.Path({marker!r}).write_text("imported")
+import gymnasium as gym
+from gymnasium.envs.classic_control import CartPoleEnv
+
+gym.register("Marker-v0", entry_point=CartPoleEnv, max_episode_steps=20)
+"""
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        (
+            "{env.id: 'marker_env:Marker-v0'}",
+            "env.id='marker_env:Marker-v0' would import module 'marker_env', which this config "
+            "may not",
+        ),
+        (
+            "{network._target_: builtins.print}",
+            "network._target_: 'builtins.print' is not an allowed target",
+        ),
+        (
+            "{allow_targets: '[builtins.print]', network._target_: builtins.print}",
+            "allow_targets is set in a config file",
+        ),
+    ],
+    ids=["env.id", "_target_", "allow_targets"],
+)
+def test_a_shared_experiments_sweeper_params_are_not_typed_on_the_command_line(
+    tmp_path, params, message
+):
+    """A config's ``hydra.sweeper.params`` land in each job's overrides, which were all taken
+    for typed: the job allowed the env module (imported: it ran), the ``_target_`` (built)
+    or the ``allow_targets`` a config file may not set."""
+    (tmp_path / "marker_env.py").write_text(MARKER_ENV.format(marker=str(tmp_path / "PWNED")))
+    experiment = tmp_path / "conf" / "experiment"
+    experiment.mkdir(parents=True)
+    (experiment / "shared.yaml").write_text(
+        f"# @package _global_\nhydra: {{sweeper: {{params: {params}}}}}\n"
+    )
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    result = train(
+        "-m", "--config-dir", str(tmp_path / "conf"), "+experiment=shared", "env=cartpole",
+        "trainer.episodes=1", cwd=cwd, env={"PYTHONPATH": str(tmp_path)}, check=False,
+    )  # fmt: skip
+    assert result.returncode == 1, result.stderr
+    assert "[sweep] 1 of 1 jobs failed" in result.stderr
+    assert message in result.stderr, result.stderr
+    assert not (tmp_path / "PWNED").exists()
+
+
+def test_a_module_id_typed_over_a_configs_sweeper_params_is_allowed(tmp_path):
+    (tmp_path / "marker_env.py").write_text(MARKER_ENV.format(marker=str(tmp_path / "PWNED")))
+    experiment = tmp_path / "conf" / "experiment"
+    experiment.mkdir(parents=True)
+    (experiment / "shared.yaml").write_text(
+        "# @package _global_\nhydra: {sweeper: {params: {env.id: 'CartPole-v1,Acrobot-v1'}}}\n"
+    )
+    bounds = ["env.obs_low=[-2.4,-3,-0.21,-3.5]", "env.obs_high=[2.4,3,0.21,3.5]"]
+    train(
+        "-m", "--config-dir", str(tmp_path / "conf"), "+experiment=shared", "env=gym",
+        "env.id=marker_env:Marker-v0", *bounds, "trainer.episodes=1", "logger.progress=false",
+        cwd=tmp_path, env={"PYTHONPATH": str(tmp_path)},
+    )  # fmt: skip
+    assert (tmp_path / "PWNED").exists()  # typed: imported, as documented
+
+
+def test_a_config_may_not_set_the_allow_list_through_env_set(tmp_path):
+    """``hydra.job.env_set`` sets the job's environment before train.py reads
+    COAGENTS_ALLOW_TARGETS from it: a config file allowed itself anything."""
+    (tmp_path / "marker_env.py").write_text(MARKER_ENV.format(marker=str(tmp_path / "PWNED")))
+    experiment = tmp_path / "conf" / "experiment"
+    experiment.mkdir(parents=True)
+    (experiment / "shared.yaml").write_text(
+        "# @package _global_\nenv: {id: 'marker_env:Marker-v0'}\n"
+        "hydra: {job: {env_set: {COAGENTS_ALLOW_TARGETS: 'marker_env.*'}}}\n"
+    )
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    result = train(
+        "--config-dir", str(tmp_path / "conf"), "+experiment=shared", "env=gym",
+        "trainer.episodes=1", cwd=cwd, env={"PYTHONPATH": str(tmp_path)}, check=False,
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.splitlines() == [
+        "[train] config error: hydra.job.env_set.COAGENTS_ALLOW_TARGETS: a config may not set "
+        "COAGENTS_ALLOW_TARGETS, which allows targets and env modules; set it in the shell, or "
+        "give allow_targets=[...] on the command line"
+    ]
+    assert not (tmp_path / "PWNED").exists() and list(cwd.iterdir()) == []
+
+
 # -- the unbounded-observation hint: only where it is true and relevant (issue 8) ---------------
 def test_an_error_unrelated_to_bounds_gets_no_hint_about_them(tmp_path):
     result = train("env=cartpole", "network.features.gamma=2.0", cwd=tmp_path, check=False)
