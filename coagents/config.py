@@ -175,11 +175,26 @@ def _run_name(*, _root_: DictConfig) -> str:
     return f"{learner}-{env_name(env_id)}" if env_id else str(learner)
 
 
+def _sweep_name(name: str) -> str:
+    """``${sweep_name:${name}}``: the sweep's name, ``name`` as the sweep's own config has it.
+
+    Cached: Hydra copies the sweep config's resolver cache into each job's
+    config, so every job resolves ``hydra.sweep.dir`` to the sweep's directory,
+    also where a job's own ``name`` differs (a sweep over ``env``, ``env.id``,
+    ``network`` or ``baseline``: each job would otherwise land in a sweep
+    directory of its own, away from ``multirun.yaml``, and the sweep's report
+    would find none of them).
+    """
+    return str(name)
+
+
 def register_configs() -> None:
-    """Register the schema and the ``run_name`` resolver (idempotent)."""
+    """Register the schema and the ``run_name`` and ``sweep_name`` resolvers (idempotent)."""
     ConfigStore.instance().store(name="base_config", node=Config)
     if not OmegaConf.has_resolver("run_name"):
         OmegaConf.register_new_resolver("run_name", _run_name)
+    if not OmegaConf.has_resolver("sweep_name"):
+        OmegaConf.register_new_resolver("sweep_name", _sweep_name, use_cache=True)
 
 
 # -- checks before anything is built ----------------------------------------------------------

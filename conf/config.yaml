@@ -21,7 +21,8 @@ hydra:
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${name}
   sweep:
-    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}-${name}
+    # (the sweep's name in every job, also where a job's own name differs: coagents.config)
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}-${sweep_name:${name}}
     subdir: ${hydra:job.num}-${hydra:job.override_dirname}
   # train.py writes .hydra/ itself once the config has passed its checks, so a
   # config error leaves nothing behind and a resume overwrites nothing.

@@ -136,6 +136,28 @@ def test_a_config_may_not_set_the_allow_list_through_env_set(tmp_path):
     assert not (tmp_path / "PWNED").exists() and list(cwd.iterdir()) == []
 
 
+def test_a_sweep_over_envs_keeps_every_job_in_one_sweep_directory_and_reports_failures(
+    tmp_path,
+):
+    """hydra.sweep.dir named the sweep after each job's own name (``<learner>-<env id>``), so
+    a sweep over ``env`` put each job in a sweep directory of its own, ``multirun.yaml`` in
+    a third, and the report found no job there: a failed job, and exit 0."""
+    result = train(
+        "-m", "env=cartpole,gym", "trainer.episodes=1", "logger.progress=false", cwd=tmp_path,
+        check=False,
+    )  # fmt: skip
+    (sweep,) = (tmp_path / "multirun").glob("*/*")
+    assert sorted(p.name for p in sweep.iterdir()) == [
+        "0-env=cartpole,trainer.episodes=1",
+        "1-env=gym,trainer.episodes=1",
+        "multirun.yaml",
+    ]
+    assert result.returncode == 1, result.stderr
+    assert "[sweep] 1 of 2 jobs failed:" in result.stderr
+    assert "config error: env.id is missing" in result.stderr
+    assert (sweep / "0-env=cartpole,trainer.episodes=1/summary.json").is_file()
+
+
 # -- the unbounded-observation hint: only where it is true and relevant (issue 8) ---------------
 def test_an_error_unrelated_to_bounds_gets_no_hint_about_them(tmp_path):
     result = train("env=cartpole", "network.features.gamma=2.0", cwd=tmp_path, check=False)
