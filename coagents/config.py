@@ -306,6 +306,35 @@ def import_env_module(env_id: str, allow: AllowList) -> str:
     return bare
 
 
+def _env_id_hint(env_id: str) -> str:
+    """What to do about an unknown env id: name the module that registers it, or register
+    the class that a ``module:Class`` id names (an entry point, which ``env.id`` is not)."""
+    module, bare = split_env_id(env_id)
+    if module is None:
+        import gymnasium as gym
+
+        try:
+            namespace, name, _ = gym.envs.registration.parse_env_id(bare)
+        except gym.error.Error:
+            return ""
+        if any((s.namespace, s.name) == (namespace, name) for s in gym.registry.values()):
+            return ""  # (another version of a known env: Gymnasium's message says which)
+        return (
+            "; an id that your own module registers (gymnasium.register) is given as "
+            f"env.id=MODULE:{bare}, which imports MODULE first"
+        )
+    import inspect
+
+    obj = getattr(importlib.import_module(module), bare, None)  # (imported by validation)
+    if inspect.isclass(obj):
+        return (
+            f"; {module}.{bare} is a class: env.id takes an id that {module} registers, e.g. "
+            f"gymnasium.register('{bare}-v0', entry_point='{module}:{bare}') in {module} and "
+            f"env.id={module}:{bare}-v0"
+        )
+    return f"; {module} was imported but registers no id {bare!r}"
+
+
 def validate(cfg: DictConfig, allow: AllowList | None = None) -> None:
     """Check a composed config before anything is built; raise :class:`ConfigError`.
 
@@ -351,7 +380,7 @@ def validate(cfg: DictConfig, allow: AllowList | None = None) -> None:
     try:
         check_env_id(bare)
     except ValueError as error:
-        raise ConfigError(str(error)) from None
+        raise ConfigError(f"{error}{_env_id_hint(cfg.env.id)}") from None
     _check_bounds(cfg)
     try:
         device = torch.device(cfg.device)

@@ -94,6 +94,33 @@ def test_a_module_id_from_a_config_file_imports_nothing_unless_allowed(tmp_path,
     assert (tmp_path / "imported").exists()
 
 
+def test_an_unknown_env_id_says_how_to_name_a_users_own_env(tmp_path, monkeypatch):
+    """An id the user's module registers, typed bare, and a class given as ``module:Class``
+    (an entry point) were both 'unknown Gymnasium environment id', with no word of
+    ``module:Id`` or of registering the class."""
+    (tmp_path / "h2_class_env.py").write_text(
+        "from gymnasium.envs.classic_control import CartPoleEnv\n\n\n"
+        "class MyEnv(CartPoleEnv):\n    pass\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    allow = AllowList(("h2_class_env.*",))
+    with pytest.raises(ConfigError) as bare:
+        validate(task(composed("env=gym", "env.id=H2Unregistered-v0")), allow)
+    assert "is given as env.id=MODULE:H2Unregistered-v0, which imports MODULE first" in str(
+        bare.value
+    )
+    with pytest.raises(ConfigError) as entry_point:
+        validate(task(composed("env=gym", "env.id=h2_class_env:MyEnv")), allow)
+    assert str(entry_point.value).endswith(
+        "; h2_class_env.MyEnv is a class: env.id takes an id that h2_class_env registers, e.g. "
+        "gymnasium.register('MyEnv-v0', entry_point='h2_class_env:MyEnv') in h2_class_env and "
+        "env.id=h2_class_env:MyEnv-v0"
+    )
+    with pytest.raises(ConfigError) as version:  # a known env's other version: no hint
+        validate(task(composed("env=gym", "env.id=CartPole-v9")), allow)
+    assert "MODULE" not in str(version.value) and "provides versioned" in str(version.value)
+
+
 USER_ENV = """
 import gymnasium as gym
 from gymnasium.envs.classic_control import CartPoleEnv
