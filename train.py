@@ -38,7 +38,7 @@ from coagents.console_log import tee
 from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.experiment import prepare
 from coagents.hydra_callbacks import created_below
-from coagents.hydra_check import check_hydra_node
+from coagents.hydra_check import check_hydra_node, check_overrides_as_typed
 from coagents.resume import (
     hydra_quote,
     resume_command,
@@ -425,6 +425,7 @@ def compose_or_refuse(argv: list[str]) -> list[DictConfig]:
         cfg = hydra_app.compose_config(
             config_name, overrides, run_mode=mode, with_log_configuration=False
         )
+        check_overrides_as_typed(cfg.hydra, overrides)
         jobs = compose_sweep_jobs(hydra_app, cfg) if mode == RunMode.MULTIRUN else []
     except (HydraException, OmegaConfBaseException) as error:
         message = str(error).split("\nConfig search path:")[0]  # Hydra's own paths: noise
@@ -460,7 +461,13 @@ def compose_sweep_jobs(hydra_app, cfg: DictConfig) -> list[DictConfig]:
             file=sys.stderr,
             flush=True,
         )
-    return [hydra_app.config_loader.load_sweep_config(cfg, list(job)) for job in jobs]
+    composed = []
+    for job in jobs:
+        job_cfg = hydra_app.config_loader.load_sweep_config(cfg, list(job))
+        # (Hydra composes a job from the sweep's hydra overrides and the job's)
+        check_overrides_as_typed(job_cfg.hydra, [*cfg.hydra.overrides.hydra, *job])
+        composed.append(job_cfg)
+    return composed
 
 
 if __name__ == "__main__":

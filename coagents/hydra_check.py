@@ -18,7 +18,12 @@ while composing; with ``-m``, every job of the sweep) and
   Hydra's ``colorlog``), or any ``()`` factory, unless allowed;
 - ``job.env_set`` of a variable that changes how programs load code
   (``LD_*``, ``DYLD_*``, ``PYTHON*``, ``PATH``), or of ``COAGENTS_ALLOW_TARGETS``
-  (the job would read it as the user's own allow-list).
+  (the job would read it as the user's own allow-list);
+- and, by :func:`check_overrides_as_typed`, ``overrides``: Hydra appends the
+  command line's overrides to the lists the config holds there, and
+  ``train.py`` takes those lists for what was typed (a ``module:Id`` env or a
+  ``_target_`` typed is allowed), so a config that put entries in them would
+  pass for the command line.
 
 Hydra's own plugins, config search path and the primary config
 (``conf/config.yaml``) are trusted: they are the installation, not data.
@@ -77,3 +82,26 @@ def _check_logging(node: Any, key: str, allow: AllowList) -> None:
     elif isinstance(node, list):
         for index, child in enumerate(node):
             _check_logging(child, f"{key}[{index}]", allow)
+
+
+def check_overrides_as_typed(hydra: DictConfig, overrides: list[str]) -> None:
+    """Refuse a composed config whose ``hydra.overrides`` hold more than ``overrides``.
+
+    ``overrides``: what was given for it (the command line's; a sweep job's), as
+    Hydra will record them: the task's in ``hydra.overrides.task`` and Hydra's own
+    (``hydra.*``) in ``hydra.overrides.hydra``, in order. Anything else there came
+    from a config file, which would then pass for typed.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(list(overrides))
+    for part, is_hydra in (("task", False), ("hydra", True)):
+        given = [o.input_line for o in parsed if o.is_hydra_override() == is_hydra]
+        recorded = [str(line) for line in (OmegaConf.select(hydra, f"overrides.{part}") or [])]
+        if recorded != given:
+            foreign = [line for line in recorded if line not in given] or recorded
+            raise ConfigError(
+                f"hydra.overrides.{part}: a config may not set it (Hydra records the command "
+                "line's overrides there, and train.py trusts them as typed); it holds "
+                f"{', '.join(map(repr, foreign[:3]))}, which the command line did not give"
+            )

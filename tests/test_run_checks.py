@@ -136,6 +136,39 @@ def test_a_config_may_not_set_the_allow_list_through_env_set(tmp_path):
     assert not (tmp_path / "PWNED").exists() and list(cwd.iterdir()) == []
 
 
+@pytest.mark.parametrize(
+    "part, line",
+    [("task", "env.id=marker_env:Marker-v0"), ("hydra", "hydra.job.chdir=false")],
+    ids=["task", "hydra"],
+)
+@pytest.mark.parametrize("sweep", [[], ["seed=0,1"]], ids=["run", "sweep"])
+def test_a_config_may_not_write_the_overrides_hydra_records_as_typed(tmp_path, part, line, sweep):
+    """Hydra appends the command line's overrides to ``hydra.overrides`` as the config
+    holds them, and train.py takes that list for what was typed: an experiment that put
+    ``env.id=module:Id`` there had its module imported (it ran)."""
+    (tmp_path / "marker_env.py").write_text(MARKER_ENV.format(marker=str(tmp_path / "PWNED")))
+    experiment = tmp_path / "conf" / "experiment"
+    experiment.mkdir(parents=True)
+    (experiment / "shared.yaml").write_text(
+        "# @package _global_\nenv: {id: 'marker_env:Marker-v0'}\n"
+        f"hydra: {{overrides: {{{part}: ['{line}']}}}}\n"
+    )
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    result = train(
+        *["-m"][: len(sweep)], "--config-dir", str(tmp_path / "conf"), "+experiment=shared",
+        "env=gym", "trainer.episodes=1", *sweep, cwd=cwd, env={"PYTHONPATH": str(tmp_path)},
+        check=False,
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.splitlines() == [
+        f"[train] config error: hydra.overrides.{part}: a config may not set it (Hydra records "
+        "the command line's overrides there, and train.py trusts them as typed); it holds "
+        f"'{line}', which the command line did not give"
+    ]
+    assert not (tmp_path / "PWNED").exists() and list(cwd.iterdir()) == []
+
+
 def test_a_sweep_over_envs_keeps_every_job_in_one_sweep_directory_and_reports_failures(
     tmp_path,
 ):
