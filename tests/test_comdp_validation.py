@@ -363,10 +363,10 @@ def test_the_lists_cover_every_public_function():
         assert public_functions_taking(parameter) <= covered, parameter
 
 
-@pytest.mark.parametrize("gamma", [1.0, 1.5, -0.1, float("nan"), "0.9x"])
+@pytest.mark.parametrize("gamma", [1.0, 1.5, -0.1, float("nan"), "0.9x", "0.9", False, True])
 def test_gamma_outside_0_1_is_rejected_everywhere(gamma):
     message = "gamma must be"
-    if gamma == 1.0:
+    if type(gamma) is float and gamma == 1.0:
         message = "gamma must be in [0, 1), got 1.0 (gamma = 1 is not supported"
     with pytest.raises(ValueError, match=re.escape(message)):
         FiniteMDP(MDP.P, MDP.R, MDP.d0, gamma, MDP.terminal)
@@ -435,7 +435,10 @@ def test_tabular_learner_checks_its_discount_and_sizes():
         ),
         (lambda: best_deterministic_pair(MDP, 0), "n_codes must be an integer >= 1, got 0"),
         (lambda: run_apca(MDP, n_codes=2, k=-1, steps=5), "APCA k must be an integer >= 0"),
-        (lambda: FiniteMDP(MDP.P, MDP.R, MDP.d0, 0.9, tol=-1.0), "tol must be a number >= 0"),
+        (lambda: FiniteMDP(MDP.P, MDP.R, MDP.d0, 0.9, tol=-1.0), "tol must be a number in [0, 1)"),
+        # (a tol of 1 or more passed rows summing to 2, and renormalised them)
+        (lambda: FiniteMDP(MDP.P, MDP.R, MDP.d0, 0.9, tol=1.0), "tol must be a number in [0, 1)"),
+        (lambda: FiniteMDP(MDP.P, MDP.R, MDP.d0, 0.9, tol="0.1"), "tol must be a number in [0, 1)"),
         (
             lambda: FiniteMDP(MDP.P, MDP.R, MDP.d0, 0.9, PR=MDP.weighted_R + 1e-3),
             "PR[0, 0, 0] = ",

@@ -106,12 +106,14 @@ class FiniteMDP:
         def put(name: str, value: object) -> None:
             object.__setattr__(self, name, value)
 
+        if isinstance(self.tol, (bool, str, bytes)):
+            raise ValueError(f"tol must be a number in [0, 1), got {self.tol!r}")
         try:
             tol = float(self.tol)
         except (TypeError, ValueError) as err:
-            raise ValueError(f"tol must be a number >= 0, got {self.tol!r}") from err
-        if not tol >= 0:
-            raise ValueError(f"tol must be a number >= 0, got {tol}")
+            raise ValueError(f"tol must be a number in [0, 1), got {self.tol!r}") from err
+        if not 0 <= tol < 1:  # (1 or more: a row summing to 2 would pass, renormalised)
+            raise ValueError(f"tol must be a number in [0, 1), got {tol}")
         put("tol", tol)
 
         # the dtypes the inputs came in: the floor of the "R is the mean" and "PR = P R" checks

@@ -237,6 +237,8 @@ def check_gamma(gamma: object) -> float:
     (its rows sum to 0), so the linear solves raise or silently return huge
     values, and the discounted state distribution sums to ``1 / (1 - gamma)``.
     """
+    if isinstance(gamma, (bool, str, bytes)):  # (float() reads "0.9" and False)
+        raise ValueError(f"gamma must be a number in [0, 1), got {gamma!r}")
     try:
         value = float(gamma)
     except (TypeError, ValueError, RuntimeError) as err:
