@@ -34,6 +34,7 @@ from gymnasium import spaces
 
 from coagents.network import CoagentNetwork, Wire
 from coagents.nodes import BasisNode, Concat, Multiplexer, OneHot
+from coagents.spaces import FLATTEN_HINT
 from coagents.units import BernoulliActor, GaussianActor, QLambda, TDCritic
 
 #: the Gaussian actor's settings unless ``actor`` says otherwise (those of
@@ -182,7 +183,7 @@ class GenericNetwork:
         if not isinstance(observation_space, (spaces.Box, spaces.Discrete, spaces.MultiBinary)):
             raise TypeError(
                 "GenericNetwork needs a Box, Discrete or MultiBinary observation space, got "
-                f"{observation_space}"
+                f"{observation_space}" + FLATTEN_HINT
             )
         if not isinstance(observation_space, spaces.Box) and (
             self.basis["low"] is not None or self.basis["high"] is not None

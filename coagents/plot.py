@@ -527,14 +527,17 @@ def _plot(args, parser, out_dir: Path) -> list[Path]:
     labels = args.labels
     task = common_task(args.runs)
     envs = {e for run in args.runs for e in env_ids(run)}
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
+    by_metric = {}  # (every --metric checked before the first figure is written)
     for key in args.metric:
         curves = curves_for(args.runs, labels, key)
         if not curves:
             parser.error("the metrics tables have no finished episode yet")
         if all(np.isnan(c.mean).all() for c in curves):
             parser.error(f"--metric {key}: no run has values in that column")
+        by_metric[key] = curves
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for key, curves in by_metric.items():
         label = metric_label(key, task, args.goal)
         title = args.title
         if title is None:

@@ -8,6 +8,12 @@ from gymnasium import spaces
 
 from coagents.node import OutputSpec
 
+#: what to do about an observation space a network cannot read
+FLATTEN_HINT = (
+    " (a Dict or Tuple space: wrap the env in gymnasium.wrappers.FlattenObservation, e.g. in "
+    "the entry point your module registers)"
+)
+
 
 def spec_from_space(space: spaces.Space) -> OutputSpec:
     """The :class:`OutputSpec` of observations from ``space`` (one replica).
@@ -24,7 +30,10 @@ def spec_from_space(space: spaces.Space) -> OutputSpec:
         return OutputSpec((1,), n_actions=int(space.n))
     if isinstance(space, spaces.MultiBinary):
         return OutputSpec(tuple(int(d) for d in np.atleast_1d(space.n)), n_actions=2)
-    raise TypeError(f"unsupported observation space {space}; expected Box, Discrete or MultiBinary")
+    raise TypeError(
+        f"unsupported observation space {space}; expected Box, Discrete or MultiBinary"
+        + FLATTEN_HINT
+    )
 
 
 def check_action_space(spec: OutputSpec, space: spaces.Space, who: str) -> None:

@@ -159,3 +159,17 @@ def test_the_generic_network_learns_frozen_lake():
     make = dict(kwargs={"is_slippery": False}, max_episode_steps=100)
     returns = returns_on("FrozenLake-v1", net, 4, 200, learn=True, **make)
     assert returns[:, 150:].mean() > 0.6
+
+
+@pytest.mark.parametrize(
+    "space",
+    [spaces.Dict({"a": spaces.Discrete(2)}), spaces.Tuple((spaces.Discrete(2), spaces.Box(0, 1)))],
+    ids=["Dict", "Tuple"],
+)
+def test_a_composite_observation_space_is_refused_with_the_wrapper_that_flattens_it(space):
+    with pytest.raises(TypeError) as refused:
+        GenericNetwork().setup(space, spaces.Discrete(2), batch_size=1)
+    assert str(refused.value).startswith(
+        "GenericNetwork needs a Box, Discrete or MultiBinary observation space, got "
+    )
+    assert "wrap the env in gymnasium.wrappers.FlattenObservation" in str(refused.value)

@@ -252,3 +252,14 @@ def test_a_damaged_table_is_one_line_naming_it(tmp_path, capsys, content, says):
 def test_a_td_error_column_is_labelled_with_what_it_measures():
     assert plot.metric_label("td_abs/agent", NO_GOAL, None) == "mean |TD error| of agent"
     assert plot.file_name("td_abs/agent", "mean |TD error| of agent") == "td_abs_agent"
+
+
+def test_every_metric_is_checked_before_the_first_figure_is_written(tmp_path, capsys):
+    """A misspelt second ``--metric`` stopped the command after the first figure was written."""
+    run = write_run(tmp_path / "run", {0: [10, 5]}, task=NO_GOAL)
+    out = tmp_path / "figures"
+    with pytest.raises(SystemExit) as stopped:
+        main([str(run), "--no-primitives", "--out", str(out), "--metric", "steps", "retrun"])
+    assert stopped.value.code == 2
+    assert "--metric retrun: no run has values in that column" in capsys.readouterr().err
+    assert not out.exists()  # nothing written, not even the steps figure
