@@ -36,7 +36,7 @@ from omegaconf import DictConfig, OmegaConf
 from coagents.config import register_configs, split_env_id, validate
 from coagents.console_log import tee
 from coagents.errors import CheckpointError, ConfigError, RunDirError
-from coagents.experiment import prepare
+from coagents.experiment import endless_episodes_warning, prepare
 from coagents.hydra_callbacks import created_below
 from coagents.hydra_check import check_hydra_node, check_overrides_as_typed
 from coagents.resume import (
@@ -296,6 +296,9 @@ def _train_logged(run_dir: Path, experiment, stopper: StopOnSignal) -> tuple[int
         f"episodes of {cfg.env.id} on {cfg.device}, APCA k={cfg.trainer.k}, seed {cfg.seed}"
     )
     print(f"[train] {'resuming' if resume else 'writing'} {run_dir}")
+    endless = endless_episodes_warning(cfg, experiment.env)
+    if endless:
+        print(f"[train] warning: {endless}", file=sys.stderr)
     try:
         summary = experiment.run(on_trainer=stopper.attach)
     except Interrupted as signal_error:

@@ -265,6 +265,32 @@ def prepare(
     )
 
 
+def endless_episodes_warning(cfg: DictConfig, env) -> str | None:
+    """Why a run could run forever, or ``None``: an env without a time limit, and none of
+    ``trainer.failure_steps``, ``episode_step_cap`` and ``trial_step_cap`` set, so an
+    episode that never terminates (a policy that never reaches the goal) never ends.
+
+    Only for Gymnasium envs stepped as copies (``env.env.envs``), whose registered
+    limit is known; a torch env keeps its own rules.
+    """
+    settings = cfg.trainer
+    if any(
+        settings[key] is not None for key in ("failure_steps", "episode_step_cap", "trial_step_cap")
+    ):
+        return None
+    copies = getattr(env.env, "envs", None)
+    if not copies:
+        return None
+    spec = copies[0].spec
+    if spec is not None and spec.max_episode_steps is not None:
+        return None
+    return (
+        f"{cfg.env.id} has no time limit, and trainer.failure_steps, trainer.episode_step_cap "
+        "and trainer.trial_step_cap are all null: an episode that never terminates would "
+        "run forever (set one of them)"
+    )
+
+
 def run_experiment(
     cfg: DictConfig,
     run_dir: str | Path,

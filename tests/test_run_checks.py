@@ -249,3 +249,38 @@ def test_the_check_of_a_big_sweep_says_it_is_under_way(monkeypatch, capsys):
     assert capsys.readouterr().err == (
         "[train] checking the configs of the sweep's 4 jobs before any starts\n"
     )
+
+
+# -- a run that could run forever says so ------------------------------------------------------
+NO_LIMIT_ENV = """
+import gymnasium as gym
+from gymnasium.envs.classic_control import CartPoleEnv
+
+gym.register("NoLimit-v0", entry_point=CartPoleEnv)
+"""
+
+
+@pytest.mark.parametrize(
+    ("settings", "warned"),
+    [
+        ([], False),  # failure_steps (10^6 by default) fails a trial stuck in an episode
+        (["trainer.failure_steps=null"], True),
+        (["trainer.failure_steps=null", "trainer.episode_step_cap=50"], False),
+        (["trainer.failure_steps=null", "trainer.trial_step_cap=1000"], False),
+        (["trainer.failure_steps=null", "+env.kwargs.max_episode_steps=30"], False),  # a limit
+    ],
+)
+def test_a_run_nothing_would_stop_in_an_endless_episode_is_warned_of(tmp_path, settings, warned):
+    (tmp_path / "no_limit_env.py").write_text(NO_LIMIT_ENV)
+    bounds = ["env.obs_low=[-2.4,-3,-0.21,-3.5]", "env.obs_high=[2.4,3,0.21,3.5]"]
+    result = train(
+        "env=gym", "env.id=no_limit_env:NoLimit-v0", *bounds, "trainer.episodes=1",
+        "trainer.trials=1", "logger.progress=false", *settings, cwd=tmp_path,
+        env={"PYTHONPATH": str(tmp_path)},
+    )  # fmt: skip
+    warning = (
+        "[train] warning: no_limit_env:NoLimit-v0 has no time limit, and trainer.failure_steps, "
+        "trainer.episode_step_cap and trainer.trial_step_cap are all null: an episode that "
+        "never terminates would run forever (set one of them)"
+    )
+    assert (warning in result.stderr.splitlines()) == warned, result.stderr
