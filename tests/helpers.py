@@ -98,3 +98,11 @@ class TouchPayload:
 
     def __reduce__(self):
         return (os.system, (f"touch {self.marker}",))
+
+
+#: metrics tables that are not one (content, what the refusal says): the plot and the report
+DAMAGED_TABLES = [
+    ("garbage\n", "line 1: not a metrics row"),
+    ('{"trial": 0, "episode": 0, "steps": 5}\n\0\0\0\n', "line 2: not a metrics row"),
+    ('{"steps": 5}\n', "row 1: trial = None, not an index from 0"),
+]

@@ -16,6 +16,7 @@ import torch
 import coagents.plot as plot
 from coagents.plot import config_key, main, metric_figure, run_curve, sweep_curves
 from tests.figure_checks import assert_drawn_png
+from tests.helpers import DAMAGED_TABLES
 
 
 def write_run(path, steps, task=None, overrides=None, censored=()):
@@ -230,14 +231,7 @@ def test_a_sweep_over_two_tasks_is_titled_and_labelled_for_both(tmp_path, monkey
     assert calls == [("episode length", "Episode length per episode")]
 
 
-@pytest.mark.parametrize(
-    "content, says",
-    [
-        ("garbage\n", "line 1: not a metrics row"),
-        ('{"trial": 0, "episode": 0, "steps": 5}\n\0\0\0\n', "line 2: not a metrics row"),
-        ('{"steps": 5}\n', "row 1: trial = None, not an index from 0"),
-    ],
-)
+@pytest.mark.parametrize("content, says", DAMAGED_TABLES)
 def test_a_damaged_table_is_one_line_naming_it(tmp_path, capsys, content, says):
     run = tmp_path / "run"
     run.mkdir()

@@ -8,6 +8,7 @@ import math
 import pytest
 
 from coagents.report import main, run_numbers, table
+from tests.helpers import DAMAGED_TABLES
 
 
 def write_run(path, episodes):
@@ -109,12 +110,7 @@ def _one_line(capsys, info, code):
 
 @pytest.mark.parametrize(
     "content, says",
-    [
-        ("", "has no finished episode yet"),
-        ("garbage\n", "line 1: not a metrics row"),
-        ('{"trial": 0, "episode": 0, "steps": 5}\n\0\0\0\n', "line 2: not a metrics row"),
-        ('{"steps": 5}\n', "row 1: trial = None, not an index from 0"),
-    ],
+    [("", "has no finished episode yet"), *DAMAGED_TABLES],
 )
 def test_an_empty_or_damaged_table_is_one_line_naming_it(tmp_path, capsys, content, says):
     run = tmp_path / "cn"

@@ -19,18 +19,14 @@ from tests.helpers import train
 def test_a_sweep_over_a_shared_experiment_cannot_run_code_through_hydra(tmp_path, sweep):
     """The hydra: check composed a sweep in no run mode, failed and was skipped: Hydra then
     built the experiment's callback (``builtins.open`` here; ``os.system`` as easily)."""
-    experiment = tmp_path / "conf" / "experiment"
-    experiment.mkdir(parents=True)
     marker = tmp_path / "PWNED"
-    (experiment / "plain.yaml").write_text("# @package _global_\nseed: 3\n")
-    (experiment / "hook.yaml").write_text(
-        "# @package _global_\n"
-        f"hydra: {{callbacks: {{x: {{_target_: builtins.open, file: {marker}, mode: w}}}}}}\n"
+    conf, cwd = shared_experiments(
+        tmp_path,
+        plain="seed: 3",
+        hook=f"hydra: {{callbacks: {{x: {{_target_: builtins.open, file: {marker}, mode: w}}}}}}",
     )
-    cwd = tmp_path / "cwd"
-    cwd.mkdir()
     result = train(
-        "-m", "--config-dir", str(tmp_path / "conf"), "env=cartpole", "trainer.episodes=1",
+        "-m", "--config-dir", str(conf), "env=cartpole", "trainer.episodes=1",
         *sweep, cwd=cwd, check=False,
     )  # fmt: skip
     assert result.returncode == 2, result.stderr
@@ -50,6 +46,20 @@ from gymnasium.envs.classic_control import CartPoleEnv
 
 gym.register("Marker-v0", entry_point=CartPoleEnv, max_episode_steps=20)
 """
+
+
+def shared_experiments(tmp_path, **experiments: str):
+    """A shared config dir, ``tmp_path/conf``, whose ``experiment/<name>.yaml`` files hold
+    ``experiments`` (``@package _global_``), with the marker env module beside it (it
+    writes ``tmp_path/PWNED`` if imported); returns the config dir and an empty cwd."""
+    (tmp_path / "marker_env.py").write_text(MARKER_ENV.format(marker=str(tmp_path / "PWNED")))
+    folder = tmp_path / "conf" / "experiment"
+    folder.mkdir(parents=True)
+    for name, text in experiments.items():
+        (folder / f"{name}.yaml").write_text(f"# @package _global_\n{text}\n")
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    return tmp_path / "conf", cwd
 
 
 @pytest.mark.parametrize(
@@ -77,16 +87,9 @@ def test_a_shared_experiments_sweeper_params_are_not_typed_on_the_command_line(
     """A config's ``hydra.sweeper.params`` land in each job's overrides, which were all taken
     for typed: the job allowed the env module (imported: it ran), the ``_target_`` (built)
     or the ``allow_targets`` a config file may not set."""
-    (tmp_path / "marker_env.py").write_text(MARKER_ENV.format(marker=str(tmp_path / "PWNED")))
-    experiment = tmp_path / "conf" / "experiment"
-    experiment.mkdir(parents=True)
-    (experiment / "shared.yaml").write_text(
-        f"# @package _global_\nhydra: {{sweeper: {{params: {params}}}}}\n"
-    )
-    cwd = tmp_path / "cwd"
-    cwd.mkdir()
+    conf, cwd = shared_experiments(tmp_path, shared=f"hydra: {{sweeper: {{params: {params}}}}}")
     result = train(
-        "-m", "--config-dir", str(tmp_path / "conf"), "+experiment=shared", "env=cartpole",
+        "-m", "--config-dir", str(conf), "+experiment=shared", "env=cartpole",
         "trainer.episodes=1", cwd=cwd, env={"PYTHONPATH": str(tmp_path)}, check=False,
     )  # fmt: skip
     assert result.returncode == 1, result.stderr
@@ -96,15 +99,12 @@ def test_a_shared_experiments_sweeper_params_are_not_typed_on_the_command_line(
 
 
 def test_a_module_id_typed_over_a_configs_sweeper_params_is_allowed(tmp_path):
-    (tmp_path / "marker_env.py").write_text(MARKER_ENV.format(marker=str(tmp_path / "PWNED")))
-    experiment = tmp_path / "conf" / "experiment"
-    experiment.mkdir(parents=True)
-    (experiment / "shared.yaml").write_text(
-        "# @package _global_\nhydra: {sweeper: {params: {env.id: 'CartPole-v1,Acrobot-v1'}}}\n"
+    conf, _ = shared_experiments(
+        tmp_path, shared="hydra: {sweeper: {params: {env.id: 'CartPole-v1,Acrobot-v1'}}}"
     )
     bounds = ["env.obs_low=[-2.4,-3,-0.21,-3.5]", "env.obs_high=[2.4,3,0.21,3.5]"]
     train(
-        "-m", "--config-dir", str(tmp_path / "conf"), "+experiment=shared", "env=gym",
+        "-m", "--config-dir", str(conf), "+experiment=shared", "env=gym",
         "env.id=marker_env:Marker-v0", *bounds, "trainer.episodes=1", "logger.progress=false",
         cwd=tmp_path, env={"PYTHONPATH": str(tmp_path)},
     )  # fmt: skip
@@ -114,17 +114,13 @@ def test_a_module_id_typed_over_a_configs_sweeper_params_is_allowed(tmp_path):
 def test_a_config_may_not_set_the_allow_list_through_env_set(tmp_path):
     """``hydra.job.env_set`` sets the job's environment before train.py reads
     COAGENTS_ALLOW_TARGETS from it: a config file allowed itself anything."""
-    (tmp_path / "marker_env.py").write_text(MARKER_ENV.format(marker=str(tmp_path / "PWNED")))
-    experiment = tmp_path / "conf" / "experiment"
-    experiment.mkdir(parents=True)
-    (experiment / "shared.yaml").write_text(
-        "# @package _global_\nenv: {id: 'marker_env:Marker-v0'}\n"
-        "hydra: {job: {env_set: {COAGENTS_ALLOW_TARGETS: 'marker_env.*'}}}\n"
+    conf, cwd = shared_experiments(
+        tmp_path,
+        shared="env: {id: 'marker_env:Marker-v0'}\n"
+        "hydra: {job: {env_set: {COAGENTS_ALLOW_TARGETS: 'marker_env.*'}}}",
     )
-    cwd = tmp_path / "cwd"
-    cwd.mkdir()
     result = train(
-        "--config-dir", str(tmp_path / "conf"), "+experiment=shared", "env=gym",
+        "--config-dir", str(conf), "+experiment=shared", "env=gym",
         "trainer.episodes=1", cwd=cwd, env={"PYTHONPATH": str(tmp_path)}, check=False,
     )  # fmt: skip
     assert result.returncode == 2, result.stderr
@@ -146,17 +142,12 @@ def test_a_config_may_not_write_the_overrides_hydra_records_as_typed(tmp_path, p
     """Hydra appends the command line's overrides to ``hydra.overrides`` as the config
     holds them, and train.py takes that list for what was typed: an experiment that put
     ``env.id=module:Id`` there had its module imported (it ran)."""
-    (tmp_path / "marker_env.py").write_text(MARKER_ENV.format(marker=str(tmp_path / "PWNED")))
-    experiment = tmp_path / "conf" / "experiment"
-    experiment.mkdir(parents=True)
-    (experiment / "shared.yaml").write_text(
-        "# @package _global_\nenv: {id: 'marker_env:Marker-v0'}\n"
-        f"hydra: {{overrides: {{{part}: ['{line}']}}}}\n"
+    conf, cwd = shared_experiments(
+        tmp_path,
+        shared=f"env: {{id: 'marker_env:Marker-v0'}}\nhydra: {{overrides: {{{part}: ['{line}']}}}}",
     )
-    cwd = tmp_path / "cwd"
-    cwd.mkdir()
     result = train(
-        *["-m"][: len(sweep)], "--config-dir", str(tmp_path / "conf"), "+experiment=shared",
+        *["-m"][: len(sweep)], "--config-dir", str(conf), "+experiment=shared",
         "env=gym", "trainer.episodes=1", *sweep, cwd=cwd, env={"PYTHONPATH": str(tmp_path)},
         check=False,
     )  # fmt: skip
