@@ -15,7 +15,10 @@ while composing; with ``-m``, every job of the sweep) and
 - a ``_target_`` nested inside the launcher's or sweeper's settings that is
   not allowed;
 - a logging handler, formatter or filter ``class`` outside ``logging`` (and
-  Hydra's ``colorlog``), or any ``()`` factory, unless allowed;
+  Hydra's ``colorlog``), or any ``()`` factory, unless allowed; and an
+  ``ext://NAME`` value anywhere in a logging config (``dictConfig`` imports
+  ``NAME``'s module to resolve it) other than ``ext://sys.stdout`` and
+  ``ext://sys.stderr``, unless allowed;
 - ``job.env_set`` of a variable that changes how programs load code
   (``LD_*``, ``DYLD_*``, ``PYTHON*``, ``PATH``), or of ``COAGENTS_ALLOW_TARGETS``
   (the job would read it as the user's own allow-list);
@@ -41,6 +44,8 @@ from coagents.safe_instantiate import ALLOW_ENV, AllowList, check_targets
 
 HYDRA_ALLOW = ("coagents.hydra_callbacks.*",)
 _LOGGING_CLASSES = re.compile(r"^(logging(\.handlers)?\.[A-Za-z_]+|colorlog\.[A-Za-z_]+)$")
+#: ``ext://`` names a logging config may use (any other is imported by ``dictConfig``)
+_LOGGING_EXTERNALS = ("sys.stdout", "sys.stderr")
 _LOADER_VARIABLES = re.compile(r"^(LD_.*|DYLD_.*|PYTHON.*|PATH)$")
 
 
@@ -55,7 +60,7 @@ def check_hydra_node(hydra: DictConfig | dict, allow: AllowList | None = None) -
             if key != "_target_":  # the plugin itself: Hydra accepts registered plugins only
                 check_targets(value, f"hydra.{part}.{key}", allow)
     for part in ("job_logging", "hydra_logging"):
-        _check_logging(node.get(part) or {}, f"hydra.{part}", allow)
+        _check_logging(_resolved(hydra, part), f"hydra.{part}", allow)
     env_set = (node.get("job") or {}).get("env_set") or {}
     for variable in env_set:
         if _LOADER_VARIABLES.match(str(variable)):
@@ -71,6 +76,32 @@ def check_hydra_node(hydra: DictConfig | dict, allow: AllowList | None = None) -
             )
 
 
+#: what ``hydra.runtime.output_dir`` stands for while the config is checked (Hydra sets it
+#: when the job starts: a logging file handler's default name interpolates it)
+_OUTPUT_DIR = "/hydra.runtime.output_dir"
+
+
+def _resolved(hydra: DictConfig | dict, part: str) -> Any:
+    """``hydra.<part>`` with its interpolations resolved, as Hydra will hand it to
+    ``logging.config.dictConfig`` (a ``class``, ``()`` or ``ext://`` value may be
+    assembled by interpolation; one that does not resolve here is refused)."""
+    if isinstance(hydra, DictConfig):  # (interpolations are relative to the whole config)
+        root = hydra._get_root()
+        whole = OmegaConf.to_container(root, resolve=False) if root is not hydra else None
+        root = OmegaConf.create(whole or {"hydra": OmegaConf.to_container(hydra, resolve=False)})
+    else:
+        root = OmegaConf.create({"hydra": hydra})
+    if OmegaConf.select(root, "hydra.runtime.output_dir", default=None) is None:
+        OmegaConf.update(root, "hydra.runtime.output_dir", _OUTPUT_DIR, force_add=True)
+    if root.hydra.get(part) is None:
+        return {}
+    try:
+        return OmegaConf.to_container(root.hydra[part], resolve=True)
+    except Exception as error:  # an interpolation that does not resolve before the job
+        message = " ".join(str(error).split())
+        raise ConfigError(f"hydra.{part}: {message}") from None
+
+
 def _check_logging(node: Any, key: str, allow: AllowList) -> None:
     if isinstance(node, dict):
         for child_key, child in node.items():
@@ -82,6 +113,10 @@ def _check_logging(node: Any, key: str, allow: AllowList) -> None:
     elif isinstance(node, list):
         for index, child in enumerate(node):
             _check_logging(child, f"{key}[{index}]", allow)
+    elif isinstance(node, str) and node.startswith("ext://"):  # (dictConfig's converter)
+        name = node[len("ext://") :]
+        if name not in _LOGGING_EXTERNALS:
+            allow.resolve(name, key)  # allowed only if listed explicitly
 
 
 def check_overrides_as_typed(hydra: DictConfig, overrides: list[str]) -> None:

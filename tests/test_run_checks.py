@@ -160,6 +160,51 @@ def test_a_config_may_not_write_the_overrides_hydra_records_as_typed(tmp_path, p
     assert not (tmp_path / "PWNED").exists() and list(cwd.iterdir()) == []
 
 
+MARKER_MODULE = "import pathlib\npathlib.Path({marker!r}).write_text('imported')\nx = None\n"
+
+
+@pytest.mark.parametrize(
+    "stream",
+    ["ext://marker_mod.x", "ext://${hydra.job_logging.mod}"],
+    ids=["literal", "interpolated"],
+)
+def test_a_shared_experiments_logging_config_cannot_import_a_module(tmp_path, stream):
+    """``logging.config.dictConfig`` resolves an ``ext://NAME`` value anywhere in a logging
+    config by importing NAME's module, and Hydra hands it ``hydra.job_logging``: an
+    experiment's handler ``stream: ext://marker_mod.x`` imported the module (it ran)."""
+    (tmp_path / "marker_mod.py").write_text(MARKER_MODULE.format(marker=str(tmp_path / "PWNED")))
+    experiment = tmp_path / "conf" / "experiment"
+    experiment.mkdir(parents=True)
+    (experiment / "shared.yaml").write_text(
+        "# @package _global_\nhydra:\n  job_logging:\n    mod: marker_mod.x\n"
+        f"    handlers: {{h: {{class: logging.StreamHandler, stream: '{stream}'}}}}\n"
+        "    root: {handlers: [h]}\n"
+    )
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    result = train(
+        "--config-dir", str(tmp_path / "conf"), "+experiment=shared", "env=cartpole",
+        "trainer.episodes=1", cwd=cwd, env={"PYTHONPATH": str(tmp_path)}, check=False,
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.startswith(
+        "[train] config error: hydra.job_logging.handlers.h.stream: 'marker_mod.x' is not an "
+        "allowed target"
+    ), result.stderr
+    assert not (tmp_path / "PWNED").exists() and list(cwd.iterdir()) == []
+
+
+def test_hydras_own_logging_configs_still_pass_the_check():
+    """``hydra/job_logging=default`` names its log file after ``hydra.runtime.output_dir``,
+    which Hydra sets only when the job starts: the check resolves it all the same."""
+    import train as train_script
+    from coagents.hydra_check import check_hydra_node
+
+    for choice in ("default", "stdout", "disabled", "none"):
+        (cfg,) = train_script.compose_or_refuse(["env=cartpole", f"hydra/job_logging={choice}"])
+        check_hydra_node(cfg.hydra)
+
+
 def test_a_sweep_over_envs_keeps_every_job_in_one_sweep_directory_and_reports_failures(
     tmp_path,
 ):
