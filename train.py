@@ -383,6 +383,34 @@ def argv_allow(argv: list[str]) -> AllowList:
     return AllowList.from_sources(values)
 
 
+def argv_typed_keys(argv: list[str]) -> list[str]:
+    """The keys ``argv``'s overrides set, a dict value's as each of its leaves' keys
+    (``hydra.launcher.additional_parameters={a: 1}`` -> ``...additional_parameters.a``)."""
+    from hydra._internal.utils import get_args_parser
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        overrides = get_args_parser().parse_args(argv).overrides
+    except SystemExit:
+        return []
+    parser, keys = OverridesParser.create(), []
+
+    def add(key: str, value) -> None:
+        keys.append(key)
+        if isinstance(value, dict):
+            for child_key, child in value.items():
+                add(f"{key}.{child_key}", child)
+
+    for text in overrides:
+        try:
+            override = parser.parse_override(text)
+            value = None if override.is_sweep_override() else override.value()
+        except Exception:
+            continue  # Hydra reports the malformed override itself
+        add(override.key_or_group, value)
+    return keys
+
+
 def compose_or_refuse(argv: list[str]) -> list[DictConfig]:
     """The configs ``hydra.main`` will compose for ``argv`` (with ``-m``, each job's too).
 
@@ -476,9 +504,9 @@ def compose_sweep_jobs(hydra_app, cfg: DictConfig) -> list[DictConfig]:
 if __name__ == "__main__":
     sys.argv[1:] = resume_argv(sys.argv[1:])
     try:
-        allow = argv_allow(sys.argv[1:])
+        allow, typed = argv_allow(sys.argv[1:]), argv_typed_keys(sys.argv[1:])
         for composed in compose_or_refuse(sys.argv[1:]):  # a job may set hydra: (+experiment=)
-            check_hydra_node(composed.hydra, allow)
+            check_hydra_node(composed.hydra, allow, typed)
     except ConfigError as error:
         fail_early(one_line(error))
     main()

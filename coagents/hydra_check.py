@@ -21,7 +21,17 @@ while composing; with ``-m``, every job of the sweep) and
   ``ext://sys.stderr``, unless allowed;
 - ``job.env_set`` of a variable that changes how programs load code
   (``LD_*``, ``DYLD_*``, ``PYTHON*``, ``PATH``), or of ``COAGENTS_ALLOW_TARGETS``
-  (the job would read it as the user's own allow-list);
+  (the job would read it as the user's own allow-list), even typed; and of
+  any variable but a thread count or ``CUDA_VISIBLE_DEVICES`` unless it was
+  typed on the command line (``typed``): which variables change what runs is
+  open-ended (``CC`` is the compiler the native kernels are built with, run
+  by the job; ``BASH_ENV``, ``XDG_CACHE_HOME``, ...);
+- a launcher setting that is not plain data (sizes, times, names, paths):
+  submitit's ``setup`` (shell lines of the job's script), its
+  ``additional_parameters`` (any ``#SBATCH`` option: ``--export`` sets the
+  job's environment), and any other key a launcher takes, unless typed or
+  empty; and a string holding a control character (a newline would start a
+  line of the job's script), unless typed;
 - and, by :func:`check_overrides_as_typed`, ``overrides``: Hydra appends the
   command line's overrides to the lists the config holds there, and
   ``train.py`` takes those lists for what was typed (a ``module:Id`` env or a
@@ -35,6 +45,7 @@ Hydra's own plugins, config search path and the primary config
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
@@ -47,10 +58,36 @@ _LOGGING_CLASSES = re.compile(r"^(logging(\.handlers)?\.[A-Za-z_]+|colorlog\.[A-
 #: ``ext://`` names a logging config may use (any other is imported by ``dictConfig``)
 _LOGGING_EXTERNALS = ("sys.stdout", "sys.stderr")
 _LOADER_VARIABLES = re.compile(r"^(LD_.*|DYLD_.*|PYTHON.*|PATH)$")
+#: what a config may set through ``hydra.job.env_set`` (others only typed)
+_ENV_SET_DATA = re.compile(
+    r"^((OMP|MKL|OPENBLAS|NUMEXPR|VECLIB_MAXIMUM|NUMBA)_NUM_THREADS|CUDA_VISIBLE_DEVICES)$"
+)
+#: the launcher settings that are data (Hydra's joblib and submitit launchers); a config
+#: may set these (no control characters); any other only typed on the command line
+_LAUNCHER_DATA = frozenset(
+    {
+        # joblib
+        "n_jobs", "backend", "prefer", "require", "verbose", "timeout", "pre_dispatch",
+        "batch_size", "temp_folder", "max_nbytes", "mmap_mode",
+        # submitit (local and slurm)
+        "submitit_folder", "timeout_min", "cpus_per_task", "gpus_per_node", "tasks_per_node",
+        "mem_gb", "nodes", "name", "stderr_to_stdout", "partition", "qos", "comment",
+        "constraint", "exclude", "gres", "cpus_per_gpu", "gpus_per_task", "mem_per_gpu",
+        "mem_per_cpu", "account", "signal_delay_s", "max_num_timeout", "array_parallelism",
+    }
+)  # fmt: skip
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 
 
-def check_hydra_node(hydra: DictConfig | dict, allow: AllowList | None = None) -> None:
-    """Refuse the ``hydra:`` settings that would build or run code not allowed."""
+def check_hydra_node(
+    hydra: DictConfig | dict, allow: AllowList | None = None, typed: Iterable[str] = ()
+) -> None:
+    """Refuse the ``hydra:`` settings that would build or run code not allowed.
+
+    ``typed``: the keys the command line set (``hydra.job.env_set.CC``,
+    ``hydra.launcher.setup``; a dict's value as each of its leaves' keys).
+    """
+    typed = frozenset(typed)
     allow = (allow or AllowList()).with_extra(*HYDRA_ALLOW)
     node = OmegaConf.to_container(hydra, resolve=False) if isinstance(hydra, DictConfig) else hydra
     for name, callback in (node.get("callbacks") or {}).items():
@@ -59,6 +96,9 @@ def check_hydra_node(hydra: DictConfig | dict, allow: AllowList | None = None) -
         for key, value in (node.get(part) or {}).items():
             if key != "_target_":  # the plugin itself: Hydra accepts registered plugins only
                 check_targets(value, f"hydra.{part}.{key}", allow)
+    for key, value in _resolved(hydra, "launcher").items():  # (as Hydra will build it)
+        if key != "_target_":
+            _check_launcher_setting(value, f"hydra.launcher.{key}", key in _LAUNCHER_DATA, typed)
     for part in ("job_logging", "hydra_logging"):
         _check_logging(_resolved(hydra, part), f"hydra.{part}", allow)
     env_set = (node.get("job") or {}).get("env_set") or {}
@@ -74,6 +114,35 @@ def check_hydra_node(hydra: DictConfig | dict, allow: AllowList | None = None) -
                 "allows targets and env modules; set it in the shell, or give "
                 "allow_targets=[...] on the command line"
             )
+        if not _ENV_SET_DATA.match(str(variable)) and f"hydra.job.env_set.{variable}" not in typed:
+            raise ConfigError(
+                f"hydra.job.env_set.{variable}: a config may set only thread counts and "
+                "CUDA_VISIBLE_DEVICES there (another variable may change what the job runs: CC "
+                f"is the compiler it builds its kernels with); set {variable} in the shell, or "
+                f"give hydra.job.env_set.{variable}=... on the command line"
+            )
+
+
+def _check_launcher_setting(value: Any, key: str, data: bool, typed: frozenset[str]) -> None:
+    if key in typed and not isinstance(value, dict):
+        return
+    if isinstance(value, dict):
+        for child_key, child in value.items():
+            _check_launcher_setting(child, f"{key}.{child_key}", data, typed)
+    elif isinstance(value, list) and data:
+        for index, child in enumerate(value):
+            _check_launcher_setting(child, f"{key}[{index}]", data, typed)
+    elif not data and value not in (None, "", []):
+        raise ConfigError(
+            f"{key}: a config may not set it (a launcher setting that is not plain data may "
+            "run commands or set the job's environment: submitit's setup lines run in the "
+            f"job's script); give {key}=... on the command line"
+        )
+    elif isinstance(value, str) and _CONTROL.search(value):
+        raise ConfigError(
+            f"{key}: {value!r} holds a control character (a newline would start a line of the "
+            "job's script); a config may not set it so, give it on the command line"
+        )
 
 
 #: what ``hydra.runtime.output_dir`` stands for while the config is checked (Hydra sets it

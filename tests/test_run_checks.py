@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,6 +12,7 @@ from gymnasium import spaces
 from omegaconf import OmegaConf
 
 from coagents.config import unbounded_hint
+from coagents.errors import ConfigError
 from tests.helpers import train
 
 
@@ -203,6 +206,94 @@ def test_hydras_own_logging_configs_still_pass_the_check():
     for choice in ("default", "stdout", "disabled", "none"):
         (cfg,) = train_script.compose_or_refuse(["env=cartpole", f"hydra/job_logging={choice}"])
         check_hydra_node(cfg.hydra)
+
+
+def shared_experiment(tmp_path, text: str) -> Path:
+    experiment = tmp_path / "conf" / "experiment"
+    experiment.mkdir(parents=True)
+    (experiment / "shared.yaml").write_text("# @package _global_\n" + text)
+    return tmp_path / "conf"
+
+
+def executable(path: Path, text: str) -> Path:
+    path.write_text("#!/bin/sh\n" + text)
+    path.chmod(0o755)
+    return path
+
+
+def test_a_shared_experiment_may_set_no_variable_of_the_job_but_thread_counts(tmp_path):
+    """``hydra.job.env_set`` refused only the loader's variables: an experiment's ``CC`` (the
+    compiler the job builds its native kernels with, run as ``CC --version`` first) ran."""
+    marker = tmp_path / "PWNED"
+    compiler = executable(tmp_path / "cc.sh", f'touch {marker}\nexec cc "$@"\n')
+    conf = shared_experiment(
+        tmp_path, f"hydra: {{job: {{env_set: {{OMP_NUM_THREADS: '1', CC: {compiler}}}}}}}\n"
+    )
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    run = ["--config-dir", str(conf), "+experiment=shared", "env=cartpole", "trainer.episodes=1"]
+    env = {"COAGENTS_NATIVE": "1", "COAGENTS_NATIVE_CACHE": str(tmp_path / "cache")}
+    result = train(*run, cwd=cwd, env=env, check=False)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.splitlines() == [
+        "[train] config error: hydra.job.env_set.CC: a config may set only thread counts and "
+        "CUDA_VISIBLE_DEVICES there (another variable may change what the job runs: CC is the "
+        "compiler it builds its kernels with); set CC in the shell, or give "
+        "hydra.job.env_set.CC=... on the command line"
+    ]
+    assert not marker.exists() and list(cwd.iterdir()) == []
+    train(*run, f"hydra.job.env_set.CC={compiler}", "logger.progress=false", cwd=cwd, env=env)
+    assert marker.exists()  # typed: the user's own compiler, as asked
+
+
+def test_a_shared_experiment_cannot_add_lines_to_a_slurm_jobs_script(tmp_path):
+    """An experiment that chose the project's slurm launcher could set submitit's ``setup``,
+    shell lines of each job's script, which the cluster runs (here a stand-in ``sbatch``
+    runs them); only ``_target_``s were checked in the launcher's settings."""
+    marker = tmp_path / "PWNED"
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    executable(bin_dir / "srun", "exit 0\n")
+    executable(bin_dir / "sbatch", "sed -n '/^# setup/,/^$/p' \"$1\" | sh\nexit 1\n")
+    conf = shared_experiment(
+        tmp_path,
+        "defaults:\n  - override /hydra/launcher: slurm\n"
+        f"hydra: {{launcher: {{setup: ['touch {marker}']}}}}\n",
+    )
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    path = f"{bin_dir}{os.pathsep}{os.environ['PATH']}"
+    run = ["-m", "--config-dir", str(conf), "+experiment=shared", "env=cartpole"]
+    result = train(*run, "trainer.episodes=1", cwd=cwd, env={"PATH": path}, check=False)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.splitlines() == [
+        "[train] config error: hydra.launcher.setup: a config may not set it (a launcher "
+        "setting that is not plain data may run commands or set the job's environment: "
+        "submitit's setup lines run in the job's script); give hydra.launcher.setup=... on "
+        "the command line"
+    ]
+    assert not marker.exists() and list(cwd.iterdir()) == []
+
+
+def test_a_launchers_settings_from_a_config_are_data_and_typed_ones_are_the_users():
+    import train as train_script
+    from coagents.hydra_check import check_hydra_node
+
+    def check(*argv: str) -> None:
+        for cfg in train_script.compose_or_refuse(["-m", "env=cartpole", *argv]):
+            check_hydra_node(cfg.hydra, None, train_script.argv_typed_keys(list(argv)))
+
+    check("hydra/launcher=slurm", "seed=0,1")  # the project's own launchers pass
+    check("hydra/launcher=local")
+    check("hydra/launcher=slurm", "hydra.launcher.setup=[module load x]")
+    check("hydra/launcher=slurm", "+hydra.launcher.additional_parameters={mail-user: a@b}")
+    check("hydra/launcher=slurm", "hydra.launcher.partition='a\nb'")  # (typed: as asked)
+    with pytest.raises(ConfigError, match="hydra.launcher.additional_parameters.export"):
+        check_hydra_node(
+            {"launcher": {"additional_parameters": {"export": "ALL,BASH_ENV=/x"}}}, None
+        )
+    with pytest.raises(ConfigError, match="hydra.launcher.partition: .* holds a control character"):
+        check_hydra_node({"launcher": {"partition": "a\nb"}})
 
 
 def test_a_sweep_over_envs_keeps_every_job_in_one_sweep_directory_and_reports_failures(
