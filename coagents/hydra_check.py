@@ -14,11 +14,18 @@ while composing; with ``-m``, every job of the sweep) and
 - a callback other than ``coagents.hydra_callbacks.*`` and allowed targets;
 - a ``_target_`` nested inside the launcher's or sweeper's settings that is
   not allowed;
-- a logging handler, formatter or filter ``class`` outside ``logging`` (and
-  Hydra's ``colorlog``), or any ``()`` factory, unless allowed; and an
-  ``ext://NAME`` value anywhere in a logging config (``dictConfig`` imports
-  ``NAME``'s module to resolve it) other than ``ext://sys.stdout`` and
-  ``ext://sys.stderr``, unless allowed;
+- a logging ``class`` other than the stream, file and null handlers, the
+  formatter and the filter of ``logging`` (and Hydra's ``colorlog``), or any
+  ``()`` factory, unless allowed (a network handler sends the log elsewhere);
+  an ``ext://NAME`` value anywhere in a logging config (``dictConfig``
+  imports ``NAME``'s module to resolve it) other than ``ext://sys.stdout``
+  and ``ext://sys.stderr``, unless allowed; and a handler's ``filename``
+  outside the job's output directory, unless typed (a ``FileHandler`` with
+  ``mode: w`` truncates whatever file it names);
+- ``output_subdir`` other than null, unless typed: the project's config sets
+  it null because ``train.py`` writes ``.hydra/`` itself once every check has
+  passed; Hydra would write its files there before them (into a run
+  directory that already holds a run, or anywhere an absolute path names);
 - ``job.env_set`` of a variable that changes how programs load code
   (``LD_*``, ``DYLD_*``, ``PYTHON*``, ``PATH``), or of ``COAGENTS_ALLOW_TARGETS``
   (the job would read it as the user's own allow-list), even typed; and of
@@ -46,6 +53,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterable
+from pathlib import PurePosixPath
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
@@ -54,7 +62,12 @@ from coagents.errors import ConfigError
 from coagents.safe_instantiate import ALLOW_ENV, AllowList, check_targets
 
 HYDRA_ALLOW = ("coagents.hydra_callbacks.*",)
-_LOGGING_CLASSES = re.compile(r"^(logging(\.handlers)?\.[A-Za-z_]+|colorlog\.[A-Za-z_]+)$")
+#: the logging classes a config may name (any other only if allowed)
+_LOGGING_CLASSES = re.compile(
+    r"^(logging\.(StreamHandler|FileHandler|NullHandler|Formatter|Filter)"
+    r"|logging\.handlers\.(RotatingFileHandler|TimedRotatingFileHandler|WatchedFileHandler)"
+    r"|colorlog\.[A-Za-z_]+)$"
+)
 #: ``ext://`` names a logging config may use (any other is imported by ``dictConfig``)
 _LOGGING_EXTERNALS = ("sys.stdout", "sys.stderr")
 _LOADER_VARIABLES = re.compile(r"^(LD_.*|DYLD_.*|PYTHON.*|PATH)$")
@@ -100,7 +113,14 @@ def check_hydra_node(
         if key != "_target_":
             _check_launcher_setting(value, f"hydra.launcher.{key}", key in _LAUNCHER_DATA, typed)
     for part in ("job_logging", "hydra_logging"):
-        _check_logging(_resolved(hydra, part), f"hydra.{part}", allow)
+        _check_logging(_resolved(hydra, part), f"hydra.{part}", allow, typed)
+    if node.get("output_subdir") is not None and "hydra.output_subdir" not in typed:
+        raise ConfigError(
+            f"hydra.output_subdir: a config may set it only to null, not "
+            f"{node['output_subdir']!r} (train.py writes .hydra/ itself once every check has "
+            "passed; Hydra would write its files there before them); give "
+            "hydra.output_subdir=... on the command line"
+        )
     env_set = (node.get("job") or {}).get("env_set") or {}
     for variable in env_set:
         if _LOADER_VARIABLES.match(str(variable)):
@@ -171,21 +191,37 @@ def _resolved(hydra: DictConfig | dict, part: str) -> Any:
         raise ConfigError(f"hydra.{part}: {message}") from None
 
 
-def _check_logging(node: Any, key: str, allow: AllowList) -> None:
+def _check_logging(node: Any, key: str, allow: AllowList, typed: frozenset[str]) -> None:
     if isinstance(node, dict):
         for child_key, child in node.items():
             where = f"{key}.{child_key}"
-            if child_key == "()" or (child_key == "class" and not _LOGGING_CLASSES.match(child)):
+            if child_key == "()" or (
+                child_key == "class" and not _LOGGING_CLASSES.match(str(child))
+            ):
                 allow.resolve(child, where)  # allowed only if listed explicitly
+            elif child_key == "filename" and where not in typed:
+                _check_log_file(child, where)
             else:
-                _check_logging(child, where, allow)
+                _check_logging(child, where, allow, typed)
     elif isinstance(node, list):
         for index, child in enumerate(node):
-            _check_logging(child, f"{key}[{index}]", allow)
+            _check_logging(child, f"{key}[{index}]", allow, typed)
     elif isinstance(node, str) and node.startswith("ext://"):  # (dictConfig's converter)
         name = node[len("ext://") :]
         if name not in _LOGGING_EXTERNALS:
             allow.resolve(name, key)  # allowed only if listed explicitly
+
+
+def _check_log_file(filename: Any, key: str) -> None:
+    """Refuse a log file outside the job's output directory (resolved, ``..`` refused)."""
+    path = PurePosixPath(str(filename))
+    if path.parts[:2] != PurePosixPath(_OUTPUT_DIR).parts or ".." in path.parts:
+        shown = str(filename).replace(_OUTPUT_DIR, "${hydra.runtime.output_dir}")
+        raise ConfigError(
+            f"{key}: {shown!r} is outside the job's output directory; a config may name a "
+            "log file only under ${hydra.runtime.output_dir} (a file handler truncates or "
+            f"appends to the file it names); give {key}=... on the command line"
+        )
 
 
 def check_overrides_as_typed(hydra: DictConfig, overrides: list[str]) -> None:

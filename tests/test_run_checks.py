@@ -296,6 +296,58 @@ def test_a_launchers_settings_from_a_config_are_data_and_typed_ones_are_the_user
         check_hydra_node({"launcher": {"partition": "a\nb"}})
 
 
+@pytest.mark.parametrize(
+    "filename", ["{victim}", "${{hydra.runtime.output_dir}}/../../victim.txt"], ids=["abs", "up"]
+)
+def test_a_shared_experiments_log_file_stays_in_the_jobs_directory(tmp_path, filename):
+    """A logging config's ``FileHandler`` named any file: with ``mode: w`` an experiment
+    truncated it (here a file beside the run) when Hydra set up the job's logging."""
+    victim = tmp_path / "victim.txt"
+    victim.write_text("a colleague's notes\n")
+    filename = filename.format(victim=victim)
+    conf = shared_experiment(
+        tmp_path,
+        "hydra:\n  job_logging:\n    handlers:\n      f: {class: logging.FileHandler, "
+        f"filename: '{filename}', mode: w}}\n    root: {{handlers: [f]}}\n",
+    )
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    run = ["--config-dir", str(conf), "+experiment=shared", "env=cartpole", "trainer.episodes=1"]
+    result = train(*run, "hydra.run.dir=run/job", cwd=cwd, check=False)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.startswith(
+        "[train] config error: hydra.job_logging.handlers.f.filename: "
+    ), result.stderr
+    assert "is outside the job's output directory" in result.stderr
+    assert victim.read_text() == "a colleague's notes\n" and list(cwd.iterdir()) == []
+    # under the job's directory, or typed, it is the user's
+    from coagents.hydra_check import check_hydra_node as check
+
+    check({"job_logging": {"handlers": {"f": {"filename": "${hydra.runtime.output_dir}/a.log"}}}})
+    typed = ["hydra.job_logging.handlers.f.filename"]
+    check({"job_logging": {"handlers": {"f": {"filename": str(victim)}}}}, None, typed)
+
+
+def test_a_shared_experiment_cannot_have_hydra_write_its_files_before_the_checks(tmp_path):
+    """``hydra.output_subdir`` is null so that train.py writes ``.hydra/`` only once every
+    check has passed: an experiment that set it had Hydra write its three files there first
+    (an absolute path anywhere; a run directory's own ``.hydra/`` overwritten)."""
+    elsewhere = tmp_path / "elsewhere"
+    conf = shared_experiment(tmp_path, f"hydra: {{output_subdir: {elsewhere}}}\n")
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    run = ["--config-dir", str(conf), "+experiment=shared", "env=cartpole", "trainer.episodes=1"]
+    result = train(*run, cwd=cwd, check=False)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.splitlines() == [
+        f"[train] config error: hydra.output_subdir: a config may set it only to null, not "
+        f"'{elsewhere}' (train.py writes .hydra/ itself once every check has passed; Hydra "
+        "would write its files there before them); give hydra.output_subdir=... on the "
+        "command line"
+    ]
+    assert not elsewhere.exists() and list(cwd.iterdir()) == []
+
+
 def test_a_sweep_over_envs_keeps_every_job_in_one_sweep_directory_and_reports_failures(
     tmp_path,
 ):

@@ -91,6 +91,9 @@ def test_hydra_settings_from_a_config_file_are_checked():
     with pytest.raises(ConfigError, match=r"hydra.job_logging.filters.f.\(\)"):
         check_hydra_node({"job_logging": {"filters": {"f": {"()": "os.system"}}}})
     check_hydra_node({"job_logging": {"handlers": {"h": {"class": "logging.StreamHandler"}}}})
+    for sends in ("logging.handlers.SocketHandler", "logging.handlers.HTTPHandler"):  # elsewhere
+        with pytest.raises(ConfigError, match=f"hydra.job_logging.handlers.h.class: '{sends}'"):
+            check_hydra_node({"job_logging": {"handlers": {"h": {"class": sends}}}})
     with pytest.raises(ConfigError, match="hydra.job.env_set.LD_PRELOAD"):
         check_hydra_node({"job": {"env_set": {"LD_PRELOAD": "/tmp/x.so"}}})
 
