@@ -109,11 +109,12 @@ def check_hydra_node(
         for key, value in (node.get(part) or {}).items():
             if key != "_target_":  # the plugin itself: Hydra accepts registered plugins only
                 check_targets(value, f"hydra.{part}.{key}", allow)
-    for key, value in _resolved(hydra, "launcher").items():  # (as Hydra will build it)
+    resolved = _resolved(hydra, ("launcher", "job_logging", "hydra_logging"))
+    for key, value in resolved["launcher"].items():  # (as Hydra will build it)
         if key != "_target_":
             _check_launcher_setting(value, f"hydra.launcher.{key}", key in _LAUNCHER_DATA, typed)
     for part in ("job_logging", "hydra_logging"):
-        _check_logging(_resolved(hydra, part), f"hydra.{part}", allow, typed)
+        _check_logging(resolved[part], f"hydra.{part}", allow, typed)
     if node.get("output_subdir") is not None and "hydra.output_subdir" not in typed:
         raise ConfigError(
             f"hydra.output_subdir: a config may set it only to null, not "
@@ -170,9 +171,9 @@ def _check_launcher_setting(value: Any, key: str, data: bool, typed: frozenset[s
 _OUTPUT_DIR = "/hydra.runtime.output_dir"
 
 
-def _resolved(hydra: DictConfig | dict, part: str) -> Any:
-    """``hydra.<part>`` with its interpolations resolved, as Hydra will hand it to
-    ``logging.config.dictConfig`` (a ``class``, ``()`` or ``ext://`` value may be
+def _resolved(hydra: DictConfig | dict, parts: tuple[str, ...]) -> dict[str, Any]:
+    """Each ``hydra.<part>`` with its interpolations resolved, as Hydra will hand it over
+    (to ``logging.config.dictConfig``: a ``class``, ``()`` or ``ext://`` value may be
     assembled by interpolation; one that does not resolve here is refused)."""
     if isinstance(hydra, DictConfig):  # (interpolations are relative to the whole config)
         root = hydra._get_root()
@@ -182,13 +183,15 @@ def _resolved(hydra: DictConfig | dict, part: str) -> Any:
         root = OmegaConf.create({"hydra": hydra})
     if OmegaConf.select(root, "hydra.runtime.output_dir", default=None) is None:
         OmegaConf.update(root, "hydra.runtime.output_dir", _OUTPUT_DIR, force_add=True)
-    if root.hydra.get(part) is None:
-        return {}
-    try:
-        return OmegaConf.to_container(root.hydra[part], resolve=True)
-    except Exception as error:  # an interpolation that does not resolve before the job
-        message = " ".join(str(error).split())
-        raise ConfigError(f"hydra.{part}: {message}") from None
+    resolved = {}
+    for part in parts:
+        try:
+            node = root.hydra.get(part)
+            resolved[part] = {} if node is None else OmegaConf.to_container(node, resolve=True)
+        except Exception as error:  # an interpolation that does not resolve before the job
+            message = " ".join(str(error).split())
+            raise ConfigError(f"hydra.{part}: {message}") from None
+    return resolved
 
 
 def _check_logging(node: Any, key: str, allow: AllowList, typed: frozenset[str]) -> None:
