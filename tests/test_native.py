@@ -1021,3 +1021,95 @@ def test_an_eager_node_after_a_fused_segment_reads_this_steps_outputs():
     mixed.act(obs)
     assert torch.equal(mixed.nodes["critic"].x_cur[:, :3], mixed.nodes["q"].a_cur.float())
     _same_steps(eager, network("auto"), 2, steps=30, rtol=1e-5)
+
+
+#: every shipped network config, on a task it is made for (the overrides of each)
+SHIPPED_NETWORKS = {
+    # eager basis -> fused features -> eager concat -> fused agent
+    "generic-cartpole": ["env=cartpole", "network=generic"],
+    # the same, to a Gaussian actor and its critic
+    "generic-pendulum": ["env=pendulum", "network=generic"],
+    # a discrete observation: its one-hot code
+    "generic-frozen_lake": ["env=gym", "env.id=FrozenLake-v1", "network=generic"],
+    **{
+        net: ["env=lidar_room", f"network={net}"]
+        for net in (
+            "paper_cn",
+            "paper_cn_actor_critic",
+            "paper_cn_random_features",
+            "paper_cn_random_hyperplanes",
+        )
+    },
+}
+
+
+def _all_eager(cfg):
+    """``cfg`` with every unit's ``kernel: eager`` (the network's torch code throughout)."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))  # (a copy)
+    if cfg.network._target_.endswith("GenericNetwork"):
+        for part in ("features", "agent", "primitives", "critic", "actor"):
+            cfg.network[part].kernel = "eager"
+    else:
+        for node in cfg.network.nodes.values():
+            if node.module._target_.startswith("coagents.units."):
+                node.module.kernel = "eager"
+    return cfg
+
+
+def _same_action(got, expected, step) -> None:
+    """Discrete actions equal; a Gaussian actor's to float32 rounding (its weights
+    differ in the last bits where the torch code sums in another order)."""
+    if got.dtype.is_floating_point:
+        torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-4, msg=f"step {step}")
+    else:
+        assert torch.equal(got, expected), step
+
+
+@pytest.mark.parametrize("overrides", SHIPPED_NETWORKS.values(), ids=SHIPPED_NETWORKS)
+def test_every_shipped_network_runs_on_its_kernels_as_on_its_torch_code(overrides):
+    """A shipped network trained on its fused plan as its eager code does, driven through
+    its env as the trainer drives it (time-limit cuts with their final observations
+    included). The stock tasks' generic network (an eager basis, fused features, an
+    eager concat, a fused agent) acted on the features of the step before: its plan
+    copied the fused outputs for the torch code once per act, before the features ran."""
+    import train as train_script
+    from coagents.experiment import build_env, build_learner
+
+    cap = ["trainer.trials=3", "trainer.episode_step_cap=9"]
+    (cfg,) = train_script.compose_or_refuse([*overrides, *cap])
+    vec = build_env(cfg)
+    fused, eager = build_learner(cfg, vec), build_learner(_all_eager(cfg), vec)
+    assert "native" in fused.kernels().values()
+    assert set(eager.kernels().values()) == {"eager"}
+    g = torch.Generator().manual_seed(0)
+
+    def draws():
+        return {n: torch.rand(fused.nodes[n].noise_shape(), generator=g) for n in fused._sampled}
+
+    obs = vec.reset(seed=0)
+    noise = draws()
+    action = fused.act(obs, noise=noise)
+    _same_action(action, eager.act(obs, noise=noise), "first")
+    cuts = 0
+    for step in range(30):
+        obs, reward, terminated, truncated, info = vec.step(action)
+        cut = truncated if bool(truncated.any()) else None
+        final = None if cut is None else info["final_obs"]
+        cuts += cut is not None
+        kwargs = dict(final_obs=final, noise=draws(), final_noise=draws())
+        action = fused.act(obs, **kwargs)
+        _same_action(action, eager.act(obs, **kwargs), step)
+        signals = fused.learn(reward, terminated, cut)
+        expected = eager.learn(reward, terminated, cut)
+        assert list(signals) == list(expected)
+        for key in expected:
+            torch.testing.assert_close(signals[key], expected[key], rtol=1e-4, atol=1e-4)
+    assert cuts >= 2  # (the time limit cut episodes: their final values were learned from)
+
+
+def test_the_shipped_networks_checked_are_every_network_config():
+    shipped = {path.stem for path in (ROOT / "conf" / "network").glob("*.yaml")}
+    checked = {o.split("=")[1] for given in SHIPPED_NETWORKS.values() for o in given}
+    assert shipped <= checked, shipped - checked  # (a new config: add it to SHIPPED_NETWORKS)
