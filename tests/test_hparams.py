@@ -97,3 +97,14 @@ def test_a_checkpoint_without_the_kept_rows_reads_them_from_the_table(tmp_path):
     resumed = _trainer(tmp_path)
     resumed.run(resume=True)
     assert resumed._final_metrics() == EXPECTED
+
+
+def test_a_run_of_fewer_than_ten_episodes_summarises_its_last_episode(tmp_path):
+    """With 3 episodes the last 10% is less than one episode: the window is each trial's
+    last episode (episode 2), whose figures are those of every episode here, so the same
+    EXPECTED as with 20 episodes (lengths 2 and 5: mean length 3.5), never NaN."""
+    trainer = _trainer(tmp_path)
+    trainer.settings.episodes = 3
+    trainer.run(hparams={"seed": 0})
+    assert trainer._final_first() == 2
+    assert trainer._final_metrics() == EXPECTED

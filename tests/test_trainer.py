@@ -7,16 +7,18 @@ import json
 import math
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import coagents.trainer as trainer_module
+from coagents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_atomic
 from coagents.logger import padded
 from coagents.metrics import read_metrics
 from coagents.task import Task, info_value, resolve_task
-from coagents.trainer import DivergenceError, Trainer, TrainerSettings
+from coagents.trainer import EVAL_SEED_OFFSET, DivergenceError, Trainer, TrainerSettings
 from coagents.vector_env import make_vector_env
 from envs.dynamics import in_goal
 from envs.task import LidarRoomTask
@@ -493,3 +495,174 @@ def test_the_progress_bar_shows_the_recent_episode_length(tmp_path):
     assert bar.n == 8
     assert bar.postfix.startswith("episode_length=")
     assert 2.0 <= float(bar.postfix.split(",")[0].split("=")[1]) <= 3.0
+
+
+# -- time limits, caps and clocks across a resume; evaluation's seeds and generators ----------
+def test_trainer_bootstraps_from_the_cut_episode_s_last_observation_not_the_reset_one(tmp_path):
+    """At a time-limit cut, ``final_obs`` is the observation the cut episode ended in (the
+    same CartPole, seeded alike and pushed left three times, reaches it), while ``obs``
+    already starts the next episode (the seeded reset's observation, another state)."""
+    seen = []
+
+    class Spy:
+        batch_size = 1
+
+        def act(self, obs, final_obs=None):
+            seen.append((obs.clone(), None if final_obs is None else final_obs.clone()))
+            return torch.zeros(1, dtype=torch.long)
+
+        def learn(self, reward, terminated, truncated, mask=None):
+            return {}
+
+        def reset(self, mask):
+            pass
+
+        def state_dict(self):
+            return {}
+
+    env = make_vector_env("CartPole-v1", 1, max_episode_steps=3)
+    settings = TrainerSettings(episodes=1, progress=False)
+    Trainer(Spy(), env, tmp_path, settings, tensorboard=False, seed=0).run()
+    single = gym.make("CartPole-v1", max_episode_steps=3)
+    first, _ = single.reset(seed=0)  # (SyncVectorEnv seeds copy i with seed + i)
+    for _ in range(3):
+        last, _, terminated, truncated, _ = single.step(0)
+    assert truncated and not terminated
+    obs, final = seen[3]  # the act after the third step: the cut
+    torch.testing.assert_close(final[0], torch.as_tensor(last))
+    assert not torch.equal(final[0], obs[0])
+    torch.testing.assert_close(seen[0][0][0], torch.as_tensor(first))
+
+
+def test_a_resumed_run_with_caps_and_censored_rows_equals_an_uninterrupted_one(tmp_path):
+    """Every counter the caps read survives a stop and resume: the rows and the summary
+    equal an uninterrupted run's.
+
+    Copy 0 never ends: it fails at step 5 (a censored row; ``censored`` = 1 before the
+    stop). Copy 1 ends every 3 steps, so the slowest trial's third episode ends at step 9,
+    where ``stop_after_episodes=3`` stops the first part; its 20-step cap then falls 2 steps
+    into its seventh episode (a second censored row: steps 2, x_sum 1 + 2 = 3). Copy 2 ends
+    every 2 steps and is 1 step into its fifth episode at the stop (its step count in
+    progress must come back); its tenth episode ends at step 20, the cap (not censored).
+    """
+    settings = dict(episodes=10, progress=False, failure_steps=5, trial_step_cap=20)
+    whole, _, _ = counter_trainer(tmp_path / "whole", [0, 3, 2], TrainerSettings(**settings))
+    expected = whole.run()
+    part = TrainerSettings(**settings, stop_after_episodes=3)
+    first = counter_trainer(tmp_path / "part", [0, 3, 2], part)[0].run()
+    assert first["global_step"] == 9 and first["censored_episodes"] == 1
+    resumed, _, _ = counter_trainer(tmp_path / "part", [0, 3, 2], TrainerSettings(**settings))
+    summary = resumed.run(resume=True)
+    rows = read_metrics(tmp_path / "whole")
+    assert without_wall_time(read_metrics(tmp_path / "part")) == without_wall_time(rows)
+    by = {(r["trial"], r["episode"]): r for r in rows}
+    assert by[1, 6]["censored"] and (by[1, 6]["steps"], by[1, 6]["x_sum"]) == (2, 3.0)
+    assert not by[2, 9]["censored"] and by[2, 9]["global_step"] == 20
+    assert expected["status"] == ["failed", "step_cap", "done"]
+    for key in ("status", "episodes_done", "censored_episodes", "global_step"):
+        assert summary[key] == expected[key], key
+    assert summary["censored_episodes"] == 2
+    saved = json.loads((tmp_path / "part" / "summary.json").read_text())
+    assert saved["censored_episodes"] == 2
+
+
+def test_a_time_limit_cut_is_neither_terminated_nor_censored_in_either_table(tmp_path):
+    """CartPole cut at 3 steps (no policy topples it that fast): the training row and the
+    greedy evaluation row each say ``terminated: false`` (a time limit is not a terminal
+    state) and ``censored: false`` (the episode did end, at its limit), 3 steps, return 3."""
+    env = make_vector_env("CartPole-v1", 1, max_episode_steps=3)
+    settings = TrainerSettings(episodes=1, progress=False, eval_every=1, eval_episodes=1)
+    Trainer(FakeLearner(1), env, tmp_path, settings, tensorboard=False).run()
+    for rows in (read_metrics(tmp_path), read_metrics(tmp_path / "eval")):
+        assert len(rows) == 1
+        row = rows[0]
+        assert (row["steps"], row["return"]) == (3, 3.0)
+        assert row["terminated"] is False and row["censored"] is False
+
+
+def test_an_evaluation_episode_cut_at_the_cap_is_followed_by_one_from_the_start(tmp_path):
+    """Copy 1 never ends: each of its two evaluation episodes is cut at 5 steps, and the
+    second starts afresh (count 0, start value 100), so both have x = 1..5, x_sum 15,
+    not 6..10 (x_sum 40, start 105) as a copy left running would give."""
+    settings = TrainerSettings(
+        episodes=1, progress=False, failure_steps=10, eval_every=1, eval_episodes=2,
+        eval_step_cap=5,
+    )  # fmt: skip
+    trainer, _, _ = counter_trainer(tmp_path, [2, 0], settings)
+    trainer.run()
+    rows = [r for r in read_metrics(tmp_path / "eval") if r["trial"] == 1]
+    assert [r["episode"] for r in rows] == [0, 1]
+    for r in rows:
+        assert r["censored"] and r["steps"] == 5
+        assert (r["x_sum"], r["start"]) == (15.0, 100.0)
+
+
+def test_evaluation_leaves_numpy_s_global_generator_as_it_found_it(tmp_path):
+    """A learner drawing from numpy's global generator, in training and in greedy mode (a
+    user's learner may): the training rows with evaluations equal those without, bit for
+    bit (rewards 1 + action follow the draws), as for torch's generator."""
+
+    class NumpyLearner(FakeLearner):
+        def act(self, obs, final_obs=None):
+            draws = np.random.random(self.batch_size)  # noqa: NPY002  (the global one)
+            return torch.as_tensor(draws < 0.5).long()
+
+    def rows(path, **evaluation):
+        settings = TrainerSettings(episodes=6, progress=False, failure_steps=None, **evaluation)
+        trainer, _, _ = counter_trainer(
+            path, [3, 4], settings, learner=NumpyLearner(2), action_reward=True
+        )
+        np.random.seed(0)  # noqa: NPY002
+        trainer.run()
+        return without_wall_time(read_metrics(path))
+
+    plain = rows(tmp_path / "plain")
+    assert len({r["return"] for r in plain}) > 1  # the returns do follow the draws
+    assert rows(tmp_path / "eval", eval_every=2, eval_episodes=2) == plain
+
+
+def test_every_evaluation_starts_from_the_same_seeded_states(tmp_path):
+    """Evaluation resets its env with ``seed + EVAL_SEED_OFFSET`` each round (common random
+    numbers): a greedy learner that always pushes right gets, in every round, the episode
+    lengths of CartPoles reset with seeds ``seed + EVAL_SEED_OFFSET + i`` (then reset
+    unseeded for the next episode, as the vector env's autoreset does), worked out here
+    on single envs."""
+    seed = 7
+    env = make_vector_env("CartPole-v1", 2)
+    settings = TrainerSettings(
+        episodes=4, progress=False, eval_every=2, eval_episodes=2, failure_steps=None
+    )
+    Trainer(FakeLearner(2), env, tmp_path, settings, tensorboard=False, seed=seed).run()
+    expected = {}
+    for trial in range(2):
+        single = gym.make("CartPole-v1")
+        single.reset(seed=seed + EVAL_SEED_OFFSET + trial)
+        for episode in range(2):
+            steps, terminated = 0, False
+            while not terminated:
+                steps += 1
+                terminated = single.step(1)[2]
+            expected[trial, episode] = steps
+            single.reset()
+    rows = read_metrics(tmp_path / "eval")
+    assert sorted({r["round"] for r in rows}) == [0, 1]
+    for r in rows:
+        assert r["steps"] == expected[r["trial"], r["episode"]], r
+        assert r["terminated"] and not r["censored"]
+
+
+def test_a_resumed_run_s_clock_goes_on_from_the_checkpoint_s(tmp_path):
+    """Wall times add up over segments: a checkpoint recording 1000 s of earlier running
+    gives every later row and the summary a wall time of at least 1000 s."""
+    settings = dict(episodes=6, progress=False, failure_steps=None)
+    part = TrainerSettings(**settings, stop_after_episodes=3)
+    counter_trainer(tmp_path, [3, 2], part)[0].run()
+    state = load_checkpoint(tmp_path)
+    assert state["trainer"]["elapsed"] < 1000.0
+    state["trainer"]["elapsed"] = 1000.0
+    save_atomic(state, tmp_path / CHECKPOINT_NAME)
+    before = len(read_metrics(tmp_path))
+    summary = counter_trainer(tmp_path, [3, 2], TrainerSettings(**settings))[0].run(resume=True)
+    later = read_metrics(tmp_path)[before:]
+    assert later and all(r["wall_time"] >= 1000.0 for r in later)
+    assert summary["wall_seconds"] >= 1000.0
