@@ -144,3 +144,40 @@ def test_a_directory_that_is_not_a_run_is_one_line_saying_what_it_is(run, tmp_pa
         (line,) = capsys.readouterr().err.splitlines()
         assert line.startswith(f"[export] {says}") and "resumed" not in line, line
     assert not (tmp_path / "p.pt").exists()
+
+
+@pytest.mark.parametrize("cls", ["KohlStone", "NaturalActorCritic"])
+def test_a_baseline_s_trial_is_its_rows_of_every_batched_tensor(cls):
+    """A learner without ``trial(i)`` (the baselines) is taken out row by row: every tensor
+    of the one-trial learner's state is row ``i`` of the batched one's (``[1, ...]``), a
+    tensor without the batch dimension is kept whole, and the greedy action is row ``i``'s.
+    Three replicas driven apart on the short corridor make every row differ."""
+    import coagents.baselines as baselines
+    from coagents.export import one_trial
+    from tests.toy_envs import ShortCorridor, run
+
+    kwargs = {"KohlStone": dict(t=2, empty_zero_group="difference"),
+              "NaturalActorCritic": dict(update_every=5, flush_every=4)}[cls]  # fmt: skip
+
+    def build(batch):
+        learner = getattr(baselines, cls)(basis="fourier:1", **kwargs)
+        space = ShortCorridor.observation_space, ShortCorridor.action_space
+        return learner.setup(*space, batch_size=batch, seed=batch)
+
+    learner = run(build(3), ShortCorridor(3), 41)
+    state = learner.state_dict()
+    weight = state["nodes.policy.weight"]
+    assert not torch.equal(weight[1], weight[2])  # (the rows did move apart)
+    single = one_trial(learner, 2, lambda: build(1)).state_dict()
+    assert set(single) == set(state)
+    for key, value in state.items():
+        if not isinstance(value, torch.Tensor):
+            continue
+        if value.dim() and value.shape[0] == 3:
+            assert torch.equal(single[key], value[2:3]), key
+        else:
+            assert torch.equal(single[key], value), key  # (e.g. NAC's scalar buffer count)
+    obs = torch.tensor([[0.3]]).expand(3, 1)
+    learner.eval()
+    policy = one_trial(learner, 2, lambda: build(1)).eval()
+    assert torch.equal(policy.act(obs[2:3]), learner.act(obs)[2:3])

@@ -426,3 +426,27 @@ def test_a_position_kept_as_a_tuple_is_saved_and_restored():
     finally:
         env.close()
         twin.close()
+
+
+def test_a_restored_env_keeps_its_time_limit_s_count():
+    """CartPole with a 5-step limit, 3 steps in: a copy given that state is cut after 2 more
+    steps, as the original is (the limit's count travels in get_state), not after 5."""
+    env, twin = (make_vector_env("CartPole-v1", 2, max_episode_steps=5) for _ in range(2))
+    try:
+        env.reset(seed=1)
+        twin.reset(seed=2)
+        action = torch.tensor([0, 1])
+        for _ in range(3):
+            env.step(action)
+        twin.set_state(env.get_state())
+        for _ in range(2):
+            *a, info_a = env.step(action)
+            *b, info_b = twin.step(action)
+            for x, y in zip(a, b, strict=True):
+                assert torch.equal(x, y)
+        truncated = a[3]
+        assert truncated.tolist() == [True, True] and not a[2].any()
+        assert torch.equal(info_a["final_obs"], info_b["final_obs"])
+    finally:
+        env.close()
+        twin.close()
