@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import json
 import os
 import pickle
 
@@ -171,3 +172,67 @@ def test_metrics_offset_must_fit_the_table(tmp_path):
         check_resume_offset(tmp_path, 622)
     with pytest.raises(CheckpointError, match="ends inside a row"):
         check_resume_offset(tmp_path, 5)
+
+
+def test_checksum_sees_every_key_and_every_shape():
+    """The same values under another key (renamed in place), or the same bytes in another
+    shape, are another state: a damaged key or shape would load into the wrong slot or
+    the wrong layout."""
+    base = checksum(state())
+    renamed = state()
+    renamed["trainer"] = {"steps" if k == "step" else k: v for k, v in renamed["trainer"].items()}
+    assert checksum(renamed) != base
+    reshaped = state()
+    reshaped["learner"]["w"] = reshaped["learner"]["w"].reshape(4, 3)  # (the same 12 floats)
+    assert checksum(reshaped) != base
+
+
+def test_a_checkpoint_of_another_format_version_is_refused_naming_it(tmp_path):
+    """A checkpoint whose checksum holds but whose format version is not this one's is not
+    read as if it were (its layout may differ): one line naming the file and the version."""
+    path = save_atomic(state(), tmp_path / CHECKPOINT_NAME, identity=IDENTITY)
+    payload = torch.load(path, weights_only=True)
+    payload["_checkpoint"]["version"] = 3
+    torch.save(payload, path)
+    with pytest.raises(CheckpointError, match="has checkpoint format version 3; this version"):
+        load_checkpoint(tmp_path, identity=IDENTITY)
+
+
+def test_the_table_writes_strict_json_and_reads_back_what_a_crash_left(tmp_path):
+    """Non-finite figures are written as ``null`` (JSON has no NaN or Infinity: a strict
+    reader refuses them); a resumed table is cut back to the offset and goes on from there;
+    a last line without its newline (a write cut short) is ignored, the rows before it kept."""
+    from coagents.metrics import MetricsTable, read_metrics
+
+    table = MetricsTable(tmp_path)
+    table.append([{"a": 1, "x": float("nan")}, {"a": 2, "x": float("inf")}])
+    offset = table.offset()
+    table.append([{"a": 3, "x": 0.5}, {"a": 30, "x": 0.25}])  # (cut by the resume below)
+    table.close()
+
+    def strict(text):
+        return json.loads(text, parse_constant=lambda name: pytest.fail(f"wrote {name}"))
+
+    lines = (tmp_path / "metrics.jsonl").read_text().splitlines()
+    assert [strict(line) for line in lines] == [
+        {"a": 1, "x": None}, {"a": 2, "x": None}, {"a": 3, "x": 0.5}, {"a": 30, "x": 0.25},
+    ]  # fmt: skip
+    table = MetricsTable(tmp_path, resume_offset=offset)
+    table.append([{"a": 4, "x": -1.0}])
+    table.close()
+    assert [r["a"] for r in read_metrics(tmp_path)] == [1, 2, 4]
+    with open(tmp_path / "metrics.jsonl", "a") as handle:
+        handle.write('{"a": 5, "x"')
+    assert read_metrics(tmp_path) == [{"a": 1, "x": None}, {"a": 2, "x": None}, {"a": 4, "x": -1.0}]
+
+
+def test_results_get_the_permissions_the_umask_gives_not_the_temporary_file_s(tmp_path):
+    """The temporary file is private (mkstemp: 0600); the file renamed into place gets what
+    an ordinary write would (0666 less the umask: 0644 under umask 022), so others sharing
+    the results can read them."""
+    old = os.umask(0o022)
+    try:
+        path = ckpt.write_text_atomic("{}\n", tmp_path / "summary.json")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644
