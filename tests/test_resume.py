@@ -483,3 +483,41 @@ def test_a_toy_text_task_resumes_exactly(tmp_path, env_id):
     train(*args, "trainer.stop_after_episodes=3", f"hydra.run.dir={part}")
     train(f"trainer.resume={part}")
     assert rows(part) == rows(full) and len(rows(full)) == 12
+
+
+def _saved_run(tmp_path, **trainer):
+    """A run directory whose saved config is the schema's defaults with ``trainer`` and an
+    ``allow_targets`` that a resume must not take from the file."""
+    from coagents.config import Config
+    from coagents.run_dir import CONFIG_FILE
+
+    saved = OmegaConf.structured(Config)
+    saved.allow_targets = ["builtins.print"]
+    for key, value in trainer.items():
+        saved.trainer[key] = value
+    run = tmp_path / "run"
+    (run / CONFIG_FILE).parent.mkdir(parents=True)
+    (run / CONFIG_FILE).write_text(OmegaConf.to_yaml(saved))
+    composed = OmegaConf.structured(Config)
+    composed.trainer.resume = str(run)
+    return run, composed
+
+
+def test_a_resume_takes_run_control_from_its_own_command_never_from_the_saved_file(tmp_path):
+    """The run stopped by ``stop_after_episodes=3`` resumes without that stop (it would
+    stop again at once), unless this call gives one; the saved file's ``allow_targets``
+    are dropped (the allow-list comes from this call's command line only)."""
+    from coagents.resume import resumed_config
+
+    run, composed = _saved_run(tmp_path, stop_after_episodes=3, episodes=6)
+    cfg, changed, extended = resumed_config(run, composed, [f"trainer.resume={run}"])
+    assert cfg.trainer.stop_after_episodes is None and list(cfg.allow_targets) == []
+    assert cfg.trainer.resume == str(run) and cfg.trainer.episodes == 6
+    assert (changed, extended) == (False, False)
+    composed.trainer.stop_after_episodes, composed.trainer.episodes = 4, 8
+    composed.allow_targets = ["math.*"]
+    given = [f"trainer.resume={run}", "trainer.stop_after_episodes=4", "trainer.episodes=8",
+             "allow_targets=[math.*]"]  # fmt: skip
+    cfg, changed, extended = resumed_config(run, composed, given)
+    assert (cfg.trainer.stop_after_episodes, cfg.trainer.episodes) == (4, 8)
+    assert list(cfg.allow_targets) == ["math.*"] and (changed, extended) == (True, True)
