@@ -371,3 +371,37 @@ def test_state_dict_round_trip_continues_identically():
 def test_clear_errors(kwargs, obs, action, error, match):
     with pytest.raises(error, match=match):
         NaturalActorCritic(**kwargs).setup(obs, action)
+
+
+def test_the_td_signal_by_hand_for_each_way_a_step_ends():
+    """``learn`` returns r + gamma V(s') - Q(s, a) with the latest critic, V(s) = v.phi(s),
+    Q(s, a) = v.phi(s) + w.psi(s, a), and V(s') by how the step ended.
+
+    phi(s) = [1, s / 2]; theta = 0 so p = 1/2, and a = 1 gives psi = (1 - 1/2) phi(s).
+    v = [0.5, -1], w = [2, 4], gamma = 0.9, r = 1; from s = 0.4: phi = [1, 0.2], psi =
+    [0.5, 0.1], Q = (0.5 - 0.2) + (1.0 + 0.4) = 1.7. Replica 0 goes on to s' = 1.2:
+    V(s') = 0.5 - 0.6 = -0.1, td = 1 - 0.09 - 1.7 = -0.79. Replica 1 terminates: V(s') = 0,
+    td = -0.7. Replica 2 is cut by a time limit in s = 2.0 (its final observation; its obs
+    1.2 already starts the next episode): V = 0.5 - 1 = -0.5, td = 1 - 0.45 - 1.7 = -1.15.
+    """
+    learner = NaturalActorCritic(basis="identity", gamma=0.9, update_every=100)
+    learner.setup(spaces.Box(0.0, 2.0, (1,)), spaces.MultiBinary(1), batch_size=3, dtype=F64)
+    learner.policy.weight.zero_()
+    learner.v.copy_(torch.tensor([0.5, -1.0], dtype=F64).expand(3, 2))
+    learner.w.copy_(torch.tensor([2.0, 4.0], dtype=F64).expand(3, 2))
+    ones = torch.zeros(3, 1, dtype=F64)  # noise 0 < p: every action is 1
+    learner.act(torch.full((3, 1), 0.4, dtype=F64), noise=ones)
+    final = torch.tensor([[1.2], [1.2], [2.0]], dtype=F64)
+    learner.act(torch.full((3, 1), 1.2, dtype=F64), final_obs=final, noise=ones)
+    terminated = torch.tensor([False, True, False])
+    truncated = torch.tensor([False, False, True])
+    td = learner.learn(torch.ones(3, dtype=F64), terminated, truncated)["td"]
+    torch.testing.assert_close(td, torch.tensor([-0.79, -0.7, -1.15], dtype=F64))
+
+
+def test_the_ridge_is_relative_to_the_mean_diagonal_of_a_transposed_a():
+    """A = diag(1, 2), b = [1, 1], ridge 0.1: A^T A = diag(1, 4), whose mean diagonal is
+    2.5, so mu = 0.25 and x = (A^T A + mu I)^-1 A^T b = [1 / 1.25, 2 / 4.25]."""
+    A = torch.diag(torch.tensor([1.0, 2.0], dtype=F64))
+    x = lstdq_solve(A, torch.ones(2, dtype=F64), ridge=0.1)
+    torch.testing.assert_close(x, torch.tensor([1 / 1.25, 2 / 4.25], dtype=F64))
