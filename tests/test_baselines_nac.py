@@ -405,3 +405,25 @@ def test_the_ridge_is_relative_to_the_mean_diagonal_of_a_transposed_a():
     A = torch.diag(torch.tensor([1.0, 2.0], dtype=F64))
     x = lstdq_solve(A, torch.ones(2, dtype=F64), ridge=0.1)
     torch.testing.assert_close(x, torch.tensor([1 / 1.25, 2 / 4.25], dtype=F64))
+
+
+def test_a_policy_update_mid_episode_keeps_beta_of_the_trace_too():
+    """``z, A, b <- beta (z, A, b)`` on an update: two steps of one episode (no end, so the
+    trace is not cleared), the update due at the second; its trace is beta times that of
+    the same learner with no update due, fed the same states and actions."""
+
+    def fed(update_every):
+        learner = NaturalActorCritic(
+            basis="identity", gamma=0.9, lam=0.7, beta=0.25, update_every=update_every
+        )
+        learner.setup(spaces.Box(0.0, 2.0, (1,)), spaces.MultiBinary(2), dtype=F64)
+        for s, a in ((0.4, [1, 0]), (1.2, [0, 1]), (2.0, [1, 1])):
+            learner.act(torch.tensor([[s]], dtype=F64), noise=force(a))
+            if learner._acts > 1:
+                learner.learn(torch.tensor([1.0], dtype=F64), torch.tensor([False]), None)
+        return learner
+
+    reference, updated = fed(1000), fed(2)
+    assert updated.updates.item() == 1 and reference.updates.item() == 0
+    assert reference.z.abs().sum() > 0
+    torch.testing.assert_close(updated.z, 0.25 * reference.z, rtol=1e-12, atol=1e-12)
