@@ -501,7 +501,7 @@ def test_the_progress_bar_shows_the_recent_episode_length(tmp_path):
 def test_trainer_bootstraps_from_the_cut_episode_s_last_observation_not_the_reset_one(tmp_path):
     """At a time-limit cut, ``final_obs`` is the observation the cut episode ended in (the
     same CartPole, seeded alike and pushed left three times, reaches it), while ``obs``
-    already starts the next episode (the seeded reset's observation, another state)."""
+    already starts the next episode (another state)."""
     seen = []
 
     class Spy:
