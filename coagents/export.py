@@ -81,14 +81,24 @@ def space_from_dict(data: dict[str, Any]) -> spaces.Space:
 
 
 # -- taking a trial out -----------------------------------------------------------------------
-def _slice_state(state: dict[str, Any], index: int, batch: int) -> dict[str, Any]:
-    """Every tensor with a leading batch dimension of size ``batch`` cut to ``[index]``."""
+def _slice_state(state: dict[str, Any], single: dict[str, Any], index: int) -> dict[str, Any]:
+    """``state`` (a batched learner's) for a one-trial learner whose own state is ``single``:
+    a tensor that is ``[1, ...]`` there and ``[B, ...]`` here is cut to row ``index``;
+    any other is the trials' shared value, taken whole (one whose first size only happens
+    to equal ``B``, such as a generator's state, is not a batch dimension)."""
     out = {}
     for key, value in state.items():
-        if isinstance(value, torch.Tensor) and value.dim() > 0 and value.shape[0] == batch:
+        mine = single.get(key)
+        if (
+            isinstance(value, torch.Tensor)
+            and isinstance(mine, torch.Tensor)
+            and value.dim() > 0
+            and mine.shape[:1] == (1,)
+            and value.shape[1:] == mine.shape[1:]
+        ):
             out[key] = value[index : index + 1].clone()
-        elif isinstance(value, dict):
-            out[key] = _slice_state(value, index, batch)
+        elif isinstance(value, dict) and isinstance(mine, dict):
+            out[key] = _slice_state(value, mine, index)
         else:
             out[key] = value
     return out
@@ -104,7 +114,7 @@ def one_trial(learner, index: int, build_single) -> Any:
     if hasattr(learner, "trial"):
         return learner.trial(index)
     single = build_single()
-    single.load_state_dict(_slice_state(learner.state_dict(), index, learner.batch_size))
+    single.load_state_dict(_slice_state(learner.state_dict(), single.state_dict(), index))
     return single
 
 

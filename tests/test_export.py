@@ -181,3 +181,22 @@ def test_a_baseline_s_trial_is_its_rows_of_every_batched_tensor(cls):
     learner.eval()
     policy = one_trial(learner, 2, lambda: build(1)).eval()
     assert torch.equal(policy.act(obs[2:3]), learner.act(obs)[2:3])
+
+
+def test_a_shared_tensor_whose_first_size_equals_the_trials_is_taken_whole():
+    """A tensor is cut to the trial's row only where the one-trial learner's is ``[1, ...]``:
+    any tensor whose first size equalled the number of trials was cut (a K&S or NAC run of
+    5,056 trials would have cut its generator's 5,056-byte state)."""
+    from coagents.export import one_trial
+
+    class Learner(torch.nn.Module):
+        def __init__(self, batch: int) -> None:
+            super().__init__()
+            self.batch_size = batch
+            self.register_buffer("per_trial", torch.arange(batch * 2.0).reshape(batch, 2))
+            self.register_buffer("shared", torch.arange(12.0).reshape(4, 3))  # not per trial
+
+    batched = Learner(4)
+    single = one_trial(batched, 2, lambda: Learner(1)).state_dict()
+    assert torch.equal(single["per_trial"], torch.tensor([[4.0, 5.0]]))
+    assert torch.equal(single["shared"], torch.arange(12.0).reshape(4, 3))
