@@ -22,6 +22,7 @@ from tests.helpers import build_node
 F = torch.tensor
 NO, YES = F([False]), F([True])
 PHI_2 = 0.5 * (1.0 + math.erf(2.0 / math.sqrt(2.0)))  # u with Phi^-1(u) = 2
+PHI_1 = 0.5 * (1.0 + math.erf(1.0 / math.sqrt(2.0)))  # u with Phi^-1(u) = 1
 
 
 def close(actual, expected, atol=1e-5):
@@ -86,6 +87,9 @@ def test_a_fixed_sigma_stays_and_the_learned_one_keeps_its_range():
     floor = actor(sigma_min=0.4)
     step(floor, td_error=-10.0)  # s += 0.05 * -10 * 3 = -1.5: below log 0.4
     close(floor.log_sigma, [[math.log(0.4)]])
+    ceiling = actor(sigma_max=0.6)
+    step(ceiling)  # s += 0.3: log 0.5 + 0.3 = log 0.675, above log 0.6
+    close(ceiling.log_sigma, [[math.log(0.6)]])
 
 
 @pytest.mark.parametrize(("terminated", "truncated"), [(YES, None), (NO, YES), (YES, YES)])
@@ -95,6 +99,68 @@ def test_traces_are_cleared_at_either_end(terminated, truncated):
     close(unit.weight[0, 0], [0.9, 0.0])  # the same step: the critic owns the bootstrap
     close(unit.trace, torch.zeros(1, 1, 2))
     close(unit.trace_sigma, torch.zeros(1, 1))
+
+
+def test_the_next_step_scores_its_action_at_the_mean_and_sigma_it_was_drawn_with():
+    """The score of a transition is taken at the mu and sigma its action was sampled with
+    (cached at act), not at the parameters the update before it has since changed."""
+    unit = actor()
+    unit.act(F([[2.0]]), noise=F([[PHI_2]]))  # a0 = 1.8 at mu = 0.8, sigma = 0.5
+    unit.act(F([[0.0]]), noise=F([[PHI_1]]))  # a1 = -0.2 + 0.5 * 1 = 0.3 at mu = -0.2
+    unit.learn(F([0.0]), NO, td_error=F([2.0]))  # as above: theta = [0.9, 0], s = log 0.5 + 0.3
+    close(unit.weight[0, 0], [0.9, 0.0])
+    unit.act(F([[1.0]]), noise=F([[0.5]]))
+    unit.learn(F([0.0]), NO, td_error=F([1.0]))
+    # a1's score: a - mu = 0.3 - (-0.2) = 0.5: score_mu = 0.5 * [0, 1], score_s =
+    # 0.25 / 0.25 - 1 = 0 (at the new parameters mu = 0, sigma = 0.5 e^0.3 it would be
+    # 0.3 * [0, 1] and -0.4512). z = 0.72 * [2, 1] + [0, 0.5] = [1.44, 1.22]; z_s = 2.16
+    close(unit.weight[0, 0], [0.9 + 0.1 * 1.44, 0.0 + 0.1 * 1.22])
+    close(unit.log_sigma, [[math.log(0.5) + 0.3 + 0.05 * 2.16]])
+    close(unit.trace[0, 0], [0.72 * 1.44, 0.72 * 1.22])
+    close(unit.trace_sigma, [[0.72 * 2.16]])
+
+
+def test_a_unit_gated_off_takes_no_step_on_either_parameter():
+    """A unit whose output was not used (active False) adds no score to either trace."""
+    kw = dict(alpha=0.1, alpha_sigma=0.05, gamma=0.9, lam=0.8, sigma=0.5, low=-1.0, high=1.5)
+    unit = build_node(GaussianActor(2, **kw), 1)
+    unit.weight.copy_(F([[[0.5, -0.2], [0.5, -0.2]]]))
+    unit.act(F([[2.0]]), noise=F([[PHI_2, PHI_2]]))
+    unit.act(F([[0.0]]), noise=F([[0.5, 0.5]]))
+    unit.learn(F([0.0]), NO, td_error=F([2.0]), active=F([[True, False]]))
+    close(unit.weight[0], [[0.9, 0.0], [0.5, -0.2]])  # unit 0: the step of the tests above
+    close(unit.log_sigma, [[math.log(0.5) + 0.3, math.log(0.5)]])
+    close(unit.trace[0], [[0.72 * 2, 0.72 * 1], [0.0, 0.0]])
+    close(unit.trace_sigma, [[0.72 * 3, 0.0]])
+
+
+def two_replicas():
+    """The unit of actor() for two replicas, one step as in step() taken by both."""
+    kw = dict(alpha=0.1, alpha_sigma=0.05, gamma=0.9, lam=0.8, sigma=0.5, low=-1.0, high=1.5)
+    unit = build_node(GaussianActor(1, **kw), 1, batch_size=2)
+    unit.weight.copy_(F([[[0.5, -0.2]], [[0.5, -0.2]]]))
+    unit.act(F([[2.0], [2.0]]), noise=F([[PHI_2], [PHI_2]]))
+    unit.act(F([[0.0], [0.0]]), noise=F([[0.5], [0.5]]))
+    return unit
+
+
+def test_a_masked_replica_takes_no_step():
+    """learn(mask=...): a replica whose mask is False keeps its mean weights and its sigma."""
+    unit = two_replicas()
+    unit.learn(F([0.0, 0.0]), F([False, False]), td_error=F([2.0, 2.0]), mask=F([False, True]))
+    close(unit.weight[:, 0], [[0.5, -0.2], [0.9, 0.0]])
+    close(unit.log_sigma, [[math.log(0.5)], [math.log(0.5) + 0.3]])
+
+
+def test_reset_clears_both_traces_of_the_masked_replicas_only():
+    """reset(mask): the masked replicas start an episode: z_theta and z_s cleared."""
+    unit = two_replicas()
+    unit.learn(F([0.0, 0.0]), F([False, False]), td_error=F([2.0, 2.0]))
+    weight = unit.weight.clone()
+    unit.reset(F([True, False]))
+    close(unit.trace[:, 0], [[0.0, 0.0], [0.72 * 2, 0.72 * 1]])
+    close(unit.trace_sigma, [[0.0], [0.72 * 3]])
+    close(unit.weight, weight)
 
 
 def test_greedy_mode_is_the_clipped_mean_and_draws_nothing():

@@ -277,3 +277,96 @@ def test_td_critic_normalised_step_divides_alpha_by_the_squared_input_norm():
     close(delta, [0.45])  # 1 + 0.9 * 0.5 - 1
     # w += 0.5 / 5 * 0.45 * [2, 1] = 0.045 * [2, 1] (0.5 / |x0| would be 0.1006 * [2, 1])
     close(critic.weight, [[0.5 + 0.09, 0.045]])
+
+
+def test_q_lambda_replacing_traces_keep_the_entries_whose_input_is_off():
+    # Replacing traces act only on the input entries that are on (x != 0): there the taken
+    # action's trace becomes x and the other actions' are cleared; an entry that is off
+    # keeps (and decays) the trace of every action. Inputs x = [x1, x2, 1]; zero weights,
+    # so Q = 0 everywhere and the first action (0) is taken and greedy.
+    # (Two units run the population's loop over units, one the single-unit path.)
+    for n in (1, 2):
+        q = build_node(
+            QLambda(n, 2, alpha=0.1, gamma=0.9, lam=0.8, epsilon=0.1, traces="replacing",
+                    tie_break="first"),
+            2,
+        )  # fmt: skip
+        greedy = F([[[0.99]] * n])
+        # pre-existing traces, per unit [action 0, action 1], rows x1, x2, bias
+        q.trace.copy_(F([[[3.0, 5.0] * n, [2.0, 4.0] * n, [0.0, 7.0] * n]]))
+        q.act(F([[1.0, 0.0]]), noise=greedy)  # x0 = [1, 0, 1]: a0 = 0
+        q.act(F([[0.0, 0.0]]), noise=greedy)  # x1 = [0, 0, 1]: a1 = 0 (greedy: no cut)
+        delta = q.learn(F([1.0]), NO)
+        close(delta, [[1.0] * n])  # 1 + 0.9 * 0 - 0
+        # x1, bias on: action 0 -> x = 1, action 1 -> 0; x2 off: [2, 4] kept
+        # (replacing there too would give [0, 0]); w = 0.1 * 1 * z; z *= 0.72
+        close(q.weight, [[[0.1, 0.0] * n, [0.2, 0.4] * n, [0.1, 0.0] * n]])
+        close(q.trace, [[[0.72, 0.0] * n, [1.44, 2.88] * n, [0.72, 0.0] * n]])
+
+
+def test_q_lambda_init_value_is_every_action_value_through_the_bias():
+    # init_value c sets the bias weights only: Q(x, a) = c for every input x (optimistic
+    # initial values), not c * (x1 + 1)
+    q = build_node(QLambda(1, 3, init_value=2.0), 1)
+    close(q.q_values(F([[3.0, 1.0]])), [[[2.0, 2.0, 2.0]]])
+    close(q.q_values(F([[-0.5, 1.0]])), [[[2.0, 2.0, 2.0]]])
+
+
+def test_reset_clears_the_traces_of_the_masked_replicas_only():
+    # reset(mask) starts new episodes: the masked replicas' eligibility traces are cleared
+    # (the next update credits only the new episode's inputs); the weights and the other
+    # replicas are untouched.
+    critic = build_node(TDCritic(alpha=0.1, gamma=0.9, lam=0.5), 1, batch_size=2)
+    critic.act(F([[2.0], [2.0]]))  # x0 = [2, 1], v = 0
+    critic.act(F([[1.0], [1.0]]))  # x1 = [1, 1], v = 0
+    critic.learn(F([1.0, 1.0]), F([False, False]))  # delta = 1: w = 0.1 x0, z = 0.45 x0
+    close(critic.trace, [[0.9, 0.45], [0.9, 0.45]])
+    critic.reset(F([True, False]))
+    close(critic.trace, [[0.0, 0.0], [0.9, 0.45]])
+    close(critic.weight, [[0.2, 0.1], [0.2, 0.1]])
+    critic.act(F([[0.0], [0.0]]))  # x2 = [0, 1]: v = 0.1; v(x1) = 0.3
+    delta = critic.learn(F([0.0, 0.0]), F([False, False]))
+    close(delta, [-0.21, -0.21])  # 0.9 * 0.1 - 0.3
+    # z = x1 = [1, 1] after the reset, else 0.45 x0 + x1 = [1.9, 1.45]; w += 0.1 delta z
+    close(critic.weight, [[0.2 - 0.021, 0.1 - 0.021], [0.2 - 0.021 * 1.9, 0.1 - 0.021 * 1.45]])
+
+    q = build_node(QLambda(1, 2, alpha=0.1, gamma=0.9, lam=0.8, epsilon=0.1), 1, batch_size=2)
+    q.weight.copy_(F([[[0.5, -0.2], [0.1, 0.3]]]).expand(2, 2, 2))
+    greedy = GREEDY.expand(2, 1, 3)
+    q.act(F([[1.0], [1.0]]), noise=greedy)  # a0 = 0 (as in two_steps)
+    q.act(F([[2.0], [2.0]]), noise=greedy)
+    q.learn(F([0.5, 0.5]), F([False, False]))
+    weight = q.weight.clone()
+    q.reset(F([True, False]))
+    trace = [[0.72, 0.0], [0.72, 0.0]]  # gamma lambda [1, 1] on action 0
+    close(q.trace, [[[0.0, 0.0], [0.0, 0.0]], trace])
+    close(q.weight, weight)
+
+
+def test_a_masked_replica_takes_no_step():
+    # learn(mask=...): the replicas whose mask is False (frozen trials) keep their weights;
+    # the others take their usual step (the numbers of the tests above).
+    learns = F([False, True])
+    critic = build_node(TDCritic(alpha=0.1, gamma=0.9, lam=0.5), 1, batch_size=2)
+    critic.act(F([[2.0], [2.0]]))
+    critic.act(F([[1.0], [1.0]]))
+    delta = critic.learn(F([1.0, 1.0]), F([False, False]), mask=learns)
+    close(delta, [1.0, 1.0])  # the TD error is the same; only the step is masked
+    close(critic.weight, [[0.0, 0.0], [0.2, 0.1]])  # 0.1 * 1 * x0 where it learns
+
+    actor = build_node(BernoulliActor(1, alpha=0.1, gamma=0.9, lam=0.5), 1, batch_size=2)
+    actor.weight.copy_(F([[[0.5, -0.5]], [[0.5, -0.5]]]))
+    actor.act(F([[2.0], [2.0]]), noise=F([[0.3], [0.3]]))  # a = 1 (p = 0.6224593)
+    actor.act(F([[0.0], [0.0]]), noise=F([[0.99], [0.99]]))
+    actor.learn(F([0.0, 0.0]), F([False, False]), td_error=F([2.0, 2.0]), mask=learns)
+    close(actor.weight[:, 0], [[0.5, -0.5], [0.6510163, -0.4244919]])  # as bernoulli_actor_step
+
+    q = build_node(QLambda(1, 2, alpha=0.1, gamma=0.9, lam=0.8, epsilon=0.1), 1, batch_size=2)
+    q.weight.copy_(F([[[0.5, -0.2], [0.1, 0.3]]]).expand(2, 2, 2))
+    greedy = GREEDY.expand(2, 1, 3)
+    q.act(F([[1.0], [1.0]]), noise=greedy)
+    q.act(F([[2.0], [2.0]]), noise=greedy)
+    delta = q.learn(F([0.5, 0.5]), F([False, False]), mask=learns)
+    close(delta, [[0.89], [0.89]])  # as in the Watkins tests
+    close(q.weight[0], [[0.5, -0.2], [0.1, 0.3]])
+    close(q.weight[1], [[0.589, -0.2], [0.189, 0.3]])  # w0 + 0.1 * 0.89 * [1, 1]
