@@ -124,15 +124,15 @@ def test_the_multiplexer_credits_the_primitive_that_acted_at_s_not_the_one_chose
     close(z1, [-0.225, -0.225, -0.225])
 
 
-def apca_network():
-    """Two groups of one Bernoulli unit each, taking turns by APCA(1)."""
+def apca_network(k=1):
+    """Two groups of one Bernoulli unit each, taking turns by APCA(k)."""
     unit = dict(alpha=1.0, gamma=1.0, lam=1.0, state_independent=True)
     nodes = {
         "critic": Wire(TDCritic(alpha=0.0, gamma=1.0, lam=0.0), ["obs"]),
         "a": Wire(BernoulliActor(1, **unit), [], critic="critic"),
         "b": Wire(BernoulliActor(1, **unit), [], critic="critic"),
     }
-    apca = {"k": 1, "groups": [["a"], ["b"]]}
+    apca = {"k": k, "groups": [["a"], ["b"]]}
     return CoagentNetwork(nodes, "a", apca=apca, observation_space=OBS, batch_size=1)
 
 
@@ -169,6 +169,33 @@ def test_apca_clears_a_groups_traces_when_its_turn_begins():
     close(b.weight, [[[-0.5]]])
     close(a.weight, [[[0.5]]])
     assert net.schedule.count == 4
+
+
+def test_apca_keeps_a_groups_traces_from_step_to_step_within_its_turn():
+    """APCA(2): a turn is two steps; traces are cleared when a turn begins, not at every
+    step of it (within a turn the group learns as it would without APCA)."""
+    net = apca_network(k=2)
+    a, b = net.nodes["a"], net.nodes["b"]
+
+    def act(draw_a, draw_b):
+        net.act(X, noise={"a": F([[draw_a]]), "b": F([[draw_b]])})
+
+    act(FIRE, FIRE)  # s0: a = 1, b = 1 (p = 1/2 for both)
+    act(FIRE, FIRE)  # s1
+    net.learn(F([0.0]), NO, None)  # count 0: a's turn; z_a = 0.5, w_a += 0
+    close(a.trace, [[[0.5]]])
+    act(REST, FIRE)  # s2
+    net.learn(F([1.0]), NO, None)  # count 1: still a's turn: z_a = 0.5 + (1 - 1/2) = 1
+    # w_a += 1 * 1 * 1 = 1 (cleared at this step too, z_a would be 0.5 and w_a 0.5)
+    close(a.trace, [[[1.0]]])
+    close(a.weight, [[[1.0]]])
+    close(b.weight, [[[0.0]]])  # b waits for count 2
+    close(b.trace, [[[0.0]]])
+    act(REST, REST)  # s3
+    net.learn(F([0.0]), NO, None)  # count 2: b's turn begins: z_b = its s2 score 0.5
+    close(b.trace, [[[0.5]]])
+    close(a.trace, [[[1.0]]])  # a paused: its trace waits
+    assert net.schedule.count == 3
 
 
 def test_one_network_step_is_every_nodes_own_rule_with_the_critics_error_and_the_gates(

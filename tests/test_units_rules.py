@@ -157,6 +157,19 @@ def test_state_independent_bernoulli_actor_ignores_its_input():
     close(actor.weight[0, :, 0], [0.0 - 0.5, math.log(3.0) + 0.25])  # + (a - p)
 
 
+def test_state_independent_bernoulli_traces_decay_by_gamma_lambda():
+    # z = gamma lambda z + (a - p) for a bias-only unit, not lambda z (nor gamma z): with
+    # gamma = 0.9, lambda = 0.5 the trace keeps 0.45 of the step's score
+    actor = build_node(BernoulliActor(2, alpha=1.0, gamma=0.9, lam=0.5, state_independent=True), 3)
+    actor.weight.copy_(F([[[0.0], [math.log(3.0)]]]))  # p = [0.5, 0.75]
+    actor.act(F([[9.0, -9.0, 4.0]]), noise=F([[0.6, 0.6]]))  # a = [0, 1]
+    actor.act(F([[1.0, 1.0, 1.0]]), noise=F([[0.0, 0.0]]))
+    actor.learn(F([0.0]), NO, td_error=F([1.0]))
+    # score a - p = [-0.5, 0.25]; theta += 1 * 1 * score; z = 0.45 * score
+    close(actor.weight[0, :, 0], [-0.5, math.log(3.0) + 0.25])
+    close(actor.trace[0, :, 0], [-0.225, 0.1125])
+
+
 def test_softmax_actor_step():
     actor = build_node(SoftmaxActor(1, 3, alpha=0.5, lam=0.0, state_independent=True), 0)
     actor.weight.copy_(F([[[[0.0], [1.0], [2.0]]]]))
@@ -302,6 +315,27 @@ def test_q_lambda_replacing_traces_keep_the_entries_whose_input_is_off():
         # (replacing there too would give [0, 0]); w = 0.1 * 1 * z; z *= 0.72
         close(q.weight, [[[0.1, 0.0] * n, [0.2, 0.4] * n, [0.1, 0.0] * n]])
         close(q.trace, [[[0.72, 0.0] * n, [1.44, 2.88] * n, [0.72, 0.0] * n]])
+
+
+def test_q_lambda_replacing_traces_leave_a_gated_off_unit_to_decay():
+    # A unit whose output was not used (active False) adds nothing to its traces: with
+    # replacing traces they are neither set nor cleared, only used and decayed. The
+    # setting of the test above, two units, unit 1 gated off.
+    q = build_node(
+        QLambda(2, 2, alpha=0.1, gamma=0.9, lam=0.8, epsilon=0.1, traces="replacing",
+                tie_break="first"),
+        2,
+    )  # fmt: skip
+    greedy = F([[[0.99], [0.99]]])
+    q.trace.copy_(F([[[3.0, 5.0] * 2, [2.0, 4.0] * 2, [0.0, 7.0] * 2]]))
+    q.act(F([[1.0, 0.0]]), noise=greedy)  # x0 = [1, 0, 1]: both units take action 0
+    q.act(F([[0.0, 0.0]]), noise=greedy)
+    q.learn(F([1.0]), NO, active=F([[True, False]]))  # delta = 1 for both
+    # unit 0 as above; unit 1 keeps z = [[3, 5], [2, 4], [0, 7]] (replacing it at x1 and the
+    # bias would give [[0, 0], [2, 4], [0, 0]]): w = 0.1 z, then z *= 0.72
+    close(q.weight, [[[0.1, 0.0, 0.3, 0.5], [0.2, 0.4, 0.2, 0.4], [0.1, 0.0, 0.0, 0.7]]])
+    trace = [[0.72, 0.0, 2.16, 3.6], [1.44, 2.88, 1.44, 2.88], [0.72, 0.0, 0.0, 5.04]]
+    close(q.trace, [trace])
 
 
 def test_q_lambda_init_value_is_every_action_value_through_the_bias():
