@@ -404,3 +404,17 @@ def test_a_masked_replica_takes_no_step():
     close(delta, [[0.89], [0.89]])  # as in the Watkins tests
     close(q.weight[0], [[0.5, -0.2], [0.1, 0.3]])
     close(q.weight[1], [[0.589, -0.2], [0.189, 0.3]])  # w0 + 0.1 * 0.89 * [1, 1]
+
+
+def test_a_normalised_step_at_an_all_zero_input_is_no_step():
+    # bias=False, x = [x1]: at x = [0] there is no ||x||^2 to divide by, so the replica
+    # takes no step (alpha / 1e-12 on the trace of earlier inputs would throw w far off)
+    critic = build_node(TDCritic(alpha=0.5, gamma=0.9, lam=0.5, normalize_step=True, bias=False), 1)
+    critic.act(F([[2.0]]))  # x0 = [2]: |x0|^2 = 4
+    critic.act(F([[0.0]]))  # x1 = [0]
+    close(critic.learn(F([1.0]), NO), [1.0])  # 1 + 0.9 * 0 - 0
+    close(critic.weight, [[0.25]])  # 0.5 / 4 * 1 * 2; z = 0.45 * 2 = 0.9
+    critic.act(F([[1.0]]))  # x2 = [1]: v = 0.25
+    close(critic.learn(F([1.0]), NO), [1.225])  # 1 + 0.9 * 0.25 - v(x1) = 0
+    close(critic.weight, [[0.25]])  # x1 = 0: no step, though z = 0.9 + 0 is not 0
+    close(critic.trace, [[0.405]])  # the trace still decays: 0.45 * 0.9
