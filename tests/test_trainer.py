@@ -534,6 +534,23 @@ def test_trainer_bootstraps_from_the_cut_episode_s_last_observation_not_the_rese
     torch.testing.assert_close(seen[0][0][0], torch.as_tensor(first))
 
 
+def test_an_env_that_cuts_an_episode_without_its_final_observation_is_refused(tmp_path):
+    """A cut reported without ``info["final_obs"]`` was passed on as no cut at all: the
+    learner bootstrapped from the next episode's first observation and kept its traces
+    across the boundary. It is an error, naming the key."""
+
+    class NoFinalObs(Trainer):
+        def _env_step(self, env, action):
+            obs, reward, terminated, truncated, info = super()._env_step(env, action)
+            return obs, reward, terminated, truncated, {}
+
+    env = make_vector_env("CartPole-v1", 2, max_episode_steps=3)
+    settings = TrainerSettings(episodes=2, progress=False)
+    trainer = NoFinalObs(FakeLearner(2), env, tmp_path, settings, tensorboard=False, seed=0)
+    with pytest.raises(ValueError, match=r"truncated\) but its info has no 'final_obs'"):
+        trainer.run()
+
+
 def test_a_resumed_run_with_caps_and_censored_rows_equals_an_uninterrupted_one(tmp_path):
     """Every counter the caps read survives a stop and resume: the rows and the summary
     equal an uninterrupted run's.
