@@ -418,3 +418,86 @@ def test_a_normalised_step_at_an_all_zero_input_is_no_step():
     close(critic.learn(F([1.0]), NO), [1.225])  # 1 + 0.9 * 0.25 - v(x1) = 0
     close(critic.weight, [[0.25]])  # x1 = 0: no step, though z = 0.9 + 0 is not 0
     close(critic.trace, [[0.405]])  # the trace still decays: 0.45 * 0.9
+
+
+def _gated_accumulating_steps(units):
+    """Two gated steps of accumulating Q(lambda) units 0 and 1 (of the test below) in one
+    population of ``units``; the weights and traces after each learn, [1, D, n * A]."""
+    q = build_node(QLambda(len(units), 2, alpha=0.1, gamma=0.9, lam=0.8, epsilon=0.1,
+                           tie_break="first"), 1)  # fmt: skip
+    assert q.traces == "accumulating"
+    cols = [c for u in units for c in (2 * u, 2 * u + 1)]
+    # columns [u0 a0, u0 a1, u1 a0, u1 a1], rows x1, bias: unit 1 has a trace on action 0
+    q.trace.copy_(F([[[0.0, 0.0, 0.5, 0.0], [0.0, 0.0, 0.5, 0.0]]])[..., cols])
+    greedy = F([[[0.99], [0.99]]])[:, units]
+    seen = []
+    # x0 = [2, 1], zero weights: unit 0 takes action 0, unit 1 explores (0.07 < 0.1): action 1
+    q.act(F([[2.0]]), noise=F([[[0.99], [0.07]]])[:, units])
+    q.act(F([[1.0]]), noise=greedy)  # x1 = [1, 1]: both take the greedy action 0
+    q.learn(F([1.0]), NO, active=F([[True, False]])[:, units])
+    seen.append((q.weight.clone(), q.trace.clone()))
+    q.act(F([[0.5]]), noise=greedy)  # x2 = [0.5, 1]: both take the greedy action 0
+    q.learn(F([0.0]), NO, active=F([[False, True]])[:, units])
+    seen.append((q.weight.clone(), q.trace.clone()))
+    return seen
+
+
+def test_q_lambda_accumulating_traces_add_only_for_a_gated_on_unit():
+    # Accumulating traces under a credit gate: a gated-on unit adds x to the trace of the
+    # action it took; a gated-off unit (its output was not used) adds nothing, its traces
+    # are only used and decayed. Unit 0 is on, then off; unit 1 off, then on. Zero weights,
+    # alpha = 0.1, gamma * lambda = 0.72; inputs x = [x1, 1]. Run as one population of two
+    # units (the kernel's loop over units) and as two populations of one (its one-unit path).
+    #
+    # learn 1 (transition x0 -> x1, actions a0 = [0, 1]; Q = 0 everywhere):
+    #   delta = 1 + 0.9 * 0 - 0 = 1 for both units.
+    #   unit 0 (on): z[a0 = 0] = 0 + x0 = [2, 1]; w[0] = 0.1 * 1 * [2, 1] = [0.2, 0.1];
+    #     z[0] = 0.72 * [2, 1] = [1.44, 0.72].
+    #   unit 1 (off): nothing added (not x0 = [2, 1] on its action a0 = 1); its old trace
+    #     [0.5, 0.5] on action 0 is used, w[0] = 0.1 * [0.5, 0.5] = [0.05, 0.05], and decays:
+    #     z[0] = 0.72 * 0.5 = 0.36.
+    weight1 = [[0.2, 0.0, 0.05, 0.0], [0.1, 0.0, 0.05, 0.0]]
+    trace1 = [[1.44, 0.0, 0.36, 0.0], [0.72, 0.0, 0.36, 0.0]]
+    # learn 2 (x1 = [1, 1] -> x2 = [0.5, 1], actions a1 = [0, 0], a2 = [0, 0], greedy):
+    #   unit 0: Q(x1, 0) = 0.2 + 0.1 = 0.3, max Q(x2) = 0.2 * 0.5 + 0.1 = 0.2:
+    #     delta = 0.9 * 0.2 - 0.3 = -0.12; (off) z[0] stays [1.44, 0.72] (accumulating
+    #     regardless: [2.44, 1.72]); w[0] += 0.1 * -0.12 * z[0] = [-0.01728, -0.00864];
+    #     z[0] = 0.72 * [1.44, 0.72] = [1.0368, 0.5184].
+    #   unit 1: Q(x1, 0) = 0.05 + 0.05 = 0.1, max Q(x2) = 0.05 * 0.5 + 0.05 = 0.075:
+    #     delta = 0.9 * 0.075 - 0.1 = -0.0325; (on) z[0] = 0.36 + x1 = [1.36, 1.36] (replacing
+    #     would give [1, 1]); w[0] += 0.1 * -0.0325 * 1.36 = -0.00442; z[0] = 0.72 * 1.36.
+    weight2 = [[0.2 - 0.01728, 0.0, 0.05 - 0.00442, 0.0], [0.1 - 0.00864, 0.0, 0.05 - 0.00442, 0.0]]
+    trace2 = [[1.0368, 0.0, 0.9792, 0.0], [0.5184, 0.0, 0.9792, 0.0]]
+    expected = [(F([weight1]), F([trace1])), (F([weight2]), F([trace2]))]
+    for layout in ([0, 1], [0], [1]):
+        cols = [c for u in layout for c in (2 * u, 2 * u + 1)]
+        seen = _gated_accumulating_steps(layout)
+        for (weight, trace), (w, z) in zip(seen, expected, strict=True):
+            close(weight, w[..., cols])
+            close(trace, z[..., cols])
+
+
+def test_bernoulli_actor_gate_applies_to_the_whole_score_vector():
+    # The credit gate multiplies the whole score (a - p) x, every input entry and the bias,
+    # not the bias alone: a gated-off unit adds nothing to any entry of its trace, which is
+    # only used and decayed. Two units over x = [x1, x2, 1] (D = 3), zero weights (p = 1/2
+    # at x0 and x1), alpha = 0.5, gamma * lambda = 0.45; unit 0 is on, then off; unit 1
+    # off, then on, with an earlier trace [0.2, 0.4, -0.2].
+    actor = build_node(BernoulliActor(2, alpha=0.5, gamma=0.9, lam=0.5), 2)
+    actor.trace.copy_(F([[[0.0, 0.0, 0.0], [0.2, 0.4, -0.2]]]))
+    actor.act(F([[2.0, -1.0]]), noise=F([[0.1, 0.9]]))  # x0 = [2, -1, 1]: a0 = [1, 0]
+    actor.act(F([[0.5, 2.0]]), noise=F([[0.9, 0.1]]))  # x1 = [0.5, 2, 1]: a1 = [0, 1]
+    close(actor.p_prev, [[0.5, 0.5]])
+    actor.learn(F([0.0]), NO, td_error=F([2.0]), active=F([[True, False]]))
+    # unit 0 (on): z = (1 - 0.5) x0 = [1, -0.5, 0.5]; w = 0.5 * 2 * z; z *= 0.45
+    # unit 1 (off): not z += (0 - 0.5) x0 = [-1, 0.5, -0.5], on no entry (gating the bias
+    #   alone would leave [-1, 0.5] in); w = 0.5 * 2 * [0.2, 0.4, -0.2]; z *= 0.45
+    close(actor.weight, [[[1.0, -0.5, 0.5], [0.2, 0.4, -0.2]]])
+    close(actor.trace, [[[0.45, -0.225, 0.225], [0.09, 0.18, -0.09]]])
+    actor.act(F([[0.0, 3.0]]), noise=F([[0.5, 0.5]]))  # x2 = [0, 3, 1] (its draws unused)
+    actor.learn(F([0.0]), NO, td_error=F([-1.0]), active=F([[False, True]]))
+    # unit 0 (off): not z += (0 - 0.5) x1; w += 0.5 * -1 * [0.45, -0.225, 0.225]; z *= 0.45
+    # unit 1 (on): z = [0.09, 0.18, -0.09] + (1 - 0.5) x1 = [0.34, 1.18, 0.41];
+    #   w += 0.5 * -1 * z = [-0.17, -0.59, -0.205]; z *= 0.45 = [0.153, 0.531, 0.1845]
+    close(actor.weight, [[[0.775, -0.3875, 0.3875], [0.03, -0.19, -0.405]]])
+    close(actor.trace, [[[0.2025, -0.10125, 0.10125], [0.153, 0.531, 0.1845]]])
