@@ -183,6 +183,51 @@ def test_bernoulli_actor_native_matches_eager(state_independent):
     _drive(eager, fast, _real(6), gates=group, masks=True, critic=True)
 
 
+def _one_hot(d):
+    # one entry on per replica, as a one-hot node's output: d - 1 exact zeros
+    return lambda g: (torch.nn.functional.one_hot(torch.randint(0, d, (B,), generator=g), d),)
+
+
+def _sparse(d):
+    # binary features, each on with probability 0.2 (some rows all zero but the bias)
+    return lambda g: ((torch.rand(B, d, generator=g) < 0.2).float(),)
+
+
+SPARSE_INPUTS = {"one_hot": _one_hot, "sparse": _sparse}
+
+
+@pytest.mark.parametrize("inputs", list(SPARSE_INPUTS))
+@pytest.mark.parametrize("traces", ["accumulating", "replacing"])
+@pytest.mark.parametrize("n_units", [7, 1])
+def test_q_lambda_native_matches_eager_on_inputs_with_exact_zeros(inputs, traces, n_units):
+    """The kernel's branches on x == 0 (replacing traces set only where x != 0; one unit's
+    Q values summed over the nonzero rows only, 16 or 8 at a time) give the eager result:
+    an entry that is off keeps, uses and decays its traces. 20 inputs and the bias span a
+    whole vector block of the row search and its tail; gates, masks and truncations."""
+
+    def make(kernel):
+        return QLambda(n_units, 3, alpha=0.2, lam=0.8, epsilon=0.3, traces=traces,
+                       normalize_step=True, tie_break="first", init_std=0.5,
+                       kernel=kernel)  # fmt: skip
+
+    eager, fast = _pair(make, 20)
+    gates = lambda g: torch.rand(B, n_units, generator=g) < 0.6  # noqa: E731
+    _drive(eager, fast, SPARSE_INPUTS[inputs](20), gates=gates, masks=True)
+
+
+@pytest.mark.parametrize("inputs", list(SPARSE_INPUTS))
+def test_bernoulli_actor_native_matches_eager_on_inputs_with_exact_zeros(inputs):
+    """A Bernoulli actor over one-hot or sparse binary inputs, gated per group: the
+    entries that are off take no score but keep, use and decay their traces."""
+
+    def make(kernel):
+        return BernoulliActor((4, 5), alpha=0.5, lam=0.6, init_std=0.5, kernel=kernel)
+
+    eager, fast = _pair(make, 20)
+    group = lambda g: (torch.rand(B, 4, 1, generator=g) < 0.5).expand(B, 4, 5)  # noqa: E731
+    _drive(eager, fast, SPARSE_INPUTS[inputs](20), gates=group, masks=True, critic=True)
+
+
 def test_learn_has_updated_the_weights_and_traces_when_it_returns():
     # no update is left pending for a later call: every read after learn is exact
     unit = native.fuse(build_node(QLambda(4, 2, alpha=0.5, init_std=1.0), 3, batch_size=2))
