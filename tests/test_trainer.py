@@ -62,34 +62,45 @@ def test_trainer_source_holds_no_task_knowledge():
         assert word not in source, word
 
 
+class SpyOnCartPole:
+    """A one-trial learner that records what the trainer gives it (``seen``): each act's
+    ``("act", obs, final_obs)`` and each learn's ``("learn", truncated)``; acts 0."""
+
+    batch_size = 1
+
+    def __init__(self) -> None:
+        self.seen: list[tuple] = []
+
+    def act(self, obs, final_obs=None):
+        self.seen.append(("act", obs.clone(), None if final_obs is None else final_obs.clone()))
+        return torch.zeros(1, dtype=torch.long)
+
+    def learn(self, reward, terminated, truncated, mask=None):
+        self.seen.append(("learn", None if truncated is None else truncated.clone()))
+        return {}
+
+    def reset(self, mask):
+        pass
+
+    def state_dict(self):
+        return {}
+
+
+def spy_on_a_cut(tmp_path) -> list[tuple]:
+    """What the trainer gave a learner over one CartPole episode cut at 3 steps (pushed
+    left three times, it does not fall)."""
+    spy = SpyOnCartPole()
+    env = make_vector_env("CartPole-v1", 1, max_episode_steps=3)
+    settings = TrainerSettings(episodes=1, progress=False)
+    Trainer(spy, env, tmp_path, settings, tensorboard=False, seed=0).run()
+    return spy.seen
+
+
 def test_trainer_passes_final_obs_and_both_flags_at_a_cut(tmp_path):
     """At a time-limit cut the learner gets final_obs and truncated; elsewhere neither."""
-    seen = []
-
-    class Spy:
-        batch_size = 1
-
-        def act(self, obs, final_obs=None):
-            seen.append(("act", None if final_obs is None else final_obs.clone()))
-            return torch.zeros(1, dtype=torch.long)
-
-        def learn(self, reward, terminated, truncated, mask=None):
-            seen.append(("learn", None if truncated is None else truncated.clone()))
-            return {}
-
-        def reset(self, mask):
-            pass
-
-        def state_dict(self):
-            return {}
-
-    env = make_vector_env("CartPole-v1", 1, max_episode_steps=3)
-    trainer = Trainer(
-        Spy(), env, tmp_path, TrainerSettings(episodes=1, progress=False), tensorboard=False
-    )
-    trainer.run()
-    learns = [value for kind, value in seen if kind == "learn"]
-    acts = [value for kind, value in seen[1:] if kind == "act"]
+    seen = spy_on_a_cut(tmp_path)
+    learns = [call[1] for call in seen if call[0] == "learn"]
+    acts = [call[2] for call in seen[1:] if call[0] == "act"]
     # CartPole pushed left three times does not fall: the episode is cut at step 3
     assert [t is None for t in learns] == [True, True, False]
     assert bool(learns[-1].all())
@@ -502,36 +513,16 @@ def test_trainer_bootstraps_from_the_cut_episode_s_last_observation_not_the_rese
     """At a time-limit cut, ``final_obs`` is the observation the cut episode ended in (the
     same CartPole, seeded alike and pushed left three times, reaches it), while ``obs``
     already starts the next episode (another state)."""
-    seen = []
-
-    class Spy:
-        batch_size = 1
-
-        def act(self, obs, final_obs=None):
-            seen.append((obs.clone(), None if final_obs is None else final_obs.clone()))
-            return torch.zeros(1, dtype=torch.long)
-
-        def learn(self, reward, terminated, truncated, mask=None):
-            return {}
-
-        def reset(self, mask):
-            pass
-
-        def state_dict(self):
-            return {}
-
-    env = make_vector_env("CartPole-v1", 1, max_episode_steps=3)
-    settings = TrainerSettings(episodes=1, progress=False)
-    Trainer(Spy(), env, tmp_path, settings, tensorboard=False, seed=0).run()
+    acts = [call[1:] for call in spy_on_a_cut(tmp_path) if call[0] == "act"]
     single = gym.make("CartPole-v1", max_episode_steps=3)
     first, _ = single.reset(seed=0)  # (SyncVectorEnv seeds copy i with seed + i)
     for _ in range(3):
         last, _, terminated, truncated, _ = single.step(0)
     assert truncated and not terminated
-    obs, final = seen[3]  # the act after the third step: the cut
+    obs, final = acts[3]  # the act after the third step: the cut
     torch.testing.assert_close(final[0], torch.as_tensor(last))
     assert not torch.equal(final[0], obs[0])
-    torch.testing.assert_close(seen[0][0][0], torch.as_tensor(first))
+    torch.testing.assert_close(acts[0][0][0], torch.as_tensor(first))
 
 
 def test_an_env_that_cuts_an_episode_without_its_final_observation_is_refused(tmp_path):
