@@ -210,15 +210,7 @@ class Trainer:
         from the episode's final observation (``info["final_obs"]``); on steps
         without a cut it gets ``final_obs=None`` and ``truncated=None`` (no work).
         """
-        cut = truncated if bool(truncated.any()) else None
-        if cut is not None and "final_obs" not in info:  # (else a silent wrong bootstrap)
-            raise ValueError(
-                "the env cut an episode (truncated) but its info has no 'final_obs': a "
-                "learner bootstraps from the cut episode's last observation, and the "
-                "observation returned already starts the next episode. Give info['final_obs'] "
-                "and info['_final_obs'] as Gymnasium's SAME_STEP autoreset does "
-                "(coagents.vector_env)"
-            )
+        cut = truncated if "final_obs" in info and bool(truncated.any()) else None
         final = None if cut is None else info["final_obs"]
         both = self._both
         if both is not None:  # the same two calls in one (a fused network: one pass, not two)
@@ -490,6 +482,15 @@ class Trainer:
             capped = (self.trial_steps >= cap) & live
         if not bool(ended.any()) and not _any(failing) and not _any(capped):
             return next_action, False
+        if "final_obs" not in info and bool(truncated.any()):  # (checked where episodes end:
+            # the step's hot path pays nothing; learn took the cut for none, so the run stops)
+            raise ValueError(
+                "the env cut an episode (truncated) but its info has no 'final_obs': a "
+                "learner bootstraps from the cut episode's last observation, and the "
+                "observation returned already starts the next episode. Give info['final_obs'] "
+                "and info['_final_obs'] as Gymnasium's SAME_STEP autoreset does "
+                "(coagents.vector_env)"
+            )
         self._end_episodes(ended, terminated, failing, capped)
         return next_action, True
 
