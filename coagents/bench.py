@@ -59,7 +59,8 @@ C plan and the Python around it), every fused op alone (all trials, its
 threads), and reference figures: the ATen operations a step calls
 (profiler), one pass over the weights and traces, one trivial tensor
 operation. Steps are made as the trainer makes them: ``act_learn``, the
-network's ``act`` then ``learn`` in one call.
+network's ``act`` then ``learn`` in one call, with the table of the signals'
+mean ``|delta|`` the trainer logs (``signal_means=True``).
 """
 
 from __future__ import annotations
@@ -113,8 +114,8 @@ def run_steps(env, learner, action: torch.Tensor, n: int) -> torch.Tensor:
     both = getattr(learner, "act_learn", None)
     for _ in range(n):
         obs, reward, terminated, truncated, _ = env.step(action)  # (no time limit here)
-        if both is not None:
-            action, _ = both(obs, reward, terminated, truncated)
+        if both is not None:  # (with the table of mean |delta| the trainer asks for)
+            action, *_ = both(obs, reward, terminated, truncated, signal_means=True)
         else:
             action = learner.act(obs)
             learner.learn(reward, terminated, truncated)

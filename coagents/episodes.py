@@ -14,6 +14,7 @@ from typing import Any
 
 import torch
 
+from coagents.signal_means import signal_means
 from coagents.task import TaskSpec, info_value
 
 
@@ -61,31 +62,32 @@ class EpisodeStats:
             self.sums[key].addcmul_(value, live_f)
         self._checked = True
 
-    def add_signals(self, signals: dict[str, torch.Tensor], live_f: torch.Tensor):
+    def add_signals(
+        self,
+        signals: dict[str, torch.Tensor],
+        live_f: torch.Tensor,
+        means: torch.Tensor | None = None,
+    ):
         """Add each signal's per-copy mean ``|delta|`` (``live_f``: the live copies as float64
         ``[B]``); returns their sum over copies and signals (a float64 tensor, or 0.0).
 
-        The hot path, into buffers kept from step to step (``|delta|`` and its
-        mean per copy, in the signal's dtype): per signal ``|delta|`` and its
-        mean (for one value per copy, ``|delta|`` alone: a mean of one value is
-        that value), then one update of every total and one sum. The
-        arithmetic is that of ``delta.abs().mean(-1).double() * live`` added
-        to the float64 total: multiplying by 1.0 or 0.0 and widening to
-        float64 are exact.
+        ``means``: the learner's own table of them (float64 ``[len(signals), B]``,
+        rows in the signals' order; a fused network's ``act_learn(...,
+        signal_means=True)`` makes it in C), else they are computed here as
+        :func:`coagents.signal_means.signal_means` defines them, into buffers
+        kept from step to step (the hot path: per signal ``|delta|`` and its
+        float64 mean, for one value per copy ``|delta|`` alone). Then one update
+        of every total and one sum. Multiplying by 1.0 or 0.0 is exact.
         """
         if not signals:
             return 0.0
         scratch = self._scratch.get(tuple(signals))
-        if scratch is None or not scratch.fits(signals):
-            scratch = self._scratch[tuple(signals)] = _SignalScratch(signals)
-        for delta, out, mean, reduce in zip(signals.values(), *scratch.buffers, strict=True):
-            if not reduce:  # one value per copy: |delta| is its mean
-                torch.abs(delta, out=out)
-                continue
-            torch.abs(delta if delta.dim() == 2 else delta.reshape(out.shape), out=out)
-            torch.mean(out, -1, out=mean)
-        scratch.accumulate(self.td, live_f)
-        return scratch.total()
+        if scratch is None or not scratch.fits(signals, means):
+            scratch = self._scratch[tuple(signals)] = _SignalScratch(signals, means)
+        if means is None:
+            means = scratch.means(signals)
+        scratch.accumulate(self.td, means, live_f)
+        return means.sum()
 
     # -- at episode ends -----------------------------------------------------------------
     def set_start(self, values: dict[str, torch.Tensor], mask: torch.Tensor) -> None:
@@ -168,52 +170,63 @@ class EpisodeStats:
 
 
 class _SignalScratch:
-    """:meth:`EpisodeStats.add_signals`' buffers for one set of signals, in the signals'
-    dtype: per signal its mean ``|delta|`` ``[B]`` and the buffer ``|delta|`` is
-    written to, ``[B, numel]`` (the mean itself for one value per copy). Where the
-    dtypes and devices agree, the means are the rows of one ``[n_signals, B]``
-    tensor and the float64 totals the rows of another, so that one operation
-    updates every total and one sums the means."""
+    """:meth:`EpisodeStats.add_signals`' buffers for one set of signals: the float64
+    totals ``[n_signals, B]`` (their rows are the ``td`` entries, so that one
+    operation updates every total) and, for signals without a table of means
+    from the learner, the table ``[n_signals, B]`` and the buffers ``|delta|`` is
+    written to (``[B, numel]`` in the signal's dtype; none for one value per
+    copy, whose ``|delta|`` goes to its row of the table, widened)."""
 
-    def __init__(self, signals: dict[str, torch.Tensor]) -> None:
+    def __init__(self, signals: dict[str, torch.Tensor], means: torch.Tensor | None) -> None:
         deltas = list(signals.values())
         B = deltas[0].shape[0]
         self.names = list(signals)
         self.shapes = [(d.shape, d.dtype, d.device) for d in deltas]
-        kinds = {(d.dtype, d.device) for d in deltas}
-        self.rows = self.totals = None
-        if len(kinds) == 1:
-            dtype, device = kinds.pop()
-            self.rows = torch.empty((len(deltas), B), dtype=dtype, device=device)
-            self.means = list(self.rows)
-            self.totals = torch.zeros((len(deltas), B), dtype=torch.float64, device=device)
-            self.total_rows = list(self.totals)
-        else:
-            self.means = [torch.empty(B, dtype=d.dtype, device=d.device) for d in deltas]
-        # |delta| goes to a [B, numel] buffer, or for one value per copy to the mean
-        # itself, seen in the signal's shape
-        abs_out = [
-            m.view(d.shape)
-            if d[0].numel() == 1
-            else torch.empty((B, d[0].numel()), dtype=d.dtype, device=d.device)
-            for d, m in zip(deltas, self.means, strict=True)
+        if means is not None and (means.shape != (len(deltas), B) or means.dtype != torch.float64):
+            raise ValueError(
+                f"the learner's table of signal means must be float64 [{len(deltas)}, {B}] "
+                f"(a row per signal returned, {self.names}), got {means.dtype} "
+                f"{list(means.shape)}"
+            )
+        device = self.device = deltas[0].device if means is None else means.device
+        self.totals = torch.zeros((len(deltas), B), dtype=torch.float64, device=device)
+        self.total_rows = list(self.totals)
+        self.table = self.abs_out = None
+        self.given = means is not None
+        if self.given or len({d.device for d in deltas}) > 1:
+            return  # (signals on several devices: signal_means, moved to the first's)
+        self.table = torch.empty((len(deltas), B), dtype=torch.float64, device=device)
+        self.rows = list(self.table)
+        self.reduce = [d[0].numel() > 1 for d in deltas]
+        self.abs_out = [
+            torch.empty((B, d[0].numel()), dtype=d.dtype, device=d.device) if reduce else None
+            for d, reduce in zip(deltas, self.reduce, strict=True)
         ]
-        reduce = [d[0].numel() > 1 for d in deltas]
-        self.buffers = (abs_out, self.means, reduce)
 
-    def fits(self, signals: dict[str, torch.Tensor]) -> bool:
-        return self.shapes == [(d.shape, d.dtype, d.device) for d in signals.values()]
+    def fits(self, signals: dict[str, torch.Tensor], means: torch.Tensor | None) -> bool:
+        if means is not None:  # (only the totals' shape and device matter then)
+            return self.given and means.shape == self.totals.shape and means.device == self.device
+        return not self.given and self.shapes == [
+            (d.shape, d.dtype, d.device) for d in signals.values()
+        ]
 
-    def accumulate(self, td: dict[str, torch.Tensor], live_f: torch.Tensor) -> None:
-        """``td[name] += mean * live_f`` for every signal. The totals ``td`` holds are the
-        rows of this scratch's ``[n_signals, B]`` tensor; any other (a loaded state, or
+    def means(self, signals: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The table of mean ``|delta|`` ``[n_signals, B]`` (float64) of ``signals``."""
+        if self.table is None:
+            return signal_means(signals, len(self.totals[0]))
+        buffers = (self.abs_out, self.rows, self.reduce)
+        for delta, out, row, reduce in zip(signals.values(), *buffers, strict=True):
+            if not reduce:  # one value per copy: |delta| is its mean (widened: exact)
+                torch.linalg.vector_norm(delta.reshape(-1, 1), 1, -1, dtype=torch.float64, out=row)
+                continue
+            torch.abs(delta if delta.dim() == 2 else delta.reshape(out.shape), out=out)
+            torch.mean(out, -1, dtype=torch.float64, out=row)
+        return self.table
+
+    def accumulate(self, td: dict[str, torch.Tensor], means: torch.Tensor, live_f) -> None:
+        """``td[name] += means[i] * live_f`` for every signal. The totals ``td`` holds are
+        the rows of this scratch's ``[n_signals, B]`` tensor; any other (a loaded state, or
         another signal set's) is first copied into its row and replaced by it."""
-        if self.totals is None:
-            for name, mean in zip(self.names, self.means, strict=True):
-                if name not in td:
-                    td[name] = torch.zeros(len(mean), dtype=torch.float64, device=mean.device)
-                td[name].addcmul_(mean, live_f)
-            return
         for name, row in zip(self.names, self.total_rows, strict=True):
             total = td.get(name)
             if total is not row:
@@ -222,13 +235,7 @@ class _SignalScratch:
                 else:
                     row.copy_(total)
                 td[name] = row
-        self.totals.addcmul_(self.rows, live_f)
-
-    def total(self) -> torch.Tensor:
-        """The sum of every mean, in float64."""
-        if self.rows is not None:
-            return self.rows.sum(dtype=torch.float64)
-        return sum(m.sum(dtype=torch.float64).cpu() for m in self.means)
+        self.totals.addcmul_(means, live_f)
 
 
 def finite_sum(total) -> bool:

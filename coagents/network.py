@@ -79,6 +79,7 @@ from coagents.node import BuildContext, OutputSpec
 from coagents.node import Node as _Node  # (not exported: Node was the old name of Wire)
 from coagents.nodes.multiplexer import Multiplexer
 from coagents.noise import UniformNoise
+from coagents.signal_means import signal_means as means_of
 from coagents.spaces import check_action_space, spec_from_space
 from coagents.threads import TorchThreads
 
@@ -744,7 +745,8 @@ class CoagentNetwork(_Node):
         final_obs: torch.Tensor | None = None,
         noise: Mapping[str, torch.Tensor] | None = None,
         final_noise: Mapping[str, torch.Tensor] | None = None,
-    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        signal_means: bool = False,
+    ) -> tuple:
         """``act(obs, final_obs=...)`` then ``learn(reward, terminated, truncated, mask=...)``.
 
         One step of Algorithm 1 after the environment's (lines 10-17): returns
@@ -754,6 +756,12 @@ class CoagentNetwork(_Node):
         order of the work across trials does not matter), and the weights and
         traces stream from memory once per step instead of twice: the act's
         read of them leaves them in cache for the learn (docs/native.md).
+
+        With ``signal_means=True`` it returns ``(action, signals, means)``:
+        ``means`` float64 ``[len(signals), B]``, row ``i`` each trial's mean
+        ``|delta|`` of the ``i``-th signal (:mod:`coagents.signal_means`; the
+        trainer's ``td_abs``). A fused step makes them in C as it copies the
+        signals out, which spares the caller a second pass over them.
         """
         plan = self._fused() if self.training and self.output is not None else None
         # learn's check of a truncation without a final pass, made here once: where it
@@ -769,19 +777,22 @@ class CoagentNetwork(_Node):
             if final_noise is not None:
                 draws["final_noise"] = final_noise
             action = self.act(obs, final_obs=final_obs, **draws)
-            return action, self.learn(reward, terminated, truncated, mask=mask)
+            signals = self.learn(reward, terminated, truncated, mask=mask)
+            if signal_means:
+                return action, signals, means_of(signals, self.batch_size)
+            return action, signals
         if noise is not None:
             noise = self._given_draws(noise, "noise")
         self._act_prelude(obs, final_obs, final_noise)
         truncated, paused, final_pass = self._learn_prelude(truncated, checked=checked)
         if final_obs is not None:  # (the final pass ran torch code on the nodes: checked again)
             plan = self._fused()
-        action, signals = plan.act_learn(
-            obs, noise, reward, terminated, truncated, mask, paused, final_pass
+        action, signals, means = plan.act_learn(
+            obs, noise, reward, terminated, truncated, mask, paused, final_pass, signal_means
         )
         self.schedule.advance()
         self.__dict__["_learned_at"] = self._acts
-        return action, signals
+        return (action, signals, means) if signal_means else (action, signals)
 
     def _act_prelude(self, obs, final_obs, final_noise) -> None:
         """act's part before the nodes act: the pass at final observations, the count."""

@@ -70,6 +70,7 @@ with the larger count from the start: finished trials were frozen meanwhile).
 from __future__ import annotations
 
 import copy
+import inspect
 import json
 import time
 from collections import deque
@@ -204,7 +205,9 @@ class Trainer:
         return env.step(action)
 
     def _act_learn(self, obs, reward, terminated, truncated, info, live):
-        """Algorithm 1, lines 10-17: ``a' ~ pi(s')``, then learn; returns ``(a', signals)``.
+        """Algorithm 1, lines 10-17: ``a' ~ pi(s')``, then learn; returns ``(a', signals,
+        means)``: ``means`` the learner's table of the signals' mean ``|delta|`` where its
+        ``act_learn`` makes one (``signal_means=True``: a network), else ``None``.
 
         Where a time limit cut an episode (``truncated``), the learner bootstraps
         from the episode's final observation (``info["final_obs"]``); on steps
@@ -214,10 +217,13 @@ class Trainer:
         final = None if cut is None else info["final_obs"]
         both = self._both
         if both is not None:  # the same two calls in one (a fused network: one pass, not two)
-            return both(obs, reward, terminated, cut, mask=live, final_obs=final)
+            if self._both_means:
+                return both(obs, reward, terminated, cut, mask=live, final_obs=final,
+                            signal_means=True)  # fmt: skip
+            return (*both(obs, reward, terminated, cut, mask=live, final_obs=final), None)
         next_action = self.learner.act(obs, final_obs=final)
         signals = self.learner.learn(reward, terminated, cut, mask=live)
-        return next_action, signals
+        return next_action, signals, None
 
     # -- state ------------------------------------------------------------------------
     def _fresh_state(self) -> None:
@@ -360,6 +366,7 @@ class Trainer:
         own = getattr(self.learner, "__dict__", {})
         both = getattr(self.learner, "act_learn", None)
         self._both = both if "act" not in own and "learn" not in own else None
+        self._both_means = self._both is not None and _takes(self._both, "signal_means")
         self._fresh_state()
         self._t0 = time.monotonic()
         self.eval_table = None
@@ -464,9 +471,11 @@ class Trainer:
         self.step += 1
         self.stats.add(reward, info, live, self._live_f)
         self.trial_steps += live
-        next_action, signals = self._act_learn(obs, reward, terminated, truncated, info, live)
+        next_action, signals, means = self._act_learn(
+            obs, reward, terminated, truncated, info, live
+        )
         with TorchThreads(1):  # (bookkeeping: see coagents.threads)
-            total = self.stats.add_signals(signals, self._live_f)
+            total = self.stats.add_signals(signals, self._live_f, means)
         if self.divergence_check and signals and not finite_sum(total):
             self._raise_divergence(signals)
         ended = (terminated | truncated) & live
@@ -1019,3 +1028,11 @@ def _renders(env) -> bool:
 
 def _any(mask: torch.Tensor | None) -> bool:
     return mask is not None and bool(mask.any())
+
+
+def _takes(method, keyword: str) -> bool:
+    """Whether ``method`` takes the keyword argument ``keyword`` (by its signature)."""
+    try:
+        return keyword in inspect.signature(method).parameters
+    except (TypeError, ValueError):  # (no signature to read: a builtin, say)
+        return False

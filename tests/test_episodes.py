@@ -2,7 +2,7 @@
 
 ``add_signals`` and ``add`` run on every training step, into buffers kept
 from step to step; these tests hold them to the formulas they replace
-(``delta.abs().mean(-1).double() * live`` and ``reward * live``, added to
+(``delta.abs().mean(-1, dtype=float64) * live`` and ``reward * live``, added to
 float64 totals) exactly, and to hand-computed values.
 """
 
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from coagents.episodes import EpisodeStats, finite_sum
@@ -36,7 +37,8 @@ def test_mean_abs_signals_by_hand():
 def test_signals_match_the_plain_formula_bit_for_bit():
     """Several steps, a changing live mask, mixed dtypes and a set of signals that
     changes (an APCA-paused node returns none): the float64 totals are those of
-    ``td += delta.abs().mean(-1).double() * live``, exactly."""
+    ``td += delta.abs().mean(-1, dtype=float64) * live``, exactly (the mean in float64:
+    a float32 mean, widened after, differs in the last bits of most rows)."""
     B = 7
     gen = torch.Generator().manual_seed(5)
     stats, reference = _stats(B), {}
@@ -55,7 +57,7 @@ def test_signals_match_the_plain_formula_bit_for_bit():
         total = stats.add_signals(signals, live.double())
         expected_total = 0.0
         for name, delta in signals.items():
-            per_trial = delta.abs().reshape(B, -1).mean(-1).double()
+            per_trial = delta.abs().reshape(B, -1).mean(-1, dtype=torch.float64)
             reference[name] = reference.get(name, torch.zeros(B, dtype=torch.float64))
             reference[name] += per_trial * live
             expected_total += float(per_trial.sum())
@@ -101,7 +103,7 @@ def test_signal_totals_survive_a_saved_state_and_cleared_copies():
         signals = {"features": torch.randn(B, 30, generator=gen), "critic": torch.randn(B)}
         stats.add_signals(signals, live_f)
         for name, delta in signals.items():
-            per_trial = delta.abs().reshape(B, -1).mean(-1).double()
+            per_trial = delta.abs().reshape(B, -1).mean(-1, dtype=torch.float64)
             reference[name] = reference.get(name, torch.zeros(B, dtype=torch.float64)) + per_trial
         if step == 1:
             saved = {k: v.clone() for k, v in stats.state_dict()["td"].items()}
@@ -116,3 +118,20 @@ def test_signal_totals_survive_a_saved_state_and_cleared_copies():
     for name in reference:
         assert torch.equal(stats.td[name], reference[name]), name
     assert stats.td["critic"].tolist() != [0.0] * B
+
+
+def test_a_learners_table_of_means_is_added_as_given_and_checked():
+    """``means`` (a fused network's table, made in C) is what the totals get, not the
+    signals' own means; a table of another shape or dtype is refused by name."""
+    stats = _stats(2)
+    signals = {"features": torch.tensor([[1.0, -3.0], [2.0, 2.0]]), "critic": torch.zeros(2)}
+    table = torch.tensor([[0.25, 8.0], [1.5, 3.0]], dtype=torch.float64)
+    total = stats.add_signals(signals, torch.tensor([1.0, 0.0], dtype=torch.float64), table)
+    assert stats.td["features"].tolist() == [0.25, 0.0]
+    assert stats.td["critic"].tolist() == [1.5, 0.0]
+    assert float(total) == 0.25 + 8.0 + 1.5 + 3.0
+    stats.add_signals(signals, torch.ones(2, dtype=torch.float64))  # (then its own means)
+    assert stats.td["features"].tolist() == [2.25, 2.0]
+    for bad in (table[:1], table.float()):
+        with pytest.raises(ValueError, match=r"table of signal means must be float64 \[2, 2\]"):
+            _stats(2).add_signals(signals, torch.ones(2, dtype=torch.float64), bad)

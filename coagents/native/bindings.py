@@ -332,7 +332,7 @@ class GateArgs(ctypes.Structure):
 
 
 class CopyOutArgs(ctypes.Structure):
-    _fields_ = [("n", _i64), ("src", _ptr), ("dst", _ptr), ("row", _ptr)]
+    _fields_ = [("n", _i64), ("src", _ptr), ("dst", _ptr), ("row", _ptr), ("mean_abs", _ptr)]
 
 
 class StreamArgs(ctypes.Structure):

@@ -43,6 +43,7 @@ from coagents.native.bindings import (
 )
 from coagents.native.handoff import CPU, as_c_tensor, ready, ready_layout
 from coagents.node import OutputSpec
+from coagents.signal_means import signal_means
 from coagents.threads import TorchThreads
 from coagents.units.base import Population
 
@@ -467,10 +468,13 @@ class Plan(_Owner):
             src = (_ptr * len(copies))(*(t.data_ptr() for t in copies))
             rows = (_i64 * len(copies))(*(t[0].numel() * t.element_size() for t in copies))
             self.copy_dst = (_ptr * len(copies))()
+            self.copy_means = (_ptr * len(copies))()  # (the signals' mean |delta|, when asked)
             self.no_copy_dst = (None,) * len(copies)
             self.copy_args = CopyOutArgs(n=len(copies), src=ctypes.addressof(src))
-            self.copy_args.dst, self.copy_args.row = map(ctypes.addressof, (self.copy_dst, rows))
-            for kept in (src, rows, self.copy_dst, self.copy_args):
+            self.copy_args.dst, self.copy_args.row, self.copy_args.mean_abs = map(
+                ctypes.addressof, (self.copy_dst, rows, self.copy_means)
+            )
+            for kept in (src, rows, self.copy_dst, self.copy_means, self.copy_args):
                 self.keep(kept)
             entries = [e[:3] for e in [*act, *learn]] + [("copy", "copy_out", self.copy_args)]
             self.both = _Segment(self.lib, entries, 0)
@@ -583,24 +587,30 @@ class Plan(_Owner):
             self.slots[name].tensor.view(out.shape).copy_(out)
         return values
 
-    def act_learn(self, obs, noise, reward, terminated, truncated, mask, paused, final_pass):
-        """``act`` then ``learn``, each trial through both in one call: ``(action, signals)``.
+    def act_learn(
+        self, obs, noise, reward, terminated, truncated, mask, paused, final_pass, means=False
+    ):
+        """``act`` then ``learn``, each trial through both in one call: ``(action, signals,
+        signal means)``; the means (``means=True``, else ``None``): float64 ``[n_signals, B]``,
+        row ``i`` each trial's mean ``|delta|`` of the ``i``-th signal returned.
 
-        For a network whose every node is fused (else the two calls). A trial's
-        act and learn touch only its own tensors, so running them back to back
-        per trial computes exactly what the two calls compute one after the
-        other, and the weights and traces stream from memory once per step: the
-        act's read of them leaves them in cache for the learn.
+        For a network whose every node is fused (else the two calls, and the means
+        by torch: :func:`signal_means`). A trial's act and learn touch only its
+        own tensors, so running them back to back per trial computes exactly what
+        the two calls compute one after the other, and the weights and traces
+        stream from memory once per step: the act's read of them leaves them in
+        cache for the learn. The means are made by the copy-out op (network.c),
+        from each trial's TD errors while they are in its thread's cache.
         """
         if self.both is None:
-            return self.act(obs, noise), self.learn(
-                reward, terminated, truncated, mask, paused, final_pass
-            )
+            action = self.act(obs, noise)
+            signals = self.learn(reward, terminated, truncated, mask, paused, final_pass)
+            return action, signals, signal_means(signals, self.batch) if means else None
         self._point_obs(obs)
         drawn = noise is None
         self._noise(noise)
         finals = self._learn_inputs(reward, terminated, truncated, mask, final_pass)
-        action, signals = self._fresh_outputs(paused)
+        action, signals, table = self._fresh_outputs(paused, means)
         both = self.both
         try:
             if paused:
@@ -615,13 +625,16 @@ class Plan(_Owner):
                 for _, bound in self.finals:
                     bound.args.final = None
             self.copy_dst[:] = self.no_copy_dst  # (no stale destination for a later run)
+            if table is not None:
+                self.copy_means[:] = self.no_copy_dst
         del finals
-        return action, signals
+        return action, signals, table
 
-    def _fresh_outputs(self, paused) -> tuple:
+    def _fresh_outputs(self, paused, means: bool = False) -> tuple:
         """The tensors act_learn hands back, new for every call (callers may keep them):
-        the action and the TD errors of the nodes not paused, filled by the plan's
-        copy-out op; the copy-out's destinations pointed at them."""
+        the action, the TD errors of the nodes not paused and (``means``) their mean
+        ``|delta|`` table ``[n, B]`` (else ``None``), filled by the plan's copy-out op;
+        the copy-out's destinations pointed at them."""
         dst = self.copy_dst
         action = torch.empty_like(self.output)
         dst[0] = action.data_ptr()
@@ -632,7 +645,15 @@ class Plan(_Owner):
                 continue
             signals[name] = torch.empty_like(delta)
             dst[i] = signals[name].data_ptr()
-        return action, signals
+        if not means:
+            return action, signals, None
+        B = self.batch
+        table = torch.empty((len(signals), B), dtype=torch.float64, device=self.output.device)
+        row, stride = table.data_ptr(), B * table.element_size()
+        for i, (name, _) in enumerate(self.fused_signals, start=1):
+            if name in signals:  # (row by row, in the order of the signals returned)
+                self.copy_means[i], row = row, row + stride
+        return action, signals, table
 
     def _point_obs(self, obs) -> None:
         """Point the plan's input at ``obs`` (checked: every call), in the dtype C reads it

@@ -4,6 +4,7 @@
  * uniform draws (coagents.noise), the identity basis (coagents.nodes.BasisNode),
  * the multiplexer and its credit gates (coagents.nodes.Multiplexer).
  */
+#include <math.h>
 #include <string.h>
 
 #include "kernels.h"
@@ -268,14 +269,36 @@ void gate_learn(const void *args, const call_t *call, i64 b0, i64 b1)
  * TD errors, in tensors of the caller's): array i's row of replica b, row[i]
  * bytes, from src[i] to dst[i] (NULL: not this call). The last op of a plan,
  * so each replica's rows are copied on the thread that has just computed
- * them, from its cache.
+ * them, from its cache. Where mean_abs[i] is set (float32 arrays only), the
+ * row's mean absolute value goes to mean_abs[i][b] as well, in float64: the
+ * trainer's per-step |TD error| statistic, read here while the row is in
+ * cache instead of again by torch after the call (docs/native.md).
  */
 typedef struct copy_out {
     i64 n;
     const char *const *src; /* [n] */
     char *const *dst;       /* [n], set per call */
     const i64 *row;         /* [n] bytes per replica */
+    double *const *mean_abs; /* [n], set per call: [B] float64, or NULL */
 } copy_out_t;
+
+/*
+ * The mean |x| of n floats, summed in float64 in eight interleaved partial sums
+ * (sum k holds x[k], x[k + 8], ..., then the tail from sum 0 on) combined
+ * pairwise: an order the code fixes, so that every build and vector path
+ * gives the same bits. (Vectorising the eight sums keeps each one's order.)
+ */
+static double mean_abs(const float *restrict x, i64 n)
+{
+    double acc[8] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+    i64 j = 0;
+    for (; j + 8 <= n; j += 8)
+        for (int k = 0; k < 8; k++) acc[k] += fabs((double)x[j + k]);
+    for (int k = 0; j < n; j++, k++) acc[k] += fabs((double)x[j]);
+    const double s =
+        ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
+    return s / (double)n;
+}
 
 void copy_out(const void *args, const call_t *call, i64 b0, i64 b1)
 {
@@ -285,6 +308,11 @@ void copy_out(const void *args, const call_t *call, i64 b0, i64 b1)
         if (!g->dst[i]) continue;
         const i64 row = g->row[i];
         memcpy(g->dst[i] + b0 * row, g->src[i] + b0 * row, (b1 - b0) * row);
+        double *const means = g->mean_abs[i];
+        if (!means) continue;
+        const i64 count = row / (i64)sizeof(float);
+        for (i64 b = b0; b < b1; b++)
+            means[b] = mean_abs((const float *)(g->src[i] + b * row), count);
     }
 }
 

@@ -1,0 +1,229 @@
+"""The per-trial mean ``|delta|`` table (coagents.signal_means): by hand, in C, in the trainer.
+
+The trainer's ``td_abs`` is the episode's mean of it. A fused network makes
+the table in C as it copies its TD errors out (``act_learn(...,
+signal_means=True)``); these tests hold the C sum to the order it documents
+(eight interleaved float64 sums, combined pairwise) on values where another
+order gives other bits, the table to the torch definition for the paper
+network, and the trainer to the table.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import math
+
+import pytest
+import torch
+from gymnasium import spaces
+
+from coagents import native
+from coagents.bench import paper_setup
+from coagents.native.bindings import CopyOutArgs
+from coagents.network import CoagentNetwork, Wire
+from coagents.nodes import BasisNode, Multiplexer
+from coagents.signal_means import signal_means
+from coagents.trainer import DivergenceError, Trainer, TrainerSettings
+from coagents.units import BernoulliActor, QLambda, TDCritic
+
+needs_kernels = pytest.mark.skipif(
+    native.kernels() is None, reason="no C compiler: the native kernels are not built"
+)
+
+
+def test_the_definition_by_hand():
+    signals = {
+        "features": torch.tensor([[1.0, -3.0], [2.0, 2.0]]),
+        "critic": torch.tensor([-0.5, 4.0]),  # one value per trial, as [B]
+        "agent": torch.tensor([[-1.0], [0.25]]),  # ... and as [B, 1]
+        "prims": torch.tensor([[[1.0, -1.0, 3.0]], [[0.0, 0.0, -6.0]]]),
+    }
+    table = signal_means(signals, 2)
+    assert table.dtype == torch.float64
+    assert table.tolist() == [[2.0, 2.0], [0.5, 4.0], [1.0, 0.25], [5 / 3, 2.0]]
+    assert signal_means({}, 3).shape == (0, 3)
+
+
+def test_the_mean_is_taken_in_float64():
+    """A float32 mean, widened after, is another number in most rows: the float64 mean is
+    the exact mean of the float32 values to within float64 rounding."""
+    g = torch.Generator().manual_seed(0)
+    delta = torch.randn(6, 1000, generator=g)
+    table = signal_means({"x": delta}, 6)
+    for row, values in zip(table[0].tolist(), delta.tolist(), strict=True):
+        exact = math.fsum(abs(v) for v in values) / len(values)
+        assert math.isclose(row, exact, rel_tol=1e-15)
+    assert not torch.equal(table[0], delta.abs().mean(-1).double())
+
+
+def _c_means(rows: torch.Tensor) -> torch.Tensor:
+    """The copy-out op (network.c) alone on float32 ``rows`` ``[B, n]``: its means ``[B]``
+    (and a check that it copied the rows)."""
+    lib = native.kernels()
+    B, n = rows.shape
+    dst = torch.empty_like(rows)
+    means = torch.full((B,), -1.0, dtype=torch.float64)
+    pointers = [(ctypes.c_void_p * 1)(t.data_ptr()) for t in (rows, dst, means)]
+    size = (ctypes.c_int64 * 1)(n * rows.element_size())
+    src, out, table = map(ctypes.addressof, pointers)
+    args = CopyOutArgs(n=1, src=src, dst=out, row=ctypes.addressof(size), mean_abs=table)
+    op = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64)
+    op(lib.ops["copy_out"])(ctypes.addressof(args), None, 0, B)
+    assert torch.equal(dst.view(torch.int32), rows.view(torch.int32))  # (bits: NaNs too)
+    return means
+
+
+def _in_documented_order(values: list[float]) -> float:
+    """network.c's mean_abs in Python floats (float64): lane k sums x[k], x[k + 8], ...,
+    then the tail from lane 0 on; the lanes combined pairwise; divided by n."""
+    acc = [0.0] * 8
+    whole = len(values) - len(values) % 8
+    for j, v in enumerate(values[:whole]):
+        acc[j % 8] += abs(v)
+    for k, v in enumerate(values[whole:]):
+        acc[k] += abs(v)
+    s = ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
+    return s / len(values)
+
+
+@needs_kernels
+@pytest.mark.parametrize("n", [1, 5, 8, 1000, 1003])
+def test_the_c_sum_has_the_documented_order(n):
+    """Values spread over 2^-30 to 2^30, where float64 sums in different orders differ:
+    the C op gives the documented order's bits exactly (every build and vector path)."""
+    g = torch.Generator().manual_seed(n)
+    scale = torch.exp2(torch.randint(-30, 31, (4, n), generator=g).float())
+    rows = (torch.randn(4, n, generator=g) * scale).float()
+    expected = [_in_documented_order(r) for r in rows.tolist()]
+    assert _c_means(rows).tolist() == expected
+    if n >= 1000:  # (the values are such that order matters: a plain sum is another number)
+        plain = [sum(abs(v) for v in r) / n for r in rows.tolist()]
+        assert plain != expected
+
+
+@needs_kernels
+def test_the_c_mean_of_a_non_finite_row_is_not_finite():
+    # (the trainer's divergence guard reads the table's sum)
+    rows = torch.zeros(3, 10)
+    rows[0, 3], rows[1, 9] = float("nan"), float("-inf")
+    means = _c_means(rows)
+    assert math.isnan(means[0]) and means[1] == math.inf and means[2] == 0.0
+
+
+def _network(B: int) -> CoagentNetwork:
+    nodes = {
+        "lidar": Wire(BasisNode("identity", low=-1.0, high=1.0), ["obs"]),
+        "f": Wire(QLambda(21, 2, init_std=1.0), ["lidar"]),  # (21: a tail after 8s)
+        "critic": Wire(TDCritic(normalize_step=True), ["f"]),
+        "agent": Wire(QLambda(1, 4, normalize_step=True), ["f"]),
+        "prims": Wire(BernoulliActor((4, 5), state_independent=True), critic="critic"),
+        "out": Wire(Multiplexer(), ["agent", "prims"]),
+    }
+    apca = {"k": 3, "groups": [["agent"], ["f", "prims"]]}
+    space = spaces.Box(-1.0, 1.0, (5,))
+    return CoagentNetwork(nodes, "out", apca=apca, observation_space=space, batch_size=B)
+
+
+@pytest.mark.parametrize("kernel", ["native", "eager"])
+def test_act_learn_hands_back_the_table_of_the_signals_it_returns(kernel, monkeypatch):
+    """Fused (in C) or eager (torch): the table is the definition applied to the signals
+    returned, row by row in their order, through APCA's pauses (a paused node has no
+    signal and no row); asking for it changes no action, signal or weight."""
+    if kernel == "eager":
+        monkeypatch.setattr(native, "resolve", lambda *args, **kwargs: None)
+    elif native.kernels() is None:
+        pytest.skip("no C compiler: the native kernels are not built")
+    B = 6
+    asked, plain = _network(B), _network(B)
+    assert (asked._fused() is not None and asked._fused().both is not None) == (kernel == "native")
+    g = torch.Generator().manual_seed(3)
+    obs = torch.rand(B, 5, generator=g) * 2 - 1
+    assert torch.equal(asked.act(obs), plain.act(obs))
+    names_seen = set()
+    for _ in range(20):
+        obs = torch.rand(B, 5, generator=g) * 2 - 1
+        reward = torch.randn(B, generator=g)
+        terminated = torch.rand(B, generator=g) < 0.1
+        action, signals, table = asked.act_learn(obs, reward, terminated, None, signal_means=True)
+        action_plain, signals_plain = plain.act_learn(obs, reward, terminated, None)
+        assert torch.equal(action, action_plain)
+        assert list(signals) == list(signals_plain)
+        assert all(torch.equal(signals[k], signals_plain[k]) for k in signals)
+        names_seen.add(tuple(signals))
+        assert table.shape == (len(signals), B) and table.dtype == torch.float64
+        torch.testing.assert_close(table, signal_means(signals, B), rtol=1e-15, atol=0.0)
+    assert len(names_seen) == 2  # (the paused turns and the others)
+    for key, value in asked.state_dict().items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(value, plain.state_dict()[key]), key
+
+
+@needs_kernels
+def test_the_paper_network_table_is_the_definition():
+    """The paper network on the LIDAR room (1000 features: the C sum over a long row)."""
+    env, net = paper_setup(3, "cpu")
+    action = net.act(env.reset(seed=0))
+    for _ in range(15):
+        obs, reward, terminated, truncated, _ = env.step(action)
+        action, signals, table = net.act_learn(obs, reward, terminated, None, signal_means=True)
+        assert list(signals) == ["critic", "features", "agent"]
+        reference = signal_means(signals, 3)
+        assert torch.equal(table[[0, 2]], reference[[0, 2]])  # (one value per trial: exact)
+        torch.testing.assert_close(table[1], reference[1], rtol=1e-15, atol=0.0)
+
+
+def _wrapped(original, factor):
+    """``act_learn`` with its table times ``factor``, or (``None``) without the
+    ``signal_means`` keyword: a learner the trainer computes the means for itself."""
+    if factor is None:
+
+        def act_learn(self, *args, **kwargs):
+            return original(self, *args, **kwargs)
+
+    else:
+
+        def act_learn(self, *args, signal_means=False, **kwargs):
+            assert signal_means, "the trainer did not ask for the table"
+            action, signals, table = original(self, *args, signal_means=True, **kwargs)
+            return action, signals, table * factor
+
+    return act_learn
+
+
+@needs_kernels
+def test_the_trainer_takes_td_abs_from_the_networks_table(tmp_path, monkeypatch):
+    """The trainer asks a network for the table and adds it as it is: a table doubled in
+    act_learn doubles every td_abs column; a learner without the keyword gets the same
+    td_abs from the trainer's own computation (to float64 rounding)."""
+    rows = {}
+    for name, factor in (("as_is", 1.0), ("doubled", 2.0), ("own", None)):
+        env, net = paper_setup(2, "cpu")
+        monkeypatch.setattr(type(net), "act_learn", _wrapped(type(net).act_learn, factor))
+        settings = TrainerSettings(episodes=2, progress=False, trial_step_cap=60)
+        Trainer(net, env, tmp_path / name, settings, tensorboard=False).run()
+        monkeypatch.undo()
+        lines = (tmp_path / name / "metrics.jsonl").read_text().splitlines()
+        rows[name] = [json.loads(line) for line in lines]
+    keys = [k for k in rows["as_is"][0] if k.startswith("td_abs/")]
+    assert sorted(keys) == ["td_abs/agent", "td_abs/critic", "td_abs/features"]
+    assert len(rows["as_is"]) == 2  # (one 60-step episode per trial, cut by the cap)
+    for a, b, c in zip(rows["as_is"], rows["doubled"], rows["own"], strict=True):
+        assert a["steps"] == b["steps"] == c["steps"] and a["return"] == b["return"] == c["return"]
+        for key in keys:
+            assert a[key] > 0
+            assert b[key] == pytest.approx(2 * a[key], rel=1e-15)
+            assert c[key] == pytest.approx(a[key], rel=1e-14)
+
+
+@needs_kernels
+def test_the_divergence_guard_reads_the_table(tmp_path):
+    """A fused network's non-finite TD error reaches the trainer's guard through the C
+    table: the run stops at the first step, naming the node and the trial."""
+    env, net = paper_setup(2, "cpu")
+    with torch.no_grad():
+        net.nodes["critic"].weight[1] = float("nan")
+    settings = TrainerSettings(episodes=2, progress=False, trial_step_cap=60)
+    message = r"node 'critic' produced a non-finite TD error at step 1 \(trials \[1\]\)"
+    with pytest.raises(DivergenceError, match=message):
+        Trainer(net, env, tmp_path, settings, tensorboard=False).run()
