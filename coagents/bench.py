@@ -60,7 +60,8 @@ threads), and reference figures: the ATen operations a step calls
 (profiler), one pass over the weights and traces, one trivial tensor
 operation. Steps are made as the trainer makes them: ``act_learn``, the
 network's ``act`` then ``learn`` in one call, with the table of the signals'
-mean ``|delta|`` the trainer logs (``signal_means=True``).
+mean ``|delta|`` the trainer logs in place of copies of the signals
+(``signal_means=True, copy_signals=False``).
 """
 
 from __future__ import annotations
@@ -115,7 +116,9 @@ def run_steps(env, learner, action: torch.Tensor, n: int) -> torch.Tensor:
     for _ in range(n):
         obs, reward, terminated, truncated, _ = env.step(action)  # (no time limit here)
         if both is not None:  # (with the table of mean |delta| the trainer asks for)
-            action, *_ = both(obs, reward, terminated, truncated, signal_means=True)
+            action, *_ = both(
+                obs, reward, terminated, truncated, signal_means=True, copy_signals=False
+            )
         else:
             action = learner.act(obs)
             learner.learn(reward, terminated, truncated)

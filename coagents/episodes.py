@@ -64,7 +64,7 @@ class EpisodeStats:
 
     def add_signals(
         self,
-        signals: dict[str, torch.Tensor],
+        signals: dict[str, torch.Tensor] | tuple[str, ...],
         live_f: torch.Tensor,
         means: torch.Tensor | None = None,
     ):
@@ -73,7 +73,8 @@ class EpisodeStats:
 
         ``means``: the learner's own table of them (float64 ``[len(signals), B]``,
         rows in the signals' order; a fused network's ``act_learn(...,
-        signal_means=True)`` makes it in C), else they are computed here as
+        signal_means=True)`` makes it in C), with ``signals`` the signals or only
+        their names. Else they are computed here from the signals as
         :func:`coagents.signal_means.signal_means` defines them, into buffers
         kept from step to step (the hot path: per signal ``|delta|`` and its
         float64 mean, for one value per copy ``|delta|`` alone). Then one update
@@ -81,9 +82,11 @@ class EpisodeStats:
         """
         if not signals:
             return 0.0
-        scratch = self._scratch.get(tuple(signals))
+        names = tuple(signals)
+        scratch = self._scratch.get(names)
         if scratch is None or not scratch.fits(signals, means):
-            scratch = self._scratch[tuple(signals)] = _SignalScratch(signals, means)
+            batch = len(self.steps)
+            scratch = self._scratch[names] = _SignalScratch(names, signals, means, batch)
         if means is None:
             means = scratch.means(signals)
         scratch.accumulate(self.td, means, live_f)
@@ -177,25 +180,32 @@ class _SignalScratch:
     written to (``[B, numel]`` in the signal's dtype; none for one value per
     copy, whose ``|delta|`` goes to its row of the table, widened)."""
 
-    def __init__(self, signals: dict[str, torch.Tensor], means: torch.Tensor | None) -> None:
-        deltas = list(signals.values())
-        B = deltas[0].shape[0]
-        self.names = list(signals)
-        self.shapes = [(d.shape, d.dtype, d.device) for d in deltas]
-        if means is not None and (means.shape != (len(deltas), B) or means.dtype != torch.float64):
-            raise ValueError(
-                f"the learner's table of signal means must be float64 [{len(deltas)}, {B}] "
-                f"(a row per signal returned, {self.names}), got {means.dtype} "
-                f"{list(means.shape)}"
+    def __init__(self, names: tuple[str, ...], signals, means, batch: int) -> None:
+        n, B = len(names), batch
+        self.names = names
+        self.given = means is not None
+        if self.given:
+            if means.shape != (n, B) or means.dtype != torch.float64:
+                raise ValueError(
+                    f"the learner's table of signal means must be float64 [{n}, {B}] (a row "
+                    f"per signal returned, {list(names)}), got {means.dtype} {list(means.shape)}"
+                )
+            self.device, self.shapes = means.device, None
+        elif not isinstance(signals, dict):
+            raise TypeError(
+                f"add_signals() got the names {list(names)} without the table of their means; "
+                "pass the signals themselves, or means="
             )
-        device = self.device = deltas[0].device if means is None else means.device
-        self.totals = torch.zeros((len(deltas), B), dtype=torch.float64, device=device)
+        else:
+            deltas = list(signals.values())
+            self.device = deltas[0].device
+            self.shapes = [(d.shape, d.dtype, d.device) for d in deltas]
+        self.totals = torch.zeros((n, B), dtype=torch.float64, device=self.device)
         self.total_rows = list(self.totals)
         self.table = self.abs_out = None
-        self.given = means is not None
         if self.given or len({d.device for d in deltas}) > 1:
             return  # (signals on several devices: signal_means, moved to the first's)
-        self.table = torch.empty((len(deltas), B), dtype=torch.float64, device=device)
+        self.table = torch.empty((n, B), dtype=torch.float64, device=self.device)
         self.rows = list(self.table)
         self.reduce = [d[0].numel() > 1 for d in deltas]
         self.abs_out = [
@@ -203,12 +213,14 @@ class _SignalScratch:
             for d, reduce in zip(deltas, self.reduce, strict=True)
         ]
 
-    def fits(self, signals: dict[str, torch.Tensor], means: torch.Tensor | None) -> bool:
+    def fits(self, signals, means: torch.Tensor | None) -> bool:
         if means is not None:  # (only the totals' shape and device matter then)
             return self.given and means.shape == self.totals.shape and means.device == self.device
-        return not self.given and self.shapes == [
-            (d.shape, d.dtype, d.device) for d in signals.values()
-        ]
+        return (
+            not self.given
+            and isinstance(signals, dict)
+            and self.shapes == [(d.shape, d.dtype, d.device) for d in signals.values()]
+        )
 
     def means(self, signals: dict[str, torch.Tensor]) -> torch.Tensor:
         """The table of mean ``|delta|`` ``[n_signals, B]`` (float64) of ``signals``."""

@@ -746,6 +746,7 @@ class CoagentNetwork(_Node):
         noise: Mapping[str, torch.Tensor] | None = None,
         final_noise: Mapping[str, torch.Tensor] | None = None,
         signal_means: bool = False,
+        copy_signals: bool = True,
     ) -> tuple:
         """``act(obs, final_obs=...)`` then ``learn(reward, terminated, truncated, mask=...)``.
 
@@ -761,7 +762,10 @@ class CoagentNetwork(_Node):
         ``means`` float64 ``[len(signals), B]``, row ``i`` each trial's mean
         ``|delta|`` of the ``i``-th signal (:mod:`coagents.signal_means`; the
         trainer's ``td_abs``). A fused step makes them in C as it copies the
-        signals out, which spares the caller a second pass over them.
+        signals out, which spares the caller a second pass over them. With
+        ``copy_signals=False`` the signals' names (a tuple, in the table's row
+        order) come in place of the signals: a fused step then copies none of
+        them out (the trainer, which needs only the table, steps so).
         """
         plan = self._fused() if self.training and self.output is not None else None
         # learn's check of a truncation without a final pass, made here once: where it
@@ -778,9 +782,10 @@ class CoagentNetwork(_Node):
                 draws["final_noise"] = final_noise
             action = self.act(obs, final_obs=final_obs, **draws)
             signals = self.learn(reward, terminated, truncated, mask=mask)
-            if signal_means:
-                return action, signals, means_of(signals, self.batch_size)
-            return action, signals
+            means = means_of(signals, self.batch_size) if signal_means else None
+            if not copy_signals:
+                signals = tuple(signals)
+            return (action, signals, means) if signal_means else (action, signals)
         if noise is not None:
             noise = self._given_draws(noise, "noise")
         self._act_prelude(obs, final_obs, final_noise)
@@ -788,8 +793,9 @@ class CoagentNetwork(_Node):
         if final_obs is not None:  # (the final pass ran torch code on the nodes: checked again)
             plan = self._fused()
         action, signals, means = plan.act_learn(
-            obs, noise, reward, terminated, truncated, mask, paused, final_pass, signal_means
-        )
+            obs, noise, reward, terminated, truncated, mask, paused, final_pass, signal_means,
+            copy_signals,
+        )  # fmt: skip
         self.schedule.advance()
         self.__dict__["_learned_at"] = self._acts
         return (action, signals, means) if signal_means else (action, signals)

@@ -207,7 +207,8 @@ class Trainer:
     def _act_learn(self, obs, reward, terminated, truncated, info, live):
         """Algorithm 1, lines 10-17: ``a' ~ pi(s')``, then learn; returns ``(a', signals,
         means)``: ``means`` the learner's table of the signals' mean ``|delta|`` where its
-        ``act_learn`` makes one (``signal_means=True``: a network), else ``None``.
+        ``act_learn`` makes one (``signal_means=True``: a network; ``signals`` are then
+        only their names, ``copy_signals=False``), else ``None``.
 
         Where a time limit cut an episode (``truncated``), the learner bootstraps
         from the episode's final observation (``info["final_obs"]``); on steps
@@ -217,9 +218,9 @@ class Trainer:
         final = None if cut is None else info["final_obs"]
         both = self._both
         if both is not None:  # the same two calls in one (a fused network: one pass, not two)
-            if self._both_means:
+            if self._both_means:  # (the table alone: the TD errors need no copies)
                 return both(obs, reward, terminated, cut, mask=live, final_obs=final,
-                            signal_means=True)  # fmt: skip
+                            signal_means=True, copy_signals=False)  # fmt: skip
             return (*both(obs, reward, terminated, cut, mask=live, final_obs=final), None)
         next_action = self.learner.act(obs, final_obs=final)
         signals = self.learner.learn(reward, terminated, cut, mask=live)
@@ -366,7 +367,9 @@ class Trainer:
         own = getattr(self.learner, "__dict__", {})
         both = getattr(self.learner, "act_learn", None)
         self._both = both if "act" not in own and "learn" not in own else None
-        self._both_means = self._both is not None and _takes(self._both, "signal_means")
+        self._both_means = self._both is not None and all(
+            _takes(self._both, keyword) for keyword in ("signal_means", "copy_signals")
+        )
         self._fresh_state()
         self._t0 = time.monotonic()
         self.eval_table = None
@@ -477,7 +480,7 @@ class Trainer:
         with TorchThreads(1):  # (bookkeeping: see coagents.threads)
             total = self.stats.add_signals(signals, self._live_f, means)
         if self.divergence_check and signals and not finite_sum(total):
-            self._raise_divergence(signals)
+            self._raise_divergence(signals, means)
         ended = (terminated | truncated) & live
         # (an episode in progress, or a trial, cannot have taken more steps than the
         # run: below each threshold its check is skipped, with the same outcome)
@@ -504,9 +507,18 @@ class Trainer:
         return next_action, True
 
     # -- the divergence guard -----------------------------------------------------------
-    def _raise_divergence(self, signals: dict[str, torch.Tensor]) -> None:
-        for name, delta in signals.items():
-            bad = ~torch.isfinite(delta.reshape(delta.shape[0], -1)).all(-1)
+    def _raise_divergence(self, signals, means: torch.Tensor | None) -> None:
+        """Name the first node with a non-finite TD error: from the learner's table of
+        means where it gave one (a mean of ``|delta|`` is finite exactly where every
+        value is), else from the signals."""
+        if means is not None:
+            rows = zip(signals, ~torch.isfinite(means), strict=True)
+        else:
+            rows = (
+                (name, ~torch.isfinite(delta.reshape(delta.shape[0], -1)).all(-1))
+                for name, delta in signals.items()
+            )
+        for name, bad in rows:
             if bool(bad.any()):
                 trials = bad.nonzero().flatten().tolist()
                 raise DivergenceError(

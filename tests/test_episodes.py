@@ -135,3 +135,12 @@ def test_a_learners_table_of_means_is_added_as_given_and_checked():
     for bad in (table[:1], table.float()):
         with pytest.raises(ValueError, match=r"table of signal means must be float64 \[2, 2\]"):
             _stats(2).add_signals(signals, torch.ones(2, dtype=torch.float64), bad)
+
+
+def test_names_alone_need_the_learners_table():
+    stats = _stats(2)
+    table = torch.tensor([[0.5, 1.0]], dtype=torch.float64)
+    total = stats.add_signals(("critic",), torch.ones(2, dtype=torch.float64), table)
+    assert stats.td["critic"].tolist() == [0.5, 1.0] and float(total) == 1.5
+    with pytest.raises(TypeError, match=r"got the names \['critic'\] without the table"):
+        _stats(2).add_signals(("critic",), torch.ones(2, dtype=torch.float64))

@@ -129,17 +129,19 @@ def _network(B: int) -> CoagentNetwork:
 def test_act_learn_hands_back_the_table_of_the_signals_it_returns(kernel, monkeypatch):
     """Fused (in C) or eager (torch): the table is the definition applied to the signals
     returned, row by row in their order, through APCA's pauses (a paused node has no
-    signal and no row); asking for it changes no action, signal or weight."""
+    signal and no row); asking for it, with the signals or only their names, changes no
+    action, signal or weight."""
     if kernel == "eager":
         monkeypatch.setattr(native, "resolve", lambda *args, **kwargs: None)
     elif native.kernels() is None:
         pytest.skip("no C compiler: the native kernels are not built")
     B = 6
-    asked, plain = _network(B), _network(B)
+    asked, plain, uncopied = _network(B), _network(B), _network(B)
     assert (asked._fused() is not None and asked._fused().both is not None) == (kernel == "native")
     g = torch.Generator().manual_seed(3)
     obs = torch.rand(B, 5, generator=g) * 2 - 1
     assert torch.equal(asked.act(obs), plain.act(obs))
+    uncopied.act(obs)
     names_seen = set()
     for _ in range(20):
         obs = torch.rand(B, 5, generator=g) * 2 - 1
@@ -147,16 +149,21 @@ def test_act_learn_hands_back_the_table_of_the_signals_it_returns(kernel, monkey
         terminated = torch.rand(B, generator=g) < 0.1
         action, signals, table = asked.act_learn(obs, reward, terminated, None, signal_means=True)
         action_plain, signals_plain = plain.act_learn(obs, reward, terminated, None)
-        assert torch.equal(action, action_plain)
-        assert list(signals) == list(signals_plain)
+        action_u, names, table_u = uncopied.act_learn(
+            obs, reward, terminated, None, signal_means=True, copy_signals=False
+        )
+        assert torch.equal(action, action_plain) and torch.equal(action, action_u)
+        assert list(signals) == list(signals_plain) and names == tuple(signals)
         assert all(torch.equal(signals[k], signals_plain[k]) for k in signals)
-        names_seen.add(tuple(signals))
+        names_seen.add(names)
         assert table.shape == (len(signals), B) and table.dtype == torch.float64
         torch.testing.assert_close(table, signal_means(signals, B), rtol=1e-15, atol=0.0)
+        assert torch.equal(table_u, table)  # (without copies, the same table)
     assert len(names_seen) == 2  # (the paused turns and the others)
-    for key, value in asked.state_dict().items():
-        if isinstance(value, torch.Tensor):
-            assert torch.equal(value, plain.state_dict()[key]), key
+    for net in (asked, uncopied):
+        for key, value in net.state_dict().items():
+            if isinstance(value, torch.Tensor):
+                assert torch.equal(value, plain.state_dict()[key]), key
 
 
 @needs_kernels
@@ -183,10 +190,13 @@ def _wrapped(original, factor):
 
     else:
 
-        def act_learn(self, *args, signal_means=False, **kwargs):
-            assert signal_means, "the trainer did not ask for the table"
-            action, signals, table = original(self, *args, signal_means=True, **kwargs)
-            return action, signals, table * factor
+        def act_learn(self, *args, signal_means=False, copy_signals=True, **kwargs):
+            assert signal_means and not copy_signals, "the trainer asked for copies"
+            action, names, table = original(
+                self, *args, signal_means=True, copy_signals=False, **kwargs
+            )
+            assert isinstance(names, tuple)
+            return action, names, table * factor
 
     return act_learn
 

@@ -588,11 +588,13 @@ class Plan(_Owner):
         return values
 
     def act_learn(
-        self, obs, noise, reward, terminated, truncated, mask, paused, final_pass, means=False
-    ):
+        self, obs, noise, reward, terminated, truncated, mask, paused, final_pass, means=False,
+        copies=True,
+    ):  # fmt: skip
         """``act`` then ``learn``, each trial through both in one call: ``(action, signals,
         signal means)``; the means (``means=True``, else ``None``): float64 ``[n_signals, B]``,
-        row ``i`` each trial's mean ``|delta|`` of the ``i``-th signal returned.
+        row ``i`` each trial's mean ``|delta|`` of the ``i``-th signal returned; with
+        ``copies=False`` the signals' names (a tuple) instead of copies of them.
 
         For a network whose every node is fused (else the two calls, and the means
         by torch: :func:`signal_means`). A trial's act and learn touch only its
@@ -605,12 +607,13 @@ class Plan(_Owner):
         if self.both is None:
             action = self.act(obs, noise)
             signals = self.learn(reward, terminated, truncated, mask, paused, final_pass)
-            return action, signals, signal_means(signals, self.batch) if means else None
+            table = signal_means(signals, self.batch) if means else None
+            return action, signals if copies else tuple(signals), table
         self._point_obs(obs)
         drawn = noise is None
         self._noise(noise)
         finals = self._learn_inputs(reward, terminated, truncated, mask, final_pass)
-        action, signals, table = self._fresh_outputs(paused, means)
+        action, signals, table = self._fresh_outputs(paused, means, copies)
         both = self.both
         try:
             if paused:
@@ -630,11 +633,11 @@ class Plan(_Owner):
         del finals
         return action, signals, table
 
-    def _fresh_outputs(self, paused, means: bool = False) -> tuple:
+    def _fresh_outputs(self, paused, means: bool = False, copies: bool = True) -> tuple:
         """The tensors act_learn hands back, new for every call (callers may keep them):
-        the action, the TD errors of the nodes not paused and (``means``) their mean
-        ``|delta|`` table ``[n, B]`` (else ``None``), filled by the plan's copy-out op;
-        the copy-out's destinations pointed at them."""
+        the action, the TD errors of the nodes not paused (``copies=False``: their names)
+        and (``means``) their mean ``|delta|`` table ``[n, B]`` (else ``None``), filled by
+        the plan's copy-out op; the copy-out's destinations pointed at them."""
         dst = self.copy_dst
         action = torch.empty_like(self.output)
         dst[0] = action.data_ptr()
@@ -643,15 +646,20 @@ class Plan(_Owner):
             if name in paused:
                 dst[i] = None
                 continue
-            signals[name] = torch.empty_like(delta)
-            dst[i] = signals[name].data_ptr()
+            if copies:
+                signals[name] = torch.empty_like(delta)
+                dst[i] = signals[name].data_ptr()
+            else:
+                signals[name], dst[i] = None, None
+        if not copies:
+            signals = tuple(signals)
         if not means:
             return action, signals, None
         B = self.batch
         table = torch.empty((len(signals), B), dtype=torch.float64, device=self.output.device)
         row, stride = table.data_ptr(), B * table.element_size()
         for i, (name, _) in enumerate(self.fused_signals, start=1):
-            if name in signals:  # (row by row, in the order of the signals returned)
+            if name not in paused:  # (row by row, in the order of the signals returned)
                 self.copy_means[i], row = row, row + stride
         return action, signals, table
 

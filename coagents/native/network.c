@@ -270,7 +270,7 @@ void gate_learn(const void *args, const call_t *call, i64 b0, i64 b1)
  * bytes, from src[i] to dst[i] (NULL: not this call). The last op of a plan,
  * so each replica's rows are copied on the thread that has just computed
  * them, from its cache. Where mean_abs[i] is set (float32 arrays only), the
- * row's mean absolute value goes to mean_abs[i][b] as well, in float64: the
+ * row's mean absolute value goes to mean_abs[i][b], copied or not, in float64: the
  * trainer's per-step |TD error| statistic, read here while the row is in
  * cache instead of again by torch after the call (docs/native.md).
  */
@@ -305,9 +305,8 @@ void copy_out(const void *args, const call_t *call, i64 b0, i64 b1)
     (void)call;
     const copy_out_t *g = args;
     for (i64 i = 0; i < g->n; i++) {
-        if (!g->dst[i]) continue;
         const i64 row = g->row[i];
-        memcpy(g->dst[i] + b0 * row, g->src[i] + b0 * row, (b1 - b0) * row);
+        if (g->dst[i]) memcpy(g->dst[i] + b0 * row, g->src[i] + b0 * row, (b1 - b0) * row);
         double *const means = g->mean_abs[i];
         if (!means) continue;
         const i64 count = row / (i64)sizeof(float);
