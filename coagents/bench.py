@@ -3,6 +3,7 @@
     python -m coagents.bench [--json] [--threads T] [--trials 1 32 128 512] [--skip PARTS]
     python -m coagents.bench --trials 1 --skip loop,train,busy --processes 20
     python -m coagents.bench --breakdown [--trials B ...]
+    python -m coagents.bench --trainer-breakdown [--trials B ...] [--train-steps N]
     python -m coagents.bench --experiment          # also the whole paper_fig2 run (~75 s)
 
 Builds the network of ``conf/network/paper_cn.yaml`` (1000 Q(lambda) binary
@@ -62,6 +63,12 @@ operation. Steps are made as the trainer makes them: ``act_learn``, the
 network's ``act`` then ``learn`` in one call, with the table of the signals'
 mean ``|delta|`` the trainer logs in place of copies of the signals
 (``signal_means=True, copy_signals=False``).
+
+``--trainer-breakdown`` prints where a step of ``train.py``'s loop goes
+(``+experiment=paper_fig2``, default 1 and 30 trials, ``--train-steps`` steps
+per trial, in this process): the environment step, ``act_learn``, the episode
+statistics, the episode ends and the trainer's own rest
+(:func:`trainer_breakdown`).
 """
 
 from __future__ import annotations
@@ -311,6 +318,66 @@ def breakdown(trials: int, device: str, steps: int) -> dict[str, float]:
     return out
 
 
+#: the parts of train.py's step that trainer_breakdown times: (label, class, method)
+TRAINER_PARTS = (
+    ("environment step", "Trainer", "_env_step"),
+    ("act_learn (the network)", "Trainer", "_act_learn"),
+    ("episode statistics: reward, task metrics", "EpisodeStats", "add"),
+    ("episode statistics: learning signals", "EpisodeStats", "add_signals"),
+    ("episode ends: rows, logging, restarts", "Trainer", "_end_episodes"),
+)
+
+
+def trainer_breakdown(trials: int, steps: int) -> dict[str, float]:
+    """Microseconds per step of ``train.py +experiment=paper_fig2`` with ``trials`` trials,
+    by part: the experiment as train.py builds and runs it (TensorBoard, metrics,
+    checkpoint), in this process, for ``steps`` steps per trial
+    (``trainer.trial_step_cap``), with a timer around each part of
+    :data:`TRAINER_PARTS` and around the whole step; the timers cost about a
+    microsecond each. "The rest of the step" is the trainer's own bookkeeping
+    between the parts (episode ends, step caps, the divergence guard)."""
+    from coagents import episodes, trainer
+    from coagents.experiment import prepare
+
+    register_configs()
+    overrides = [
+        "+experiment=paper_fig2", f"trainer.trials={trials}", f"trainer.trial_step_cap={steps}",
+        "logger.progress=false", f"threads={torch.get_num_threads()}",
+    ]  # fmt: skip
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        cfg = compose("config", overrides=overrides)
+    owners = {"Trainer": trainer.Trainer, "EpisodeStats": episodes.EpisodeStats}
+    timed = [(label, owners[owner], method) for label, owner, method in TRAINER_PARTS]
+    timed.append(("step", trainer.Trainer, "_step"))
+    seconds: Counter = Counter()
+    saved = [(cls, method, cls.__dict__[method]) for _, cls, method in timed]
+
+    def timer(label, original):
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                seconds[label] += time.perf_counter() - start
+
+        return wrapper
+
+    try:
+        for label, cls, method in timed:
+            setattr(cls, method, timer(label, getattr(cls, method)))
+        with tempfile.TemporaryDirectory(prefix="coagents-bench-") as tmp:
+            summary = prepare(cfg, Path(tmp) / "run").run()
+    finally:
+        for cls, method, original in saved:
+            setattr(cls, method, original)
+    n = summary["global_step"]
+    out = {label: 1e6 * seconds[label] / n for label, _, _ in TRAINER_PARTS}
+    out["the rest of the step"] = 1e6 * seconds["step"] / n - sum(out.values())
+    out["step total"] = 1e6 * seconds["step"] / n
+    out["ref: trial-steps/s of the run (its summary)"] = summary["trial_steps_per_second"]
+    return out
+
+
 def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo``), else the platform's processor string."""
     try:
@@ -343,10 +410,12 @@ def _best_seconds(fn, calls: int = 200, repeats: int = 5) -> float:
     return best
 
 
-def print_breakdown(tables: dict[int, dict[str, float]]) -> None:
+def print_breakdown(
+    tables: dict[int, dict[str, float]], what: str = "paper network, batched LIDAR room"
+) -> None:
     sizes = list(tables)
     keys = list(dict.fromkeys(k for table in tables.values() for k in table))
-    print("microseconds per learning step (paper network, batched LIDAR room):")
+    print(f"microseconds per learning step ({what}):")
     print(f"  {'part':46s}" + "".join(f"{f'{b} trial(s)':>16s}" for b in sizes))
     for key in keys:
         cells = "".join(
@@ -523,6 +592,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--breakdown", action="store_true", help="print where a step's time goes instead"
     )
+    parser.add_argument(
+        "--trainer-breakdown",
+        action="store_true",
+        help="print where a step of train.py's loop goes instead (--trials, --train-steps)",
+    )
     parser.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     parser.add_argument("--rounds", type=int, default=5, help="busy machine: rounds per setting")
     parser.add_argument(
@@ -550,6 +624,14 @@ def main(argv: list[str] | None = None) -> dict:
     if args.child:
         _run_child(args)
         return {}
+    if args.trainer_breakdown:
+        sizes = args.trials or [1, 30]
+        tables = {b: trainer_breakdown(b, args.train_steps) for b in sizes}
+        if args.json:
+            print(json.dumps({str(b): t for b, t in tables.items()}))
+        else:
+            print_breakdown(tables, "train.py +experiment=paper_fig2")
+        return tables
     if args.breakdown:
         steps = args.steps * args.repeats  # one window: the parts are timed together
         tables = {b: breakdown(b, args.device, steps) for b in trials}

@@ -102,6 +102,33 @@ def test_processes_report_the_median_process_and_every_rate(monkeypatch):
     assert size["process_rates"] == [30.0, 10.0, 20.0]
 
 
+def test_trainer_breakdown_times_every_part_of_the_step_and_puts_the_trainer_back():
+    """The parts are nested in the step, so they and "the rest" add up to it; the run
+    is the experiment's (its summary's rate); the timed methods are the classes' own
+    again after it."""
+    from coagents import episodes, trainer
+    from coagents.bench import TRAINER_PARTS, trainer_breakdown
+
+    before = {
+        name: cls.__dict__[name]
+        for cls in (trainer.Trainer, episodes.EpisodeStats)
+        for name in ("_env_step", "_act_learn", "_end_episodes", "_step", "add", "add_signals")
+        if name in cls.__dict__
+    }
+    parts = trainer_breakdown(2, steps=40)
+    labels = [label for label, _, _ in TRAINER_PARTS]
+    assert list(parts) == [*labels, "the rest of the step", "step total",
+                           "ref: trial-steps/s of the run (its summary)"]  # fmt: skip
+    assert all(parts[label] > 0 for label in labels) and parts["the rest of the step"] >= 0
+    assert sum(parts[k] for k in [*labels, "the rest of the step"]) == pytest.approx(
+        parts["step total"]
+    )
+    assert parts["ref: trial-steps/s of the run (its summary)"] > 0
+    for name, method in before.items():
+        owner = trainer.Trainer if name.startswith("_") else episodes.EpisodeStats
+        assert owner.__dict__[name] is method, name
+
+
 def test_breakdown_names_every_part_and_fused_op():
     from coagents.bench import breakdown
 
