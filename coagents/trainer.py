@@ -477,8 +477,11 @@ class Trainer:
         next_action, signals, means = self._act_learn(
             obs, reward, terminated, truncated, info, live
         )
-        with TorchThreads(1):  # (bookkeeping: see coagents.threads)
+        if means is not None:  # (the learner's table: [n_signals, B], two small ops)
             total = self.stats.add_signals(signals, self._live_f, means)
+        else:
+            with TorchThreads(1):  # (|delta| of every signal: see coagents.threads)
+                total = self.stats.add_signals(signals, self._live_f)
         if self.divergence_check and signals and not finite_sum(total):
             self._raise_divergence(signals, means)
         ended = (terminated | truncated) & live
