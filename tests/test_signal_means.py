@@ -63,15 +63,17 @@ def _c_means(rows: torch.Tensor) -> torch.Tensor:
     lib = native.kernels()
     B, n = rows.shape
     dst = torch.empty_like(rows)
-    means = torch.full((B,), -1.0, dtype=torch.float64)
-    pointers = [(ctypes.c_void_p * 1)(t.data_ptr()) for t in (rows, dst, means)]
-    size = (ctypes.c_int64 * 1)(n * rows.element_size())
-    src, out, table = map(ctypes.addressof, pointers)
-    args = CopyOutArgs(n=1, src=src, dst=out, row=ctypes.addressof(size), mean_abs=table)
+    means = torch.full((2, B), -1.0, dtype=torch.float64)  # (its row 1 the table's)
+    src, out = [(ctypes.c_void_p * 1)(t.data_ptr()) for t in (rows, dst)]
+    size, table_row = (ctypes.c_int64 * 1)(n * rows.element_size()), (ctypes.c_int64 * 1)(1)
+    args = CopyOutArgs(n=1, src=ctypes.addressof(src), dst=ctypes.addressof(out), B=B)
+    args.row, args.means_row = ctypes.addressof(size), ctypes.addressof(table_row)
+    args.means = means.data_ptr()
     op = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64)
     op(lib.ops["copy_out"])(ctypes.addressof(args), None, 0, B)
     assert torch.equal(dst.view(torch.int32), rows.view(torch.int32))  # (bits: NaNs too)
-    return means
+    assert means[0].tolist() == [-1.0] * B  # (only its row written)
+    return means[1]
 
 
 def _in_documented_order(values: list[float]) -> float:
@@ -111,7 +113,7 @@ def test_the_c_mean_of_a_non_finite_row_is_not_finite():
     assert math.isnan(means[0]) and means[1] == math.inf and means[2] == 0.0
 
 
-def _network(B: int) -> CoagentNetwork:
+def _network(B: int, apca: bool = True) -> CoagentNetwork:
     nodes = {
         "lidar": Wire(BasisNode("identity", low=-1.0, high=1.0), ["obs"]),
         "f": Wire(QLambda(21, 2, init_std=1.0), ["lidar"]),  # (21: a tail after 8s)
@@ -120,9 +122,9 @@ def _network(B: int) -> CoagentNetwork:
         "prims": Wire(BernoulliActor((4, 5), state_independent=True), critic="critic"),
         "out": Wire(Multiplexer(), ["agent", "prims"]),
     }
-    apca = {"k": 3, "groups": [["agent"], ["f", "prims"]]}
+    groups = {"k": 3, "groups": [["agent"], ["f", "prims"]]} if apca else None
     space = spaces.Box(-1.0, 1.0, (5,))
-    return CoagentNetwork(nodes, "out", apca=apca, observation_space=space, batch_size=B)
+    return CoagentNetwork(nodes, "out", apca=groups, observation_space=space, batch_size=B)
 
 
 @pytest.mark.parametrize("kernel", ["native", "eager"])
@@ -164,6 +166,28 @@ def test_act_learn_hands_back_the_table_of_the_signals_it_returns(kernel, monkey
         for key, value in net.state_dict().items():
             if isinstance(value, torch.Tensor):
                 assert torch.equal(value, plain.state_dict()[key]), key
+
+
+@needs_kernels
+def test_the_plans_table_rows_follow_the_pauses_from_call_to_call():
+    """The plan's calls with and without paused nodes, alternating: each table has the
+    rows of that call's signals (a call with pauses moves the rows; the next call
+    without any has every row back)."""
+    B = 4
+    net = _network(B, apca=False)
+    plan = net._fused()
+    assert plan is not None and plan.both is not None
+    g = torch.Generator().manual_seed(8)
+    net.act(torch.rand(B, 5, generator=g))
+    for paused in [set(), {"f"}, set(), {"agent", "prims"}, {"f"}, set()]:
+        obs = torch.rand(B, 5, generator=g) * 2 - 1
+        reward, terminated = torch.randn(B, generator=g), torch.zeros(B, dtype=torch.bool)
+        net.__dict__["_acts"] += 1  # (what the network's act_learn counts around the call)
+        _, signals, table = plan.act_learn(
+            obs, None, reward, terminated, None, None, paused, False, means=True
+        )
+        assert list(signals) == [n for n in ("critic", "f", "agent") if n not in paused]
+        torch.testing.assert_close(table, signal_means(signals, B), rtol=1e-15, atol=0.0)
 
 
 @needs_kernels

@@ -332,7 +332,11 @@ class GateArgs(ctypes.Structure):
 
 
 class CopyOutArgs(ctypes.Structure):
-    _fields_ = [("n", _i64), ("src", _ptr), ("dst", _ptr), ("row", _ptr), ("mean_abs", _ptr)]
+    _fields_ = [("n", _i64), ("src", _ptr), ("dst", _ptr), ("row", _ptr)] + [
+        ("means", _ptr),
+        ("means_row", _ptr),
+        ("B", _i64),
+    ]
 
 
 class StreamArgs(ctypes.Structure):

@@ -468,13 +468,19 @@ class Plan(_Owner):
             src = (_ptr * len(copies))(*(t.data_ptr() for t in copies))
             rows = (_i64 * len(copies))(*(t[0].numel() * t.element_size() for t in copies))
             self.copy_dst = (_ptr * len(copies))()
-            self.copy_means = (_ptr * len(copies))()  # (the signals' mean |delta|, when asked)
             self.no_copy_dst = (None,) * len(copies)
-            self.copy_args = CopyOutArgs(n=len(copies), src=ctypes.addressof(src))
-            self.copy_args.dst, self.copy_args.row, self.copy_args.mean_abs = map(
-                ctypes.addressof, (self.copy_dst, rows, self.copy_means)
+            # the table of the signals' mean |delta| (when asked): the signals' rows in it,
+            # in their order (the action has none), and a template of its shape
+            self.means_rows = (_i64 * len(copies))(-1, *range(len(self.fused_signals)))
+            self.all_means_rows, self.means_rows_paused = tuple(self.means_rows), False
+            self.means_like = torch.empty(
+                (len(self.fused_signals), self.batch), dtype=torch.float64, device=CPU
             )
-            for kept in (src, rows, self.copy_dst, self.copy_means, self.copy_args):
+            self.copy_args = CopyOutArgs(n=len(copies), src=ctypes.addressof(src), B=self.batch)
+            self.copy_args.dst, self.copy_args.row, self.copy_args.means_row = map(
+                ctypes.addressof, (self.copy_dst, rows, self.means_rows)
+            )
+            for kept in (src, rows, self.copy_dst, self.means_rows, self.copy_args):
                 self.keep(kept)
             entries = [e[:3] for e in [*act, *learn]] + [("copy", "copy_out", self.copy_args)]
             self.both = _Segment(self.lib, entries, 0)
@@ -629,7 +635,7 @@ class Plan(_Owner):
                     bound.args.final = None
             self.copy_dst[:] = self.no_copy_dst  # (no stale destination for a later run)
             if table is not None:
-                self.copy_means[:] = self.no_copy_dst
+                self.copy_args.means = None
         del finals
         return action, signals, table
 
@@ -655,12 +661,17 @@ class Plan(_Owner):
             signals = tuple(signals)
         if not means:
             return action, signals, None
-        B = self.batch
-        table = torch.empty((len(signals), B), dtype=torch.float64, device=self.output.device)
-        row, stride = table.data_ptr(), B * table.element_size()
-        for i, (name, _) in enumerate(self.fused_signals, start=1):
-            if name not in paused:  # (row by row, in the order of the signals returned)
-                self.copy_means[i], row = row, row + stride
+        if not paused:
+            table = torch.empty_like(self.means_like)
+            if self.means_rows_paused:  # (the rows of a call with pauses: every row again)
+                self.means_rows[:], self.means_rows_paused = self.all_means_rows, False
+        else:  # the rows of the signals returned, in their order (a paused node has none)
+            table = torch.empty((len(signals), self.batch), dtype=torch.float64, device=CPU)
+            rows = iter(range(len(signals)))
+            for i, (name, _) in enumerate(self.fused_signals, start=1):
+                self.means_rows[i] = -1 if name in paused else next(rows)
+            self.means_rows_paused = True
+        self.copy_args.means = table.data_ptr()
         return action, signals, table
 
     def _point_obs(self, obs) -> None:

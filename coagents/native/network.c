@@ -269,8 +269,9 @@ void gate_learn(const void *args, const call_t *call, i64 b0, i64 b1)
  * TD errors, in tensors of the caller's): array i's row of replica b, row[i]
  * bytes, from src[i] to dst[i] (NULL: not this call). The last op of a plan,
  * so each replica's rows are copied on the thread that has just computed
- * them, from its cache. Where mean_abs[i] is set (float32 arrays only), the
- * row's mean absolute value goes to mean_abs[i][b], copied or not, in float64: the
+ * them, from its cache. Where the call has a table and array i a row of it
+ * (float32 arrays only), replica b's mean absolute value goes to
+ * means[means_row[i] * B + b], copied or not, in float64: the
  * trainer's per-step |TD error| statistic, read here while the row is in
  * cache instead of again by torch after the call (docs/native.md).
  */
@@ -279,7 +280,9 @@ typedef struct copy_out {
     const char *const *src; /* [n] */
     char *const *dst;       /* [n], set per call */
     const i64 *row;         /* [n] bytes per replica */
-    double *const *mean_abs; /* [n], set per call: [B] float64, or NULL */
+    double *means;          /* set per call: the table, float64 [rows, B], or NULL */
+    const i64 *means_row;   /* [n]: array i's row of the table, or -1 (none) */
+    i64 B;
 } copy_out_t;
 
 /*
@@ -307,8 +310,8 @@ void copy_out(const void *args, const call_t *call, i64 b0, i64 b1)
     for (i64 i = 0; i < g->n; i++) {
         const i64 row = g->row[i];
         if (g->dst[i]) memcpy(g->dst[i] + b0 * row, g->src[i] + b0 * row, (b1 - b0) * row);
-        double *const means = g->mean_abs[i];
-        if (!means) continue;
+        if (!g->means || g->means_row[i] < 0) continue;
+        double *const means = g->means + g->means_row[i] * g->B;
         const i64 count = row / (i64)sizeof(float);
         for (i64 b = b0; b < b1; b++)
             means[b] = mean_abs((const float *)(g->src[i] + b * row), count);
