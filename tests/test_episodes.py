@@ -144,3 +144,39 @@ def test_names_alone_need_the_learners_table():
     assert stats.td["critic"].tolist() == [0.5, 1.0] and float(total) == 1.5
     with pytest.raises(TypeError, match=r"got the names \['critic'\] without the table"):
         _stats(2).add_signals(("critic",), torch.ones(2, dtype=torch.float64))
+
+
+def test_every_calls_table_is_checked_not_only_the_first():
+    """A table of the wrong shape is refused after good ones too (one row short would
+    otherwise broadcast into every total), and the totals stay those of the good ones."""
+    stats = _stats(2)
+    ones = torch.ones(2, dtype=torch.float64)
+    table = torch.tensor([[0.25, 8.0], [1.5, 3.0]], dtype=torch.float64)
+    stats.add_signals(("features", "critic"), ones, table)
+    with pytest.raises(ValueError, match=r"table of signal means must be float64 \[2, 2\]"):
+        stats.add_signals(("features", "critic"), ones, table[:1])
+    assert stats.td["features"].tolist() == [0.25, 8.0]
+    assert stats.td["critic"].tolist() == [1.5, 3.0]
+
+
+def test_a_table_of_another_batch_is_refused_even_where_it_would_broadcast():
+    """A [2, 1] table for two copies is not one mean per copy: refused by name, not
+    broadcast over the copies."""
+    column = torch.tensor([[0.5], [2.0]], dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"table of signal means must be float64 \[2, 2\]"):
+        _stats(2).add_signals(("features", "critic"), torch.ones(2, dtype=torch.float64), column)
+
+
+def test_a_signal_whose_dtype_changes_is_read_in_its_new_dtype():
+    """The same names and shapes, float32 then float64: the second step's values are read
+    as float64. 1 + 2^-40 is exact in float64 (the mean of three of them is itself) and
+    is 1.0 in float32."""
+    stats = _stats(2)
+    ones = torch.ones(2, dtype=torch.float64)
+    stats.add_signals({"features": torch.tensor([[1.0, -3.0, 2.0], [0.0, 0.0, 3.0]])}, ones)
+    x = 1.0 + 2.0**-40
+    total = stats.add_signals(
+        {"features": torch.tensor([[x, -x, x], [4.0, 4.0, -4.0]], dtype=torch.float64)}, ones
+    )
+    assert stats.td["features"].tolist() == [2.0 + x, 1.0 + 4.0]
+    assert float(total) == x + 4.0

@@ -11,6 +11,7 @@ network, and the trainer to the table.
 from __future__ import annotations
 
 import ctypes
+import inspect
 import json
 import math
 
@@ -24,7 +25,7 @@ from coagents.native.bindings import CopyOutArgs
 from coagents.network import CoagentNetwork, Wire
 from coagents.nodes import BasisNode, Multiplexer
 from coagents.signal_means import signal_means
-from coagents.trainer import DivergenceError, Trainer, TrainerSettings
+from coagents.trainer import DivergenceError, Trainer, TrainerSettings, _takes
 from coagents.units import BernoulliActor, QLambda, TDCritic
 
 needs_kernels = pytest.mark.skipif(
@@ -259,5 +260,179 @@ def test_the_divergence_guard_reads_the_table(tmp_path):
         net.nodes["critic"].weight[1] = float("nan")
     settings = TrainerSettings(episodes=2, progress=False, trial_step_cap=60)
     message = r"node 'critic' produced a non-finite TD error at step 1 \(trials \[1\]\)"
+    with pytest.raises(DivergenceError, match=message):
+        Trainer(net, env, tmp_path, settings, tensorboard=False).run()
+
+
+# -- rules the first tests left open (found by mutating the code) ---------------------------
+@needs_kernels
+def test_the_c_sums_tail_goes_to_the_lanes_from_lane_0():
+    """Nine values: 2^53 then eight ones. The ninth (the tail) joins lane 0, where
+    2^53 + 1 rounds to 2^53 (ties to even), and the other seven ones sum exactly:
+    (2^53 + 6) / 9. In any other lane it would sum exactly, (2^53 + 8) / 9; summed left
+    to right every one would round away, 2^53 / 9."""
+    values = [2.0**53] + [1.0] * 8
+    assert _in_documented_order(values) == (2**53 + 6) / 9
+    assert _c_means(torch.tensor([values])).tolist() == [(2**53 + 6) / 9]
+    assert (2**53 + 6) / 9 not in ((2**53 + 8) / 9, 2**53 / 9)
+
+
+@needs_kernels
+def test_the_tables_handed_back_are_the_callers_to_keep():
+    """Every table the plan hands back is a tensor of its own that no later call writes:
+    kept over calls with a table, without one, with pauses and without, each is still
+    the definition applied to the signals of its own call."""
+    B = 5
+    net = _network(B, apca=False)
+    plan = net._fused()
+    assert plan is not None and plan.both is not None
+    g = torch.Generator().manual_seed(11)
+    net.act(torch.rand(B, 5, generator=g) * 2 - 1)
+    kept = []
+    schedule = [(set(), True), (set(), False), (set(), True), (set(), True), ({"f"}, True)]
+    schedule += [({"f"}, False), (set(), False), (set(), True), ({"agent"}, True)]
+    for paused, asked in schedule:
+        obs = torch.rand(B, 5, generator=g) * 2 - 1
+        reward, terminated = torch.randn(B, generator=g), torch.zeros(B, dtype=torch.bool)
+        net.__dict__["_acts"] += 1  # (what the network's act_learn counts around the call)
+        _, signals, table = plan.act_learn(
+            obs, None, reward, terminated, None, None, paused, False, means=asked
+        )
+        assert (table is not None) == asked
+        if asked:
+            kept.append((signals, table))
+    assert len({table.data_ptr() for _, table in kept}) == len(kept)
+    for signals, table in kept:
+        torch.testing.assert_close(table, signal_means(signals, B), rtol=1e-15, atol=0.0)
+
+
+def _partly_fused_network(B: int) -> CoagentNetwork:
+    """The network of _network without APCA, its critic on torch code (kernel="eager"):
+    a plan that cannot run act and learn in one call."""
+    nodes = {
+        "lidar": Wire(BasisNode("identity", low=-1.0, high=1.0), ["obs"]),
+        "f": Wire(QLambda(21, 2, init_std=1.0), ["lidar"]),
+        "critic": Wire(TDCritic(normalize_step=True, kernel="eager"), ["f"]),
+        "agent": Wire(QLambda(1, 4, normalize_step=True), ["f"]),
+        "prims": Wire(BernoulliActor((4, 5), state_independent=True), critic="critic"),
+        "out": Wire(Multiplexer(), ["agent", "prims"]),
+    }
+    space = spaces.Box(-1.0, 1.0, (5,))
+    return CoagentNetwork(nodes, "out", observation_space=space, batch_size=B)
+
+
+@needs_kernels
+def test_a_partly_fused_plan_makes_the_table_by_torch():
+    """A plan with an eager node runs act then learn (two calls): asked for the table it
+    still hands one back, the definition applied to its signals, and without copies the
+    signals' names in their place."""
+    B = 4
+    copied, named = _partly_fused_network(B), _partly_fused_network(B)
+    assert copied._fused() is not None and copied._fused().both is None
+    g = torch.Generator().manual_seed(8)
+    obs = torch.rand(B, 5, generator=g) * 2 - 1
+    assert torch.equal(copied.act(obs), named.act(obs))
+    for _ in range(3):
+        obs = torch.rand(B, 5, generator=g) * 2 - 1
+        reward, terminated = torch.randn(B, generator=g), torch.zeros(B, dtype=torch.bool)
+        inputs = (obs, None, reward, terminated, None, None, set(), False)
+        outs = []
+        for net, copies in ((copied, True), (named, False)):
+            net.__dict__["_acts"] += 1  # (what the network's act_learn counts around the call)
+            outs.append(net._fused().act_learn(*inputs, means=True, copies=copies))
+        (action, signals, table), (action_n, names, table_n) = outs
+        assert list(signals) == ["critic", "f", "agent"] and names == tuple(signals)
+        assert torch.equal(action, action_n)
+        assert torch.equal(table, signal_means(signals, B)) and torch.equal(table_n, table)
+
+
+def _older(original, keywords):
+    """``act_learn`` with an explicit signature that takes only ``keywords`` of
+    (``signal_means``, ``copy_signals``): any other keyword is a TypeError."""
+    if keywords == ():
+
+        def act_learn(self, obs, reward, terminated, truncated, mask=None, final_obs=None):
+            inputs = (obs, reward, terminated, truncated)
+            return original(self, *inputs, mask=mask, final_obs=final_obs)
+
+    else:
+        assert keywords == ("signal_means",)
+
+        def act_learn(
+            self, obs, reward, terminated, truncated, mask=None, final_obs=None, signal_means=False
+        ):
+            return original(
+                self, obs, reward, terminated, truncated, mask=mask, final_obs=final_obs,
+                signal_means=signal_means,
+            )  # fmt: skip
+
+    return act_learn
+
+
+@needs_kernels
+@pytest.mark.parametrize("keywords", [(), ("signal_means",)])
+def test_a_learner_lacking_either_keyword_is_called_without_them(tmp_path, monkeypatch, keywords):
+    """The trainer asks for the table only of an act_learn that takes both keywords (read
+    from its signature); one that takes neither, or signal_means alone, is called the
+    plain way, and the trainer computes td_abs itself: the network's own table's values
+    (to float64 rounding)."""
+    rows = {}
+    for name in ("network", "older"):
+        env, net = paper_setup(2, "cpu")
+        if name == "older":
+            monkeypatch.setattr(type(net), "act_learn", _older(type(net).act_learn, keywords))
+        settings = TrainerSettings(episodes=2, progress=False, trial_step_cap=30)
+        Trainer(net, env, tmp_path / name, settings, tensorboard=False).run()
+        monkeypatch.undo()
+        lines = (tmp_path / name / "metrics.jsonl").read_text().splitlines()
+        rows[name] = [json.loads(line) for line in lines]
+    assert len(rows["network"]) == len(rows["older"]) == 2
+    for a, b in zip(rows["network"], rows["older"], strict=True):
+        assert a["steps"] == b["steps"] and a["return"] == b["return"]
+        for key in ("td_abs/agent", "td_abs/critic", "td_abs/features"):
+            assert a[key] > 0 and b[key] == pytest.approx(a[key], rel=1e-14)
+
+
+def test_takes_reads_the_keyword_from_the_signature():
+    """``_takes``: a keyword in the signature, not one swallowed by ``**kwargs``; where no
+    signature can be read (a builtin such as ``next``), no."""
+
+    def plain(obs, mask=None, **kwargs):
+        return obs
+
+    def asks(obs, signal_means=False):
+        return obs
+
+    assert _takes(asks, "signal_means") and not _takes(asks, "copy_signals")
+    assert not _takes(plain, "signal_means")
+    with pytest.raises(ValueError):
+        inspect.signature(next)  # (the premise: no signature to read)
+    assert not _takes(next, "signal_means")
+
+
+@needs_kernels
+def test_the_divergence_guard_names_the_first_nodes_every_trial(tmp_path):
+    """Two nodes non-finite at the first step, the critic (the table's first row) in both
+    trials and the agent (its last) in trial 0: the guard names the critic and both
+    trials."""
+
+    def poisoned():
+        env, net = paper_setup(2, "cpu")
+        with torch.no_grad():
+            net.nodes["critic"].weight[:] = float("nan")
+            net.nodes["agent"].weight[0] = float("nan")
+        return env, net
+
+    env, net = poisoned()  # (the premise, on a twin: which rows of the table are not finite)
+    action = net.act(env.reset(seed=0))
+    obs, reward, terminated, _, _ = env.step(action)
+    _, names, table = net.act_learn(
+        obs, reward, terminated, None, signal_means=True, copy_signals=False
+    )
+    assert names == ("critic", "features", "agent")
+    assert (~torch.isfinite(table)).tolist() == [[True, True], [False, False], [True, False]]
+    env, net = poisoned()
+    settings = TrainerSettings(episodes=2, progress=False, trial_step_cap=60)
+    message = r"node 'critic' produced a non-finite TD error at step 1 \(trials \[0, 1\]\)"
     with pytest.raises(DivergenceError, match=message):
         Trainer(net, env, tmp_path, settings, tensorboard=False).run()
