@@ -214,8 +214,13 @@ class _SignalScratch:
         ]
 
     def fits(self, signals, means: torch.Tensor | None) -> bool:
-        if means is not None:  # (only the totals' shape and device matter then)
-            return self.given and means.shape == self.totals.shape and means.device == self.device
+        if means is not None:  # (only the table's shape, dtype and device matter then)
+            return (
+                self.given
+                and means.shape == self.totals.shape
+                and means.dtype == torch.float64
+                and means.device == self.device
+            )
         return (
             not self.given
             and isinstance(signals, dict)

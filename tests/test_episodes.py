@@ -180,3 +180,14 @@ def test_a_signal_whose_dtype_changes_is_read_in_its_new_dtype():
     )
     assert stats.td["features"].tolist() == [2.0 + x, 1.0 + 4.0]
     assert float(total) == x + 4.0
+
+
+def test_a_table_of_another_dtype_is_refused_on_a_later_call_too():
+    """The table's dtype is checked on every call, as on the first: a float32 table after
+    a float64 one is refused, not added widened (0.1 would come in as 0.10000000149)."""
+    stats = _stats(2)
+    ones = torch.ones(2, dtype=torch.float64)
+    stats.add_signals(("critic",), ones, torch.tensor([[0.5, 1.0]], dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"must be float64 \[1, 2\].*got torch.float32"):
+        stats.add_signals(("critic",), ones, torch.tensor([[0.1, 1.0]]))
+    assert stats.td["critic"].tolist() == [0.5, 1.0]
