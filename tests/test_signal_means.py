@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import ctypes
 import inspect
-import json
 import math
 
 import pytest
@@ -21,6 +20,7 @@ from gymnasium import spaces
 
 from coagents import native
 from coagents.bench import paper_setup
+from coagents.metrics import read_metrics
 from coagents.native.bindings import CopyOutArgs
 from coagents.network import CoagentNetwork, Wire
 from coagents.nodes import BasisNode, Multiplexer
@@ -226,20 +226,29 @@ def _wrapped(original, factor):
     return act_learn
 
 
+def _paper_rows(run_dir, steps: int, monkeypatch, act_learn=None) -> list[dict]:
+    """The metrics rows of a two-trial paper-network run cut at ``steps`` steps per trial,
+    with the network class's ``act_learn`` made by ``act_learn(original)`` for the run."""
+    env, net = paper_setup(2, "cpu")
+    if act_learn is not None:
+        monkeypatch.setattr(type(net), "act_learn", act_learn(type(net).act_learn))
+    settings = TrainerSettings(episodes=2, progress=False, trial_step_cap=steps)
+    try:
+        Trainer(net, env, run_dir, settings, tensorboard=False).run()
+    finally:
+        monkeypatch.undo()
+    return read_metrics(run_dir)
+
+
 @needs_kernels
 def test_the_trainer_takes_td_abs_from_the_networks_table(tmp_path, monkeypatch):
     """The trainer asks a network for the table and adds it as it is: a table doubled in
     act_learn doubles every td_abs column; a learner without the keyword gets the same
     td_abs from the trainer's own computation (to float64 rounding)."""
-    rows = {}
-    for name, factor in (("as_is", 1.0), ("doubled", 2.0), ("own", None)):
-        env, net = paper_setup(2, "cpu")
-        monkeypatch.setattr(type(net), "act_learn", _wrapped(type(net).act_learn, factor))
-        settings = TrainerSettings(episodes=2, progress=False, trial_step_cap=60)
-        Trainer(net, env, tmp_path / name, settings, tensorboard=False).run()
-        monkeypatch.undo()
-        lines = (tmp_path / name / "metrics.jsonl").read_text().splitlines()
-        rows[name] = [json.loads(line) for line in lines]
+    rows = {
+        name: _paper_rows(tmp_path / name, 60, monkeypatch, lambda f, k=factor: _wrapped(f, k))
+        for name, factor in (("as_is", 1.0), ("doubled", 2.0), ("own", None))
+    }
     keys = [k for k in rows["as_is"][0] if k.startswith("td_abs/")]
     assert sorted(keys) == ["td_abs/agent", "td_abs/critic", "td_abs/features"]
     assert len(rows["as_is"]) == 2  # (one 60-step episode per trial, cut by the cap)
@@ -376,16 +385,10 @@ def test_a_learner_lacking_either_keyword_is_called_without_them(tmp_path, monke
     from its signature); one that takes neither, or signal_means alone, is called the
     plain way, and the trainer computes td_abs itself: the network's own table's values
     (to float64 rounding)."""
-    rows = {}
-    for name in ("network", "older"):
-        env, net = paper_setup(2, "cpu")
-        if name == "older":
-            monkeypatch.setattr(type(net), "act_learn", _older(type(net).act_learn, keywords))
-        settings = TrainerSettings(episodes=2, progress=False, trial_step_cap=30)
-        Trainer(net, env, tmp_path / name, settings, tensorboard=False).run()
-        monkeypatch.undo()
-        lines = (tmp_path / name / "metrics.jsonl").read_text().splitlines()
-        rows[name] = [json.loads(line) for line in lines]
+    rows = {
+        "network": _paper_rows(tmp_path / "network", 30, monkeypatch),
+        "older": _paper_rows(tmp_path / "older", 30, monkeypatch, lambda f: _older(f, keywords)),
+    }
     assert len(rows["network"]) == len(rows["older"]) == 2
     for a, b in zip(rows["network"], rows["older"], strict=True):
         assert a["steps"] == b["steps"] and a["return"] == b["return"]

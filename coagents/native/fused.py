@@ -473,6 +473,7 @@ class Plan(_Owner):
             # in their order (the action has none), and a template of its shape
             self.means_rows = (_i64 * len(copies))(-1, *range(len(self.fused_signals)))
             self.all_means_rows, self.means_rows_paused = tuple(self.means_rows), False
+            self.signal_names = tuple(name for name, _ in self.fused_signals)
             self.means_like = torch.empty(
                 (len(self.fused_signals), self.batch), dtype=torch.float64, device=CPU
             )
@@ -647,18 +648,17 @@ class Plan(_Owner):
         dst = self.copy_dst
         action = torch.empty_like(self.output)
         dst[0] = action.data_ptr()
-        signals = {}
-        for i, (name, delta) in enumerate(self.fused_signals, start=1):
-            if name in paused:
-                dst[i] = None
-                continue
-            if copies:
+        if copies:
+            signals = {}
+            for i, (name, delta) in enumerate(self.fused_signals, start=1):
+                if name in paused:
+                    dst[i] = None
+                    continue
                 signals[name] = torch.empty_like(delta)
                 dst[i] = signals[name].data_ptr()
-            else:
-                signals[name], dst[i] = None, None
-        if not copies:
-            signals = tuple(signals)
+        else:  # names only (their destinations stay None: every call resets them after it)
+            names = self.signal_names
+            signals = tuple(n for n in names if n not in paused) if paused else names
         if not means:
             return action, signals, None
         if not paused:
