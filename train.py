@@ -37,7 +37,7 @@ from coagents.config import register_configs, split_env_id, validate
 from coagents.console_log import tee
 from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.experiment import endless_episodes_warning, prepare
-from coagents.hydra_callbacks import created_below
+from coagents.hydra_callbacks import REFUSED_FILE, created_below
 from coagents.hydra_check import check_hydra_node, check_overrides_as_typed
 from coagents.resume import (
     hydra_quote,
@@ -47,6 +47,8 @@ from coagents.resume import (
     typed_path,
 )
 from coagents.run_dir import (
+    ERROR_FILE,
+    RESOLVED_ERROR_FILE,
     holds_run,
     new_identity,
     remove_empty,
@@ -213,6 +215,7 @@ def prepare_run(cfg: DictConfig, run_dir: Path, overrides: list[str], hc) -> tup
         def write() -> None:
             if changed:
                 write_resumed_config(run_dir, cfg)
+            set_aside_error(run_dir)
 
         return experiment, write
     holder = holds_run(run_dir)
@@ -229,6 +232,14 @@ def prepare_run(cfg: DictConfig, run_dir: Path, overrides: list[str], hc) -> tup
         write_run_files(run_dir, cfg, identity, hydra_cfg=hc, overrides=overrides)
 
     return experiment, write
+
+
+def set_aside_error(run_dir: Path) -> None:
+    """Rename a sweep job's ``error.txt`` (the failure a resume recovers from, e.g. a
+    full disk) to ``error.before_resume.txt``: kept, but no longer the run's status."""
+    error = run_dir / ERROR_FILE
+    if error.is_file():
+        error.replace(run_dir / RESOLVED_ERROR_FILE)
 
 
 def write_error_hint(error: OSError, run_dir: Path) -> str:
@@ -297,8 +308,8 @@ def _train_logged(run_dir: Path, experiment, stopper: StopOnSignal) -> tuple[int
     )
     print(f"[train] {'resuming' if resume else 'writing'} {run_dir}")
     endless = endless_episodes_warning(cfg, experiment.env)
-    if endless:
-        print(f"[train] warning: {endless}", file=sys.stderr)
+    for warning in [*experiment.warnings, *([endless] if endless else [])]:
+        print(f"[train] warning: {warning}", file=sys.stderr)
     try:
         summary = experiment.run(on_trainer=stopper.attach)
     except Interrupted as signal_error:
@@ -338,14 +349,17 @@ def main(cfg: DictConfig) -> None:
         kind = "config error" if isinstance(error, ConfigError) else "cannot run"
         print(f"[train] {kind}: {one_line(error)}", file=sys.stderr)
         if multirun:
-            (job_dir / "error.txt").write_text(f"{kind}: {one_line(error)}\n")
+            # a directory that holds an earlier run (the sweep run again into it) keeps
+            # that run's status: the refusal goes beside it, for this sweep's report only
+            name = REFUSED_FILE if not resume and holds_run(job_dir) else ERROR_FILE
+            (job_dir / name).write_text(f"{kind}: {one_line(error)}\n")
             return
         if not resume:
             remove_empty(job_dir, created_below(job_dir))
         sys.exit(EXIT_CHECK)
     except BaseException:
         if multirun and not isinstance(sys.exc_info()[1], KeyboardInterrupt | SystemExit):
-            (job_dir / "error.txt").write_text(f"error while building:\n{traceback.format_exc()}")
+            (job_dir / ERROR_FILE).write_text(f"error while building:\n{traceback.format_exc()}")
             print(f"[train] job failed:\n{traceback.format_exc()}", file=sys.stderr)
             return
         if not resume and not multirun:
@@ -362,7 +376,7 @@ def main(cfg: DictConfig) -> None:
     header = "python train.py " + " ".join(shell_quote(o) for o in overrides)
     status, message = train(run_dir, experiment, ("resumed: " if resume else "") + header)
     if multirun and message is not None and status in (EXIT_DIVERGED, EXIT_WRITE, 1):
-        (job_dir / "error.txt").write_text(message + "\n")  # the sweep goes on
+        (job_dir / ERROR_FILE).write_text(message + "\n")  # the sweep goes on
         return
     if status != 0:
         sys.exit(status)

@@ -21,6 +21,8 @@ _EXPORTS = {
     # networks and their wiring
     "CoagentNetwork": "coagents.network",
     "Wire": "coagents.network",
+    "UnusedNodeWarning": "coagents.network",
+    "ActionBoundsWarning": "coagents.spaces",
     "GenericNetwork": "coagents.generic",
     "APCASchedule": "coagents.apca",
     # the node interface
@@ -56,6 +58,7 @@ _EXPORTS = {
 
 __all__ = [  # (a literal list, for tools that read it without running this file)
     "APCASchedule",
+    "ActionBoundsWarning",
     "BasisNode",
     "BernoulliActor",
     "BuildContext",
@@ -80,6 +83,7 @@ __all__ = [  # (a literal list, for tools that read it without running this file
     "TDCritic",
     "TorchVectorEnv",
     "Uniform",
+    "UnusedNodeWarning",
     "Wire",
     "make_vector_env",
 ]

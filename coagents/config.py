@@ -11,8 +11,12 @@ anything is built, each error naming the full key:
 - ranges of the run's settings, the seed, the device, the observation bounds;
 - the env id (a registered Gymnasium id, or Gymnasium's ``module:Id``, whose
   module is imported only if allowed: :mod:`coagents.safe_instantiate`);
-- every ``_target_`` allowed and importable (:mod:`coagents.safe_instantiate`);
-- every node of a network config on a path to the network's output.
+- every ``_target_`` allowed and importable (:mod:`coagents.safe_instantiate`).
+
+The network's graph (node names, inputs, critics, cycles, nodes with no path
+to the output) is checked where a network built in Python is too, when
+:class:`~coagents.network.CoagentNetwork` is made from the config, so the same
+mistake gets the same error either way; that is still before training.
 
 :func:`check_env` and :func:`check_learner` check what needs the built env and
 learner (observation bounds against the space, ``logger.primitives_node``),
@@ -230,6 +234,11 @@ def check_schema_keys(cfg: DictConfig) -> None:
     walk(cfg, Config, "")
 
 
+def learner_key(cfg) -> str:
+    """The config key of the run's learner: ``baseline`` when one is selected, else ``network``."""
+    return "baseline" if cfg.get("baseline") is not None else "network"
+
+
 def check_finite(node: Any, key: str) -> None:
     """Every number under ``node`` must be finite (``nan`` and ``inf`` pass range checks)."""
     if isinstance(node, dict):
@@ -240,43 +249,6 @@ def check_finite(node: Any, key: str) -> None:
             check_finite(child, f"{key}[{index}]")
     elif isinstance(node, float) and not math.isfinite(node):
         raise ConfigError(f"{key} must be a finite number, got {node}")
-
-
-def check_network_graph(node: Any, key: str) -> None:
-    """Every node of a ``CoagentNetwork`` config must lie on a path to its output.
-
-    A node that nothing the output depends on reads (as an input or as a
-    critic) still learns every step and draws from the shared random stream,
-    so it changes results while doing nothing for the policy: refused. Nested
-    networks are checked too.
-    """
-    if isinstance(node, dict):
-        target = node.get("_target_")
-        nodes, output = node.get("nodes"), node.get("output")
-        is_network = target in ("coagents.network.CoagentNetwork", "coagents.CoagentNetwork")
-        if is_network and isinstance(nodes, dict) and output in nodes:
-            reached, stack = set(), [output]
-            while stack:
-                name = stack.pop()
-                if name in reached or name not in nodes:
-                    continue
-                reached.add(name)
-                entry = nodes[name] if isinstance(nodes[name], dict) else {}
-                stack.extend(str(i) for i in entry.get("inputs") or [])
-                if entry.get("critic") is not None:
-                    stack.append(str(entry["critic"]))
-            for name in nodes:
-                if name not in reached:
-                    raise ConfigError(
-                        f"{key}.nodes.{name}: no path to the output '{output}' (no node the "
-                        "output depends on reads it, as an input or as a critic), so it would "
-                        "learn without acting; remove it or wire it in"
-                    )
-        for child_key, child in node.items():
-            check_network_graph(child, f"{key}.{child_key}")
-    elif isinstance(node, list):
-        for index, child in enumerate(node):
-            check_network_graph(child, f"{key}[{index}]")
 
 
 def import_env_module(env_id: str, allow: AllowList) -> str:
@@ -395,7 +367,6 @@ def validate(cfg: DictConfig, allow: AllowList | None = None) -> None:
         if not checkpoint.is_file():
             raise ConfigError(f"trainer.resume: no checkpoint at {checkpoint}")
     check_targets(container["network"], "network", allow)
-    check_network_graph(container["network"], "network")
     if container.get("baseline") is not None:
         check_targets(container["baseline"], "baseline", allow)
 
@@ -462,7 +433,7 @@ def unbounded_hint(cfg: DictConfig, env, error: BaseException | str = "") -> str
             f"bases cannot scale it: set env.obs_low and env.obs_high ({low.size} numbers each; "
             "values outside are clipped)"
         )
-    key = "baseline" if cfg.get("baseline") is not None else "network"
+    key = learner_key(cfg)
     if _reads_obs_low(OmegaConf.to_container(cfg[key], resolve=False)):
         return None
     return (

@@ -10,11 +10,13 @@ against the run (identity, checksum, shapes, the metrics table). Then
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import torch
 from hydra.errors import InstantiationException
 from omegaconf import DictConfig, OmegaConf
@@ -23,14 +25,17 @@ from coagents.checkpoint import check_identity as check_checkpoint_identity
 from coagents.checkpoint import read_checkpoint
 from coagents.config import (
     check_env,
+    learner_key,
     resolve_primitives_node,
     split_env_id,
     unbounded_hint,
 )
 from coagents.errors import CheckpointError, ConfigError, RunDirError
 from coagents.metrics import METRICS_NAME, check_resume_offset
+from coagents.network import UnusedNodeWarning, unused_nodes
 from coagents.run_dir import read_identity, saved_config_hash
 from coagents.safe_instantiate import AllowList, safe_instantiate
+from coagents.spaces import ActionBoundsWarning
 from coagents.trainer import EVAL_DIR, Trainer, TrainerSettings, copy_for_eval
 from coagents.vector_env import make_vector_env
 
@@ -43,11 +48,14 @@ def build_learner(cfg: DictConfig, env, allow: AllowList | None = None) -> Any:
     action_space, batch_size=, seed=, device=)`` returning a set-up learner.
     Only allowed targets are built (``allow``: beyond the project's own).
     """
-    key = "baseline" if cfg.get("baseline") is not None else "network"
+    key = learner_key(cfg)
     try:
-        learner = safe_instantiate(cfg[key], key, allow, _convert_="all")
+        # (a config's network refuses a node with no path to its output, where one built in
+        # Python warns: a whole run would go by with the slip; `unused: allow` keeps it)
+        with unused_nodes("error"):
+            learner = safe_instantiate(cfg[key], key, allow, _convert_="all")
     except InstantiationException as error:
-        raise ConfigError(f"{key}: {' '.join(str(error).split())}") from None
+        raise ConfigError(instantiation_message(error, key)) from None
     try:
         return learner.setup(
             env.single_observation_space,
@@ -60,6 +68,20 @@ def build_learner(cfg: DictConfig, env, allow: AllowList | None = None) -> Any:
         hint = unbounded_hint(cfg, env, error)
         message = f"{key}: {error}" + (f". {hint}" if hint else "")
         raise ConfigError(message) from None
+
+
+def instantiation_message(error: InstantiationException, key: str) -> str:
+    """One line for a failed build of ``cfg[key]``: a constructor's own refusal (a
+    ``ValueError`` or ``TypeError``, e.g. a network's wiring error) as it says it in
+    Python, after the key of the object that refused (Hydra's ``full_key``); any
+    other failure as Hydra reports it."""
+    cause = error.__cause__
+    if not isinstance(cause, ValueError | TypeError):
+        return f"{key}: {' '.join(str(error).split())}"
+    lines = str(error).splitlines()
+    inner = next((line[len("full_key: ") :] for line in lines if line.startswith("full_key: ")), "")
+    where = f"{key}.{inner}" if inner else key
+    return f"{where}: {' '.join(str(cause).split())}"
 
 
 def build_env(cfg: DictConfig):
@@ -79,6 +101,12 @@ def build_env(cfg: DictConfig):
         if kwargs and "Lidar" not in str(cfg.env.id):
             hint = " (another env's kwargs? env=gym env.id=... starts from none)"
         raise ConfigError(f"env (id={cfg.env.id!r}, kwargs={kwargs}): {error}{hint}") from None
+    except (gym.error.DependencyNotInstalled, ImportError) as error:
+        # (an optional dependency of the env, e.g. Box2D for LunarLander: Gymnasium's own
+        # message says what to install; said before anything is written, not as a traceback)
+        raise ConfigError(
+            f"env.id={cfg.env.id!r}: the environment needs a package that is not installed: {error}"
+        ) from None
 
 
 def check_saved_config(run_dir: Path) -> dict[str, str]:
@@ -183,6 +211,10 @@ class Experiment:
     #: the evaluation env (``trainer.eval_every``): made here, so that an env that
     #: cannot be copied is refused before anything is written
     eval_env: Any = None
+    #: what the checks found worth saying but not refusing (``train.py`` prints each
+    #: as a warning into train.log): the learner's Box actions leaving the space's bounds,
+    #: a node with no path to the output where the config keeps it (``unused: warn``)
+    warnings: list[str] = dataclasses.field(default_factory=list)
 
     def settings(self) -> TrainerSettings:
         """The trainer's settings, each read from ``trainer.<name>`` or ``logger.<name>``."""
@@ -202,7 +234,9 @@ class Experiment:
         kwargs["flush_secs"] = cfg.logger.flush_secs
         kwargs["identity"] = self.identity
         kwargs["eval_env"] = self.eval_env
-        trainer = Trainer(self.learner, self.env, self.run_dir, self.settings(), **kwargs)
+        with warnings.catch_warnings():  # (said at setup already: self.warnings)
+            warnings.simplefilter("ignore", ActionBoundsWarning)
+            trainer = Trainer(self.learner, self.env, self.run_dir, self.settings(), **kwargs)
         if on_trainer is not None:
             on_trainer(trainer)
         hparams = {
@@ -246,7 +280,7 @@ def prepare(
     env = build_env(cfg)
     try:
         check_env(cfg, env)
-        learner = build_learner(cfg, env, allow)
+        learner, notes = build_learner_noting_warnings(cfg, env, allow)
         primitives = resolve_primitives_node(cfg, learner)
         status = []
         if resume:
@@ -261,8 +295,41 @@ def prepare(
         env.close()
         raise
     return Experiment(
-        cfg, run_dir, env, learner, resume, primitives, identity, status, eval_env=eval_env
+        cfg,
+        run_dir,
+        env,
+        learner,
+        resume,
+        primitives,
+        identity,
+        status,
+        eval_env=eval_env,
+        warnings=notes,
     )
+
+
+def build_learner_noting_warnings(
+    cfg: DictConfig, env, allow: AllowList | None = None
+) -> tuple[Any, list[str]]:
+    """:func:`build_learner`, and the warnings of its checks it raised (an
+    :class:`~coagents.spaces.ActionBoundsWarning`; an
+    :class:`~coagents.network.UnusedNodeWarning`, where the config asks for
+    ``unused: warn``), as lines naming the learner's key (``network: network output
+    'agent': ...``), which ``train.py`` prints into train.log; every other warning goes
+    on as usual."""
+    key = learner_key(cfg)
+    noted = (ActionBoundsWarning, UnusedNodeWarning)
+    with warnings.catch_warnings(record=True) as caught:
+        for category in noted:
+            warnings.simplefilter("always", category)
+        learner = build_learner(cfg, env, allow)
+    notes = []
+    for item in caught:
+        if issubclass(item.category, noted):
+            notes.append(f"{key}: {item.message}")
+        else:
+            warnings.warn_explicit(item.message, item.category, item.filename, item.lineno)
+    return learner, notes
 
 
 def endless_episodes_warning(cfg: DictConfig, env) -> str | None:

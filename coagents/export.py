@@ -126,7 +126,7 @@ def export_trial(
     Raises:
         ConfigError, CheckpointError, RunDirError: one line, naming the file or key.
     """
-    from coagents.config import validate
+    from coagents.config import learner_key, validate
     from coagents.experiment import build_env, build_learner
     from coagents.resume import load_saved_config
     from coagents.run_dir import read_identity, saved_config_hash
@@ -157,7 +157,7 @@ def export_trial(
         obs_space, act_space = env.single_observation_space, env.single_action_space
     finally:
         env.close()
-    key = "baseline" if cfg.get("baseline") is not None else "network"
+    key = learner_key(cfg)
     body = {
         "learner_key": key,
         "learner_config": OmegaConf.to_container(cfg[key], resolve=True),

@@ -67,6 +67,10 @@ class GenericNetwork:
             ``auto`` (the default): a quarter, a fortieth and a half of the
             action range (of ``[-2, 2]`` if unbounded), so that exploration
             starts wide, never collapses, and never mostly hits the bounds.
+            ``low`` and ``high`` default to the space's bounds; given (a number
+            or one per entry), they replace them, and the ``auto`` sigmas follow
+            them (bounds wider than the space's are warned about at setup: the
+            env gets actions clipped to the space's; :mod:`coagents.spaces`).
         apca: as for :class:`CoagentNetwork` (groups may name ``agent``,
             ``features``, ``primitives``; names of nodes that these spaces do
             not give the network are left out).
@@ -162,13 +166,14 @@ class GenericNetwork:
 
     def _gaussian(self, space: spaces.Box) -> GaussianActor:
         """The Gaussian actor for ``space`` (one unit per entry; one for a scalar ``Box``):
-        clipped to its bounds, each side of each entry where finite; the ``auto`` sigmas
-        from the mean range of the entries bounded on both sides (4, as for ``[-2, 2]``,
-        where none is)."""
-        low = np.asarray(space.low, dtype=np.float64).flatten()
-        high = np.asarray(space.high, dtype=np.float64).flatten()
-        both = np.isfinite(low) & np.isfinite(high)
+        clipped to its bounds, each side of each entry where finite (``actor.low`` /
+        ``actor.high``, where given, in their place: a number or one per entry); the
+        ``auto`` sigmas from the mean range of the entries bounded on both sides (4, as
+        for ``[-2, 2]``, where none is)."""
         kwargs = dict(self.actor)
+        low = _actor_bound(kwargs.pop("low", None), space, "low")
+        high = _actor_bound(kwargs.pop("high", None), space, "high")
+        both = np.isfinite(low) & np.isfinite(high)
         width = float(np.mean((high - low)[both])) if both.any() else 4.0
         for key, fraction in (("sigma", 1 / 4), ("sigma_min", 1 / 40), ("sigma_max", 1 / 2)):
             if kwargs.get(key, "auto") == "auto":
@@ -199,3 +204,23 @@ class GenericNetwork:
             with torch.no_grad():  # v(s) starts at init_value (optimism, like QLambda's)
                 network.nodes["critic"].weight[:, -1] += self.critic_init_value
         return network
+
+
+def _actor_bound(value, space: spaces.Box, side: str) -> np.ndarray:
+    """The actor's ``side`` bound ``[numel]`` (float64): ``value`` (``actor.low`` or
+    ``actor.high``: a number or one per entry of ``space``) or, if ``None``, the
+    space's. Bounds wider than the space's are the user's to choose: the network
+    warns, and the env gets actions clipped to the space's (:mod:`coagents.spaces`)."""
+    n = int(np.prod(space.shape))
+    if value is None:
+        return np.asarray(getattr(space, side), dtype=np.float64).reshape(n)
+    try:
+        given = np.asarray(value, dtype=np.float64).flatten()
+    except (TypeError, ValueError):
+        given = None
+    if given is None or given.size not in (1, n):
+        raise ValueError(
+            f"GenericNetwork: actor.{side} must be a number or a list of {n} (one per entry "
+            f"of the action space {space}), got {value!r}"
+        )
+    return np.broadcast_to(given, (n,)).copy()

@@ -10,13 +10,16 @@
   any exception) writes ``error.txt`` in its directory and the sweep goes on
   with the other jobs; Hydra itself would report success. Jobs stopped on
   request (``summary.json`` with ``interrupted: true``) are listed as stopped,
-  with the command that resumes them, and are not failures.
+  with the command that resumes them, and are not failures. A job refused because its
+  directory already holds a run (the sweep run again into the same directory) writes
+  ``refused.txt`` there instead of ``error.txt``, and fails this sweep only: the earlier
+  run keeps its own status for the tools that read it.
 """
 
 from __future__ import annotations
 
-import json
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +27,11 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from coagents.resume import resume_command
-from coagents.run_dir import nearest_existing
+from coagents.run_dir import STOPPED, UNFINISHED, nearest_existing, run_status
+
+#: a sweep job's refusal to run in a directory that already holds a run: written there
+#: in place of error.txt, so the earlier run it holds keeps its own status
+REFUSED_FILE = "refused.txt"
 
 #: resolved run directory -> the part of it that existed before Hydra created it
 _EXISTED: dict[Path, Path] = {}
@@ -59,28 +66,34 @@ class RunDirWatch(Callback):
         make_dir(path, "hydra.run.dir")
 
 
-def job_status(job: Path) -> tuple[str, str]:
-    """``(status, detail)`` of one job directory: ok, stopped, failed or unfinished."""
-    error = job / "error.txt"
-    if error.is_file():
-        lines = error.read_text(errors="replace").strip().splitlines()
-        return "failed", lines[0] if lines else "(empty error.txt)"
-    summary = job / "summary.json"
-    if summary.is_file():
-        try:
-            interrupted = json.loads(summary.read_text()).get("interrupted", False)
-        except ValueError:
-            return "failed", "summary.json is not JSON"
-        return ("stopped", "") if interrupted else ("ok", "")
-    return "unfinished", "no summary.json and no error.txt (killed?)"
+def job_status(job: Path, since: float | None = None) -> tuple[str, str]:
+    """``(status, detail)`` of one job directory: ok, stopped, failed or unfinished
+    (:func:`coagents.run_dir.run_status`; a divergence is a failure of the sweep).
+
+    ``since``: the sweep's start (``time.time()``); a :data:`REFUSED_FILE` written
+    since then means this sweep's job was refused a directory that holds an earlier
+    run (which keeps its own status for every other reader).
+    """
+    refused = job / REFUSED_FILE
+    if since is not None and refused.is_file() and refused.stat().st_mtime >= since:
+        lines = refused.read_text(errors="replace").strip().splitlines()
+        return "failed", lines[0] if lines else f"(empty {REFUSED_FILE})"
+    status = run_status(job)
+    if status.complete:
+        return "ok", ""
+    if status.state == STOPPED:
+        return "stopped", ""
+    return ("unfinished" if status.state == UNFINISHED else "failed"), status.detail
 
 
 class SweepReport(Callback):
     def __init__(self) -> None:
         self.sweep_dir: Path | None = None
+        self.started: float | None = None
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         self.sweep_dir = Path(str(config.hydra.sweep.dir))
+        self.started = time.time() - 1.0  # (file times may be rounded to the second)
         make_dir(self.sweep_dir, "hydra.sweep.dir")
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
@@ -91,7 +104,7 @@ class SweepReport(Callback):
             (p for p in sweep_dir.iterdir() if p.is_dir() and not p.name.startswith(".")),
             key=lambda p: (len(p.name.split("-")[0]), p.name),
         )
-        report = {job: job_status(job) for job in jobs}
+        report = {job: job_status(job, self.started) for job in jobs}
         failed = {j: d for j, (s, d) in report.items() if s in ("failed", "unfinished")}
         stopped = [j for j, (s, _) in report.items() if s == "stopped"]
         for job in stopped:

@@ -157,6 +157,9 @@ def sample_hyper(
     """
     dist = as_distribution(spec, name)
     lo, hi = dist.bounds()
+    values = dist.values if isinstance(dist, Choice) else (lo, hi)  # (min/max skip a NaN)
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{name}: values must be finite numbers, but {dist} gives {lo}..{hi}")
     too_low = low is not None and (lo < low if low_inclusive else lo <= low)
     too_high = high is not None and (hi > high if high_inclusive else hi >= high)
     if too_low or too_high:

@@ -46,6 +46,10 @@ greedy mode; ``learner.train()`` goes back.
 
 All tensors carry a leading batch dimension ``B``: independent replicas
 (trials) run side by side.
+
+``Box`` actions: ``act`` may return values outside the action space's bounds
+(an unbounded Gaussian actor); the env the trainer steps gets them clipped to
+the bounds, in training and in greedy evaluation (:mod:`coagents.spaces`).
 """
 
 from __future__ import annotations

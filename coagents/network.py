@@ -27,9 +27,18 @@ class :class:`coagents.node.Node` alone, and ``from coagents.network import
 Node`` raises an error that says so.)
 
 or from YAML through Hydra (``conf/network/*.yaml``), where each ``module`` is
-a ``_target_``. Everything is checked when the network is set up: unknown
-input names, cycles, shapes and action spaces that do not fit, units without
-a learning signal; each error names the node.
+a ``_target_``. Both paths go through the same checks, here, so the same
+mistake gets the same error either way, each naming the node. When the
+network is made: node names (empty, dotted, ``obs``, two that are one after
+``str()``, one module under two names), inputs, critics and the output that
+name no node (with the closest name), a critic that is no critic or serves a
+node that computes its own signal, a unit without a learning signal, a cycle
+(with its path), and a node that nothing the output depends on reads (as an
+input or as a critic: it would learn and draw noise without acting; the rule
+``unused``: a warning, :class:`UnusedNodeWarning`, for a network built in
+Python, an error for one made from a config, silent with ``unused="allow"``).
+When it is set up: shapes and action spaces that do not fit, hyperparameters
+out of range.
 
 A step (:meth:`act` then :meth:`learn`) follows Algorithm 1: ``act`` samples
 every node's output for the new observation; ``learn`` first lets every
@@ -65,9 +74,13 @@ says so rather than running APCA(0) silently).
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 import operator
+import warnings
 from collections.abc import Mapping, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 
 import torch
@@ -127,7 +140,9 @@ def _as_wire(name: str, entry) -> Wire:
             )
         if "module" not in entry:
             raise ValueError(f"node '{name}': missing 'module'")
-        node = Wire(entry["module"], list(entry.get("inputs") or []), entry.get("critic"))
+        # (inputs as given: a string is refused below, as for a Wire, not split into letters)
+        inputs = entry.get("inputs")
+        node = Wire(entry["module"], [] if inputs is None else inputs, entry.get("critic"))
     else:
         raise TypeError(
             f"node '{name}': expected a Wire, a node module or a mapping, got {entry!r}"
@@ -138,9 +153,94 @@ def _as_wire(name: str, entry) -> Wire:
             f"got {type(node.module).__name__}"
         )
     if isinstance(node.inputs, str) or not isinstance(node.inputs, Sequence):
-        raise TypeError(f"node '{name}': inputs must be a list of node names, got {node.inputs!r}")
+        raise TypeError(
+            f"node '{name}': inputs must be a list of node names, got {node.inputs!r} "
+            f"(e.g. inputs=[{node.inputs!r}])"
+        )
     node.inputs = [str(i) for i in node.inputs]
+    if node.critic is not None and not isinstance(node.critic, str):
+        raise TypeError(
+            f"node '{name}': critic must be the name of one critic node, got {node.critic!r}"
+        )
     return node
+
+
+def _wiring(nodes: Mapping[str, object]) -> dict[str, Wire]:
+    """The spec as ``{name: Wire}``, its names checked: each a non-empty string without
+    dots, not ``obs``, names distinct after ``str()`` and each module under one name."""
+    graph: dict[str, Wire] = {}
+    keys: dict[str, object] = {}  # name -> the key it was given as
+    owner: dict[int, str] = {}  # id(module) -> the first name it was given
+    for key, entry in nodes.items():
+        name = str(key)
+        if not name or "." in name:
+            raise ValueError(
+                f"node name {name!r}: a node name must be non-empty and contain no '.' "
+                "(torch joins the names of nested modules with dots)"
+            )
+        if name == INPUT:
+            raise ValueError(f"'{INPUT}' names the network input and cannot be a node name")
+        if name in keys:
+            raise ValueError(
+                f"node '{name}': two entries of nodes, {keys[name]!r} and {key!r}, have this "
+                "name once made strings; give each node its own name"
+            )
+        keys[name] = key
+        wire = _as_wire(name, entry)
+        first = owner.setdefault(id(wire.module), name)
+        if first != name:
+            raise ValueError(
+                f"node '{name}': its module is the same {type(wire.module).__name__} object "
+                f"as node '{first}'s; a module is one node with its own weights, so give each "
+                "node a module of its own (two modules with the same arguments)"
+            )
+        graph[name] = wire
+    return graph
+
+
+def _unknown(kind: str, name: str, known, names=None) -> str:
+    """``unknown {kind} '{name}'``, with the closest of ``names`` (default: ``known``)."""
+    known = list(known)
+    close = difflib.get_close_matches(name, known if names is None else list(names), n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    return f"unknown {kind} '{name}'{hint} (known: {known})"
+
+
+class UnusedNodeWarning(UserWarning):
+    """A node of a network that nothing the output depends on reads (see ``unused``)."""
+
+
+#: what a network does with an unused node: warn, refuse, or keep it silently
+UNUSED_RULES = ("warn", "error", "allow")
+_UNUSED_DEFAULT: ContextVar[str] = ContextVar("coagents_unused_default", default="warn")
+
+
+@contextmanager
+def unused_nodes(rule: str):
+    """Within the block, networks given no ``unused`` rule follow ``rule`` (one of
+    :data:`UNUSED_RULES`): how a config's network, nested ones too, refuses them
+    (:func:`coagents.experiment.build_learner`), where one built in Python warns."""
+    if rule not in UNUSED_RULES:
+        raise ValueError(f"unused must be one of {list(UNUSED_RULES)}, got {rule!r}")
+    token = _UNUSED_DEFAULT.set(rule)
+    try:
+        yield
+    finally:
+        _UNUSED_DEFAULT.reset(token)
+
+
+def _unused(graph: dict[str, Wire], output: str) -> list[str]:
+    """The nodes that nothing the output depends on reads, as an input or as a critic."""
+    reached, stack = set(), [output]
+    while stack:
+        name = stack.pop()
+        if name in reached or name == INPUT:
+            continue
+        reached.add(name)
+        stack.extend(graph[name].inputs)
+        if graph[name].critic is not None:
+            stack.append(graph[name].critic)
+    return [name for name in graph if name not in reached]
 
 
 def _topological_order(graph: dict[str, Wire]) -> list[str]:
@@ -172,8 +272,23 @@ def _topological_order(graph: dict[str, Wire]) -> list[str]:
                 f"error is no advantage for the actor; wire '{critic}' to nodes upstream of "
                 f"'{name}', or give '{name}' a critic of its own"
             )
-        raise ValueError(f"the network has a cycle through nodes {stuck}")
+        raise ValueError(f"the network has a cycle through nodes {stuck}: {_cycle(deps, stuck)}")
     return order
+
+
+def _cycle(deps: dict[str, set[str]], stuck: list[str]) -> str:
+    """One cycle among ``stuck`` (whose remaining ``deps`` are stuck nodes too), in words."""
+    path, node = [], stuck[0]
+    while node not in path:  # (every stuck node still waits on a stuck node)
+        path.append(node)
+        node = min(deps[node])
+    cycle = path[path.index(node) :][::-1]  # from reader -> source to source -> reader
+    if len(cycle) == 1:
+        return f"node '{node}' reads its own output (a node cannot be its own input or critic)"
+    return (
+        f"{' -> '.join([*cycle, cycle[0]])} (each reads the one before it, as an input or as "
+        "its critic; a network is evaluated in order, so no node may read its own output)"
+    )
 
 
 def _critic_downstream(graph: dict[str, Wire], stuck: list[str]):
@@ -226,6 +341,14 @@ class CoagentNetwork(_Node):
         output: the node whose output is the network's action.
         apca: ``{"k": int, "groups": [[names], ...]}`` (``k > 0`` needs two
             groups or more), or ``APCASchedule(k=0)``; default: APCA(0).
+        unused: what to do with nodes that nothing the output depends on
+            reads (as an input or as a critic), which learn and draw noise
+            every step without acting: ``"warn"`` (an
+            :class:`UnusedNodeWarning` naming them), ``"error"`` (a
+            ``ValueError`` naming the first) or ``"allow"`` (kept silently: an
+            ablation that disconnects a node on purpose); ``None``: ``"warn"``,
+            or ``"error"`` for a network made from a config (``train.py``; say
+            ``unused: allow`` there to keep one).
         observation_space, action_space, batch_size, seed, device, dtype: if
             ``observation_space`` is given the network is set up at once
             (see :meth:`setup`).
@@ -240,6 +363,7 @@ class CoagentNetwork(_Node):
         output: str,
         *,
         apca: Mapping | APCASchedule | None = None,
+        unused: str | None = None,
         observation_space: spaces.Space | None = None,
         action_space: spaces.Space | None = None,
         batch_size: int = 1,
@@ -250,20 +374,26 @@ class CoagentNetwork(_Node):
         super().__init__()
         if not isinstance(nodes, Mapping) or not nodes:
             raise ValueError("a CoagentNetwork needs a non-empty mapping of nodes")
-        graph = {str(name): _as_wire(str(name), entry) for name, entry in nodes.items()}
-        if INPUT in graph:
-            raise ValueError(f"'{INPUT}' names the network input and cannot be a node name")
-        for name, node in graph.items():
-            for source in node.inputs:
-                if source != INPUT and source not in graph:
-                    raise ValueError(
-                        f"node '{name}': unknown input '{source}'; known: {[INPUT, *sorted(graph)]}"
-                    )
-        if output not in graph:
-            raise ValueError(f"output '{output}' is not a node; nodes: {sorted(graph)}")
+        rule = _UNUSED_DEFAULT.get() if unused is None else unused
+        if rule not in UNUSED_RULES:
+            raise ValueError(f"unused must be one of {list(UNUSED_RULES)}, got {unused!r}")
+        graph = _wiring(nodes)
+        self._check_names(graph, output)
         self._check_learning_signals(graph)
         self._check_credit_gates(graph)
         self.order = _topological_order(graph)
+        spare = _unused(graph, output)
+        if spare and rule != "allow":
+            message = (
+                f"node '{spare[0]}': no path to the output '{output}' (no node the output "
+                "depends on reads it, as an input or as a critic), so it would learn and draw "
+                "noise without acting; remove it or wire it in, or set unused='allow' to keep "
+                f"it on purpose (unused nodes: {spare})"
+            )
+            if rule == "error":
+                raise ValueError(message)
+            warnings.warn(message, UnusedNodeWarning, stacklevel=2)
+        self.unused = rule
         self.graph = graph
         self.output_name = output
         self.nodes = torch.nn.ModuleDict({name: graph[name].module for name in self.order})
@@ -287,6 +417,23 @@ class CoagentNetwork(_Node):
 
     # -- validation -------------------------------------------------------------------
     @staticmethod
+    def _check_names(graph: dict[str, Wire], output) -> None:
+        """Every input, critic and the output names a node (inputs: or ``obs``)."""
+        for name, node in graph.items():
+            for source in node.inputs:
+                if source != INPUT and source not in graph:
+                    known = [INPUT, *sorted(graph)]
+                    raise ValueError(f"node '{name}': {_unknown('input', source, known)}")
+            if node.critic is not None and node.critic not in graph:
+                critics = sorted(n for n, w in graph.items() if w.module.is_critic)
+                unknown = _unknown("critic", node.critic, critics, graph)
+                raise ValueError(f"node '{name}': {unknown}")
+        if not isinstance(output, str) or output not in graph:
+            close = difflib.get_close_matches(str(output), list(graph), n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise ValueError(f"output '{output}' is not a node (nodes: {sorted(graph)}){hint}")
+
+    @staticmethod
     def _check_learning_signals(graph: dict[str, Wire]) -> None:
         for name, node in graph.items():
             module = node.module
@@ -297,8 +444,6 @@ class CoagentNetwork(_Node):
                         "error but is wired to no critic; set critic=<name of a critic node>"
                     )
                 continue
-            if node.critic not in graph:
-                raise ValueError(f"node '{name}': unknown critic '{node.critic}'")
             if not graph[node.critic].module.is_critic:
                 raise ValueError(
                     f"node '{name}': critic '{node.critic}' is a "
@@ -928,7 +1073,12 @@ class CoagentNetwork(_Node):
             for name, wire in self.graph.items()
         }
         apca = {"k": self.schedule.k, "groups": [list(g) for g in self.groups]}
-        network = CoagentNetwork(nodes, self.output_name, apca=apca if self.groups else None)
+        network = CoagentNetwork(
+            nodes,
+            self.output_name,
+            apca=apca if self.groups else None,
+            unused="allow",  # (this graph was accepted, or warned about, once already)
+        )
         setup = self.__dict__["_setup"]
         return network.setup(
             setup["observation_space"],

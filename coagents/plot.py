@@ -21,7 +21,16 @@ differ only in ``seed`` (and in run-control keys: ``logger.*``,
 averaged over its trials and the curve is the mean +- standard error over the
 seeds (n = the number of jobs that reached the episode). A config with a
 single job falls back to the spread over its trials; the legend gives n and
-what it counts.
+what it counts. Jobs of one config must have the same saved config but for
+the seed (and run control); two that differ are an error naming them.
+
+**Only complete jobs are averaged** (:func:`coagents.run_dir.run_status`): a job
+that failed, diverged, was stopped (Ctrl-C, SIGTERM, ``stop_after_episodes``)
+or has not finished (still running, killed, a resume not done) is left out of
+its config's curve; the legend counts them (``2 jobs excluded``) and a note
+under the figure (and on stderr) names each with why. A sweep with no complete
+job is an error naming it. A run directory named on the command line is drawn
+whatever its state, its state in the legend (``[stopped]``) and, with why, in the note.
 
 Censored episodes (a trial's episode in progress when it failed or hit its
 step cap, ``"censored": true``) are included with the length they reached (a
@@ -40,8 +49,10 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
+import textwrap
 import warnings
 from pathlib import Path
 
@@ -57,7 +68,15 @@ from omegaconf import OmegaConf  # noqa: E402
 from coagents.checkpoint import load_checkpoint  # noqa: E402
 from coagents.errors import CheckpointError, RunDirError  # noqa: E402
 from coagents.metrics import METRICS_NAME, read_metrics  # noqa: E402
-from coagents.run_dir import read_data  # noqa: E402
+from coagents.run_dir import (  # noqa: E402
+    ERROR_FILE,
+    RESUMABLE,
+    RunStatus,
+    drop_keys,
+    holds_run,
+    read_data,
+    run_status,
+)
 
 TASK_NAME = "task.json"
 #: overrides that do not make a different config (run control, not the experiment)
@@ -146,12 +165,16 @@ class Curve:
         self.n, self.unit, self.censored = n, unit, censored
         #: the fewest with a value at any plotted episode (``n``: at the most)
         self.n_min = n if n_min is None else n_min
+        #: jobs of this config left out of it, not complete
+        self.excluded = 0
 
     def legend(self) -> str:
         n = f"{self.n_min}–{self.n}" if self.n_min < self.n else f"{self.n}"
         text = f"{self.label} (n = {n} {self.unit}"
         if self.censored:
             text += f"; {self.censored} censored ep."
+        if self.excluded:
+            text += f"; {self.excluded} job{'s' * (self.excluded > 1)} excluded"
         return text + ")"
 
 
@@ -180,6 +203,47 @@ def is_run(path: Path) -> bool:
 def sweep_jobs(path: Path) -> list[Path]:
     """The job directories of a multirun directory (those with a metrics table)."""
     return sorted((p for p in path.iterdir() if p.is_dir() and is_run(p)), key=_job_order)
+
+
+def all_jobs(path: Path) -> list[Path]:
+    """Every job directory of a multirun directory: those holding a run or a job's error."""
+    return sorted(
+        (
+            p
+            for p in path.iterdir()
+            if p.is_dir() and (holds_run(p) is not None or (p / ERROR_FILE).is_file())
+        ),
+        key=_job_order,
+    )
+
+
+def excluded_jobs(path: Path) -> list[tuple[Path, RunStatus]]:
+    """The jobs of a multirun directory that are not complete, with their status."""
+    out = []
+    for job in all_jobs(path):
+        status = run_status(job)
+        if not status.complete:
+            out.append((job, status))
+    return out
+
+
+def exclusion_notes(paths: list[Path]) -> list[str]:
+    """One line per argument with a job or run that is not complete (the figure's note)."""
+    notes = []
+    for path in paths:
+        if is_run(path):
+            status = run_status(path)
+            if not status.complete:
+                notes.append(f"{path.name}: drawn as it is, {status}")
+            continue
+        excluded = excluded_jobs(path)
+        if excluded:
+            total = len(all_jobs(path))
+            jobs = "; ".join(f"{job.name}: {status}" for job, status in excluded)
+            notes.append(
+                f"{path.name}: {len(excluded)} of {total} jobs not complete, excluded: {jobs}"
+            )
+    return notes
 
 
 def _job_order(path: Path):
@@ -224,20 +288,37 @@ def run_curve(label: str, rows: list[dict], key: str) -> Curve:
 
 
 def sweep_curves(path: Path, key: str, label: str | None = None) -> list[Curve]:
-    """One curve per config of a multirun directory: mean +- s.e. over its seeds."""
+    """One curve per config of a multirun directory: mean +- s.e. over its complete seeds.
+
+    Raises:
+        PlotError: no job is complete, or two jobs of one config differ in their saved
+            config beyond the seed.
+    """
     groups: dict[str, list[Path]] = {}
-    for job in sweep_jobs(path):
-        groups.setdefault(config_key(job_overrides(job)), []).append(job)
+    left_out: dict[str, int] = {}
+    excluded = dict(excluded_jobs(path))
+    for job in all_jobs(path):
+        name = config_key(job_overrides(job))
+        if job in excluded:
+            left_out[name] = left_out.get(name, 0) + 1
+        else:
+            groups.setdefault(name, []).append(job)
+    if not groups:
+        why = "; ".join(f"{job.name}: {status}" for job, status in excluded.items())
+        raise PlotError(
+            f"{path}: none of its {len(excluded)} jobs is complete, nothing to plot ({why}); "
+            "plot a job's directory itself to see it as it is"
+        )
     curves = []
     for name, jobs in groups.items():
-        tables = [rows for rows in (table_rows(job) for job in jobs) if rows]
-        if not tables:
-            continue
+        _same_config(path, name, jobs)
+        tables = [table_rows(job) for job in jobs]
         text = name if label is None else (label if len(groups) == 1 else f"{label}: {name}")
         censored = sum(bool(r.get("censored")) for rows in tables for r in rows)
         if len(tables) == 1:
             curve = run_curve(text, tables[0], key)
             curve.label = f"{text} (one seed)"
+            curve.excluded = left_out.get(name, 0)
             curves.append(curve)
             continue
         per_seed = [mean_and_sem(episode_matrix(rows, key))[0] for rows in tables]
@@ -247,20 +328,74 @@ def sweep_curves(path: Path, key: str, label: str | None = None) -> list[Curve]:
             stacked[i, : len(m)] = m
         mean, sem = mean_and_sem(stacked)
         low, high = _counts(stacked)
-        curves.append(Curve(text, mean, sem, high, "seeds", censored, low))
+        curve = Curve(text, mean, sem, high, "seeds", censored, low)
+        curve.excluded = left_out.get(name, 0)
+        curves.append(curve)
     return curves
 
 
+#: saved-config keys that do not make a different experiment
+RUN_CONTROL_KEYS = ("seed", "logger", *RESUMABLE)
+
+
+def _fingerprint(job: Path) -> tuple[str, dict] | None:
+    """The job's saved config less its seed and run control, as text and as a tree
+    (``None``: the job has no saved config)."""
+    cfg = run_config(job)
+    if cfg is None:
+        return None
+    data = OmegaConf.to_container(cfg, resolve=False)
+    drop_keys(data, RUN_CONTROL_KEYS)
+    return json.dumps(data, sort_keys=True, default=str), data
+
+
+def _same_config(path: Path, name: str, jobs: list[Path]) -> None:
+    """Refuse to average jobs whose saved configs differ beyond the seed."""
+    seen: tuple[Path, str, dict] | None = None
+    for job in jobs:
+        found = _fingerprint(job)
+        if found is None:
+            continue
+        if seen is None:
+            seen = (job, *found)
+        elif found[0] != seen[1]:
+            key = _first_difference(seen[2], found[1])
+            raise PlotError(
+                f"{path}: jobs {seen[0].name} and {job.name} have the same overrides "
+                f"({name}) but their saved configs differ in {key}, so they are not seeds of "
+                "one config; plot them as separate run directories"
+            )
+
+
+def _first_difference(a: object, b: object, prefix: str = "") -> str:
+    """The first dotted key where two config trees differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in sorted(set(a) | set(b), key=str):
+            if a.get(key) != b.get(key):
+                return _first_difference(a.get(key), b.get(key), f"{prefix}{key}.")
+    return prefix.rstrip(".") or "(the whole config)"
+
+
 def curves_for(paths: list[Path], labels: list[str] | None, key: str) -> list[Curve]:
+    """The curves of every argument: a run as it is (its state marked unless complete),
+    a multirun directory's configs over their complete jobs.
+
+    Raises:
+        PlotError: a run's table has no row yet, or :func:`sweep_curves` refuses a sweep.
+    """
     out = []
     for index, path in enumerate(paths):
-        label = labels[index] if labels else None
+        label = (labels[index] if labels else None) or path.name
         if is_run(path):
             rows = table_rows(path)
-            if rows:
-                out.append(run_curve(label or path.name, rows, key))
+            if not rows:
+                raise PlotError(f"{path / METRICS_NAME} has no finished episode yet")
+            status = run_status(path)
+            if not status.complete:
+                label = f"{label} [{status.state}]"
+            out.append(run_curve(label, rows, key))
         else:
-            out.extend(sweep_curves(path, key, label))
+            out.extend(sweep_curves(path, key, labels[index] if labels else None))
     return out
 
 
@@ -341,9 +476,10 @@ def plot_metric(
     window: int = 10,
     title: str | None = None,
     log: bool | None = None,
+    notes: list[str] = (),
 ) -> Path:
     """Save :func:`metric_figure` as ``out``."""
-    return save_figure(metric_figure(curves, label, window, title, log), out)
+    return save_figure(metric_figure(curves, label, window, title, log, notes), out)
 
 
 def metric_figure(
@@ -352,9 +488,11 @@ def metric_figure(
     window: int = 10,
     title: str | None = None,
     log: bool | None = None,
+    notes: list[str] = (),
 ):
     """One figure of ``curves`` (mean +- s.e.), smoothed over ``window`` episodes; log y
-    for steps to goal (unless ``log`` says otherwise), the legend right of the axes."""
+    for steps to goal (unless ``log`` says otherwise), the legend right of the axes;
+    ``notes`` (the jobs left out: :func:`exclusion_notes`) under the axes."""
     if log is None:
         log = label == "steps to goal"
     fig, ax = plt.subplots(figsize=(7.0, 4.2))
@@ -390,6 +528,10 @@ def metric_figure(
     smoothing = f"{window}-episode moving average" if window > 1 else "no smoothing"
     ax.set_title(title or f"{label[0].upper()}{label[1:]} per episode", fontsize=11)
     fig.text(0.01, -0.02, f"shaded: ± one standard error over {spread}; {smoothing}", fontsize=8)
+    if notes:
+        wrapped = (textwrap.wrap(note, 130, subsequent_indent="  ") for note in notes)
+        lines = [line for note in wrapped for line in note]
+        fig.text(0.01, -0.04, "\n".join(lines), fontsize=7, va="top")
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
     return fig
@@ -401,10 +543,11 @@ def plot_steps(
     window: int = 10,
     label: str = "steps to goal",
     title: str | None = None,
+    notes: list[str] = (),
 ) -> Path:
     """Steps per episode of several runs (``(label, rows)``), mean +- s.e. across trials."""
     curves = [run_curve(name, rows, "steps") for name, rows in runs]
-    return plot_metric(curves, out, label, window, title)
+    return plot_metric(curves, out, label, window, title, notes=notes)
 
 
 # -- primitives ------------------------------------------------------------------------
@@ -500,7 +643,7 @@ def main(argv: list[str] | None = None) -> list[Path]:
     for run in args.runs:
         if not run.is_dir():
             parser.error(f"{run}: not a directory")
-        if not is_run(run) and not sweep_jobs(run):
+        if not is_run(run) and not all_jobs(run):
             parser.error(f"{run}: no metrics.jsonl here nor in any job directory below it")
     out_dir = args.out or args.runs[0]
     try:
@@ -530,11 +673,12 @@ def _plot(args, parser, out_dir: Path) -> list[Path]:
     by_metric = {}  # (every --metric checked before the first figure is written)
     for key in args.metric:
         curves = curves_for(args.runs, labels, key)
-        if not curves:
-            parser.error("the metrics tables have no finished episode yet")
         if all(np.isnan(c.mean).all() for c in curves):
             parser.error(f"--metric {key}: no run has values in that column")
         by_metric[key] = curves
+    notes = exclusion_notes(args.runs)
+    for note in notes:
+        print(f"[plot] {note}", file=sys.stderr)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for key, curves in by_metric.items():
@@ -545,7 +689,7 @@ def _plot(args, parser, out_dir: Path) -> list[Path]:
             if len(envs) == 1:
                 title += f", {next(iter(envs))}"
         out = out_dir / f"{file_name(key, label)}.png"
-        written.append(plot_metric(curves, out, label, args.smooth, title))
+        written.append(plot_metric(curves, out, label, args.smooth, title, notes=notes))
     if not args.no_primitives:
         for index, run in enumerate(args.runs):
             if not is_run(run):

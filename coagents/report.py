@@ -44,6 +44,13 @@ Definitions used in the table (also in docs/paper_network.md):
   figures (as the trial's last episode), with the steps it had taken: a lower
   bound of its length, so a run with censored episodes reports a lower bound
   of its steps to goal. The table says how many there are.
+
+**Complete runs only.** A run that is not complete
+(:func:`coagents.run_dir.run_status`: it failed, diverged, was stopped, or is
+still running or was killed) is refused, naming it and why, before anything is
+written; with ``--allow-incomplete`` it is reported, its row marked
+(``CN [stopped]``) and a line under the table counting and naming such runs
+(``results.json``: ``"incomplete"``, its state).
 """
 
 from __future__ import annotations
@@ -59,7 +66,7 @@ from coagents.checkpoint import write_text_atomic
 from coagents.errors import CheckpointError, RunDirError
 from coagents.metrics import read_metrics
 from coagents.plot import PlotError, episode_matrix, plot_primitives, plot_steps, table_rows
-from coagents.run_dir import read_data
+from coagents.run_dir import read_data, run_status
 
 PAPER_SPEED = {"original": 2.91, "modified": 3.03}
 RANDOM_SPEED = {"original": 0.78, "modified": 1.02}
@@ -155,6 +162,7 @@ def table(numbers: dict[str, dict]) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, n in numbers.items():
+        row_label = f"{label} [{n['incomplete']}]" if n.get("incomplete") else label
         task = "modified" if "modified" in label.lower() else "original"
         paper = PAPER_SPEED[task] if label.startswith("CN") else None
         straight = n.get("straight_last")
@@ -173,7 +181,7 @@ def table(numbers: dict[str, dict]) -> str:
         if n.get("steps_last_sem"):
             steps += f" ± {n['steps_last_sem']:.1f}"
         cells = [
-            label,
+            row_label,
             f"{n['trials']} x {episodes}",
             speed,
             _fmt(n.get("speed_per_episode")),
@@ -191,6 +199,14 @@ def table(numbers: dict[str, dict]) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(f"Maximum possible speed: {MAX_SPEED} (both tasks).")
+    incomplete = {label: n for label, n in numbers.items() if n.get("incomplete")}
+    if incomplete:
+        lines.append(
+            f"Not complete: {len(incomplete)} of {len(numbers)} runs (their rows are marked; "
+            "their figures are of the episodes run so far): "
+            + "; ".join(f"{label}: {n['incomplete_detail']}" for label, n in incomplete.items())
+            + "."
+        )
     if any(n.get("censored") for n in numbers.values()):
         lines.append(
             "Censored episodes (in progress when their trial failed or hit its step cap) are "
@@ -227,6 +243,11 @@ def main(argv: list[str] | None = None) -> str:
     )
     parser.add_argument("--out", type=Path, default=Path("docs/results"))
     parser.add_argument("--smooth", type=int, default=10)
+    parser.add_argument(
+        "--allow-incomplete",
+        action="store_true",
+        help="report runs that failed, diverged, were stopped or are still running, marked",
+    )
     args = parser.parse_args(argv)
 
     runs = {"CN": args.original}
@@ -253,8 +274,18 @@ def main(argv: list[str] | None = None) -> str:
             parser.error(f"{label}: {error}")
         if not tables[label]:
             parser.error(f"{label}: {path / 'metrics.jsonl'} has no finished episode yet")
+    statuses = {label: run_status(path) for label, path in runs.items()}
+    incomplete = {label: status for label, status in statuses.items() if not status.complete}
+    if incomplete and not args.allow_incomplete:
+        parser.error(
+            f"{len(incomplete)} of {len(runs)} runs are not complete: "
+            + "; ".join(
+                f"{label}: {runs[label]} is {status}" for label, status in incomplete.items()
+            )
+            + "; finish (resume) them, or pass --allow-incomplete to report them marked"
+        )
     try:
-        text = _write(args, runs, tables)
+        text = _write(args, runs, tables, incomplete)
     except (PlotError, CheckpointError, RunDirError) as error:  # a damaged checkpoint or file
         print(f"[report] {' '.join(str(error).split())}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -269,15 +300,18 @@ def main(argv: list[str] | None = None) -> str:
     return text
 
 
-def _write(args, runs: dict[str, Path], tables: dict[str, list[dict]]) -> str:
-    """The figures and the table of :func:`main`, written into ``args.out``."""
+def _write(args, runs: dict[str, Path], tables: dict[str, list[dict]], incomplete=None) -> str:
+    """The figures and the table of :func:`main`, written into ``args.out``
+    (``incomplete``: label -> :class:`~coagents.run_dir.RunStatus` of the runs marked)."""
+    incomplete = incomplete or {}
     args.out.mkdir(parents=True, exist_ok=True)
     plot_steps(
-        list(tables.items()),
+        [(f"{k} [{incomplete[k].state}]" if k in incomplete else k, v) for k, v in tables.items()],
         args.out / "figure2.png",
         window=args.smooth,
         label="steps to goal",
         title="Steps to goal per episode (the paper's Figure 2)",
+        notes=[f"{label}: {runs[label]} is {status}" for label, status in incomplete.items()],
     )
     for name, path, task in (
         ("original", args.original, "original task"),
@@ -289,6 +323,9 @@ def _write(args, runs: dict[str, Path], tables: dict[str, list[dict]]) -> str:
         if picture is not None:
             picture.rename(args.out / f"figure3_{name}.png")
     numbers = {label: run_numbers(path) for label, path in runs.items()}
+    for label, status in incomplete.items():
+        numbers[label]["incomplete"] = status.state
+        numbers[label]["incomplete_detail"] = status.detail
     text = table(numbers)
     write_text_atomic(text, args.out / "results.md")
     write_text_atomic(json.dumps(numbers, indent=2) + "\n", args.out / "results.json")

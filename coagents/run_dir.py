@@ -10,6 +10,11 @@ nothing before reading it::
     RUN/.hydra/overrides.yaml  the command line's overrides (for sweep tables)
     RUN/run.json               {"run_id", "config_hash", "created"}: the run's identity
     RUN/train.log              what the run printed (coagents.console_log)
+    RUN/error.txt              a sweep job's failure, one line first (train.py)
+
+:func:`run_status` reads from these whether a run is complete: the one rule
+every tool that aggregates runs applies (coagents.plot, coagents.report,
+coagents.sensitivity, coagents.stock_report and the sweep's own report).
 
 The identity ties the checkpoint to its run: every checkpoint stores it and a
 resume refuses one that differs (:mod:`coagents.checkpoint`). The config hash
@@ -24,6 +29,7 @@ import hashlib
 import json
 import time
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +40,9 @@ from coagents.errors import RunDirError
 
 RUN_FILE = "run.json"
 CONFIG_FILE = Path(".hydra") / "config.yaml"
+ERROR_FILE = "error.txt"
+#: where a resume moves the error.txt of the failure it recovers from (kept, not read)
+RESOLVED_ERROR_FILE = "error.before_resume.txt"
 #: settings a resume may change (coagents.resume); everything else is the run's identity
 RESUMABLE = (
     "trainer.resume",
@@ -47,17 +56,23 @@ RESUMABLE = (
 RUN_MARKERS = (CHECKPOINT_NAME, "metrics.jsonl", "summary.json", RUN_FILE, str(CONFIG_FILE))
 
 
+def drop_keys(data: dict, keys) -> None:
+    """Remove the dotted ``keys`` (``trainer.resume``; a whole node: ``logger``) from the
+    plain config tree ``data``, in place, where present."""
+    for key in keys:
+        *parents, leaf = key.split(".")
+        node = data
+        for parent in parents:
+            node = node.get(parent) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(leaf, None)
+
+
 def config_hash(cfg: DictConfig | dict) -> str:
     """sha256 of the resolved config without the :data:`RESUMABLE` settings."""
     data = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
     data = json.loads(json.dumps(data))  # a deep copy of plain values
-    for key in RESUMABLE:
-        *parents, leaf = key.split(".")
-        node = data
-        for parent in parents:
-            node = node.get(parent, {}) if isinstance(node, dict) else {}
-        if isinstance(node, dict):
-            node.pop(leaf, None)
+    drop_keys(data, RESUMABLE)
     text = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -193,3 +208,93 @@ def read_data(path: str | Path, kind: str = "auto"):
         message = " ".join(str(error).split())
         what = "JSON" if kind == "json" else "YAML"
         raise RunDirError(f"{path} is not a readable {what} file ({message})") from None
+
+
+# -- is a run complete? --------------------------------------------------------------------
+COMPLETE, STOPPED, DIVERGED, FAILED, UNFINISHED = (
+    "complete",
+    "stopped",
+    "diverged",
+    "failed",
+    "unfinished",
+)
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    """What a run directory holds: ``state`` (one of :data:`COMPLETE`, :data:`STOPPED`,
+    :data:`DIVERGED`, :data:`FAILED`, :data:`UNFINISHED`) and, for any but a complete
+    run, ``detail``: one line saying why."""
+
+    state: str
+    detail: str = ""
+
+    @property
+    def complete(self) -> bool:
+        return self.state == COMPLETE
+
+    def __str__(self) -> str:
+        return self.state if not self.detail else f"{self.state} ({self.detail})"
+
+
+def run_status(run_dir: str | Path) -> RunStatus:
+    """Whether ``run_dir`` holds a complete run, and if not, why.
+
+    - **failed** / **diverged**: an ``error.txt`` (a sweep job that failed; "diverged"
+      when train.py's message says so), a ``summary.json`` that says the divergence
+      guard stopped the run (a single run has no ``error.txt``), or a ``summary.json``
+      that cannot be read;
+    - **stopped**: ``summary.json`` says the run was stopped on request (Ctrl-C,
+      SIGTERM, ``trainer.stop_after_episodes``): it can be resumed;
+    - **unfinished**: no ``summary.json`` yet (the run is still going, or was killed),
+      or a resume that extends the run to more episodes (``.hydra/config.yaml``) has not
+      finished (``summary.json`` is of the shorter run);
+    - **complete**: everything else with a ``summary.json``: every trial ran until it
+      finished its episodes or was stopped by a cap or the failure rule (those are the
+      run's result, counted by the reports).
+    """
+    run_dir = Path(run_dir)
+    error = run_dir / ERROR_FILE
+    if error.is_file():
+        lines = error.read_text(errors="replace").strip().splitlines()
+        first = lines[0] if lines else f"(empty {ERROR_FILE})"
+        return RunStatus(DIVERGED if first.startswith("diverged") else FAILED, first)
+    summary_path = run_dir / "summary.json"
+    if not summary_path.is_file():
+        if (run_dir / "metrics.jsonl").is_file():
+            return RunStatus(UNFINISHED, "no summary.json yet: still running, or killed")
+        return RunStatus(UNFINISHED, "no summary.json and no metrics.jsonl")
+    try:
+        summary = read_data(summary_path, "json")
+    except RunDirError as error:
+        return RunStatus(FAILED, str(error))
+    if not isinstance(summary, dict):
+        return RunStatus(FAILED, f"{summary_path} is not a JSON object")
+    if summary.get("stopped_by") == "divergence":
+        return RunStatus(DIVERGED, f"diverged: {summary.get('error', 'summary.json says so')}")
+    done, episodes = summary.get("episodes_done") or [], summary.get("episodes")
+    if summary.get("interrupted"):
+        reason = summary.get("stopped_by") or "a request"
+        so_far = f"after {min(done)} of {episodes} episodes per trial; " if done else ""
+        return RunStatus(STOPPED, f"stopped by {reason} {so_far}it can be resumed")
+    target = _configured_episodes(run_dir)
+    if isinstance(target, int) and isinstance(episodes, int) and target > episodes:
+        return RunStatus(
+            UNFINISHED,
+            f"resumed to extend it to {target} episodes, not finished (summary.json is of "
+            f"its first {episodes})",
+        )
+    return RunStatus(COMPLETE)
+
+
+def _configured_episodes(run_dir: Path) -> object:
+    """``trainer.episodes`` of the run's saved config (``None`` if it has none)."""
+    path = run_dir / CONFIG_FILE
+    if not path.is_file():
+        return None
+    try:
+        cfg = read_data(path, "yaml")
+    except RunDirError:
+        return None
+    trainer = cfg.get("trainer") if isinstance(cfg, dict) else None
+    return trainer.get("episodes") if isinstance(trainer, dict) else None

@@ -56,8 +56,16 @@ counts only in the steps to goal.
 speed at least 2.91 (original task) / 3.03 (modified), and steps to goal at
 most 2.5 times the straight-line steps. A setting meets a target only if every
 one of its trials finished all its episodes: a trial stopped by its step cap
-or the failure rule, or a job that failed (``error.txt``, no summary), fails
-both targets whatever its figures.
+or the failure rule, or a job that diverged, fails both targets whatever its
+figures.
+
+**Jobs without a result** (:func:`coagents.run_dir.run_status`): a job that
+failed otherwise (a config error, a crash, a full disk: ``error.txt`` not
+saying "diverged"), was stopped (Ctrl-C, SIGTERM, ``stop_after_episodes``) or
+has not finished (still running, killed) says nothing of its setting: it is
+not counted, not drawn, and listed under the tables with why (and in
+``sensitivity.json`` as ``"excluded"``). No job with a result is an error, as
+is a ``--reference`` run without one.
 """
 
 from __future__ import annotations
@@ -80,7 +88,7 @@ from omegaconf import OmegaConf  # noqa: E402
 from coagents.checkpoint import write_text_atomic  # noqa: E402
 from coagents.metrics import read_metrics  # noqa: E402
 from coagents.report import PAPER_SPEED  # noqa: E402
-from coagents.run_dir import read_data  # noqa: E402
+from coagents.run_dir import DIVERGED, read_data, run_status  # noqa: E402
 
 #: the paper's steps-to-goal target: within this factor of the straight-line steps
 RATIO_TARGET = 2.5
@@ -181,6 +189,10 @@ def read_job(path: Path, last: int = 100) -> Job:
         return job
     if not (path / "summary.json").is_file() or not (path / "metrics.jsonl").is_file():
         job.error = "no summary.json or metrics.jsonl (the job did not finish)"
+        return job
+    run = run_status(path)
+    if run.state == DIVERGED:  # a single run the guard stopped (no error.txt)
+        job.error = run.detail
         return job
     summary = read_data(path / "summary.json")
     status = list(summary["status"])
@@ -555,6 +567,24 @@ def main(argv: list[str] | None = None) -> str:
     # the untuned runs may sit under a sweep directory given too: they are no sweep setting
     untuned_set = {p.resolve() for p in untuned_paths}
     paths = [p for p in paths if p.resolve() not in untuned_set]
+    # only jobs with a result, complete or diverged (the module's docstring)
+    excluded = {}
+    for path in [*paths, *untuned_paths]:
+        status = run_status(path)
+        if not (status.complete or status.state == DIVERGED):
+            excluded[path.resolve()] = (path, status)
+    for path in extra["reference"]:
+        if path.resolve() in excluded:
+            parser.error(f"--reference {path}: the run is {excluded[path.resolve()][1]}")
+    found = len(paths) + len(untuned_paths)
+    paths = [p for p in paths if p.resolve() not in excluded]
+    untuned_paths = [p for p in untuned_paths if p.resolve() not in excluded]
+    if not paths and excluded:
+        listed = "; ".join(f"{path}: {status}" for path, status in excluded.values())
+        parser.error(
+            f"{', '.join(map(str, args.dirs))}: none of the {found} jobs has a result "
+            f"(complete, or diverged): {listed}"
+        )
     if not paths:
         parser.error("no sweep runs besides the --untuned ones")
     try:
@@ -579,6 +609,12 @@ def main(argv: list[str] | None = None) -> str:
         + "\nEvery setting:\n\n"
         + setting_rows(settings, untuned)
     )
+    if excluded:
+        text += (
+            f"\nNot counted: {len(excluded)} of {found} jobs have no result (not complete, not "
+            "diverged):\n\n"
+            + "".join(f"- {path}: {status}\n" for path, status in excluded.values())
+        )
     write_text_atomic(text, args.out / "sensitivity.md")
     record = {
         "settings": [
@@ -593,6 +629,11 @@ def main(argv: list[str] | None = None) -> str:
             for j in untuned
         ],
     }
+    if excluded:
+        record["excluded"] = [
+            {"path": str(path), "state": status.state, "detail": status.detail}
+            for path, status in excluded.values()
+        ]
     write_text_atomic(json.dumps(record, indent=2) + "\n", args.out / "sensitivity.json")
     print(text)
     return text

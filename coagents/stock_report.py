@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 
 from coagents.metrics import read_metrics  # noqa: E402
 from coagents.plot import save_figure  # noqa: E402
-from coagents.run_dir import read_data  # noqa: E402
+from coagents.run_dir import STOPPED, read_data, run_status  # noqa: E402
 
 #: the stock tasks in the order of the README's table
 TASK_ORDER = (
@@ -98,8 +98,8 @@ def command_of(path: Path) -> str:
 
 
 def read_run(path: str | Path) -> Run:
-    """The run in ``path``; raises ``ValueError`` naming the file if it is not a finished
-    run with evaluation rounds."""
+    """The run in ``path``; raises ``ValueError`` naming the file if it is not a complete
+    run (:func:`coagents.run_dir.run_status`) with evaluation rounds."""
     path = Path(path)
     config_file = path / ".hydra" / "config.yaml"
     if not config_file.is_file():
@@ -109,8 +109,11 @@ def read_run(path: str | Path) -> Run:
     if not summary_file.is_file():
         raise ValueError(f"{path}: the run has not finished (no {summary_file})")
     summary = read_data(summary_file)
-    if summary.get("interrupted"):
-        raise ValueError(f"{summary_file}: the run was interrupted; resume it first")
+    status = run_status(path)  # (a diverged run's summary says interrupted too)
+    if status.state == STOPPED:
+        raise ValueError(f"{summary_file}: the run was interrupted ({status.detail}); resume it")
+    if not status.complete:
+        raise ValueError(f"{path}: the run is {status}; the report reads finished runs only")
     eval_file = path / "eval" / "metrics.jsonl"
     if not eval_file.is_file():
         raise ValueError(f"{path}: no evaluation rounds ({eval_file}); set trainer.eval_every")

@@ -87,6 +87,8 @@ from coagents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_atomic, w
 from coagents.episodes import EpisodeStats, finite_sum
 from coagents.logger import RunLogger, padded, scalar_values
 from coagents.metrics import MetricsTable, read_metrics
+from coagents.node import OutputSpec
+from coagents.spaces import check_action_space
 from coagents.task import TaskContext, find_hook, resolve_task
 from coagents.threads import TorchThreads
 from coagents.vector_env import TorchVectorEnv
@@ -175,6 +177,7 @@ class Trainer:
                 f"the learner runs {learner.batch_size} replicas but the env has "
                 f"{env.num_envs} copies"
             )
+        check_learner_actions(learner, env)
         self.learner, self.env, self.settings, self.seed = learner, env, settings, seed
         self.run_dir = Path(run_dir)
         self.tensorboard, self.flush_secs = tensorboard, flush_secs
@@ -1006,6 +1009,20 @@ class Trainer:
         if self.eval_table is not None:
             self.eval_table.close()
         return summary
+
+
+def check_learner_actions(learner, env: TorchVectorEnv) -> None:
+    """A learner that declares its output (a network: ``output``, an
+    :class:`~coagents.node.OutputSpec`) checked against the env's action space, whether or
+    not it was set up for one: a ``ValueError`` for the wrong kind or size, an
+    :class:`~coagents.spaces.ActionBoundsWarning` for ``Box`` bounds it may leave (its
+    actions are clipped: :mod:`coagents.spaces`). Other learners are not checked."""
+    spec, space = getattr(learner, "output", None), getattr(env, "single_action_space", None)
+    if not isinstance(spec, OutputSpec) or space is None:
+        return
+    name = getattr(learner, "output_name", None)
+    who = f"network output '{name}'" if name else f"the output of {type(learner).__name__}"
+    check_action_space(spec, space, who)
 
 
 def copy_for_eval(env: TorchVectorEnv) -> TorchVectorEnv:

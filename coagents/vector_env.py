@@ -32,10 +32,20 @@ Observations keep the meaning of their space's spec (:mod:`coagents.spaces`):
 ``[0, n)`` (the value minus ``start``), ``MultiBinary`` ones int64 0/1.
 ``Discrete(n, start)`` (and ``MultiDiscrete``) actions are the learner's index
 plus ``start``; a numpy env's ``Box`` action comes in its space's dtype.
+
+``Box`` actions reach the env clipped to the space's bounds, from any learner,
+a torch env's too (:mod:`coagents.spaces`: the rule, and the warning a learner
+gets at setup whose declared bounds are wider). Env-side clipping is what
+Stable-Baselines3 does with a Gaussian policy's samples; without it a stock
+env sees actions outside its space (MountainCarContinuous-v0 then charges
+``0.1 a^2`` for the unclipped ``a``; Pendulum-v1 clips them itself; a custom env
+may assert ``action_space.contains``). The learner's own output, and so what it
+learns from and what a checkpoint holds, is left as it was.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -45,6 +55,15 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 import envs  # noqa: F401  (registers the LIDAR rooms)
+
+
+def _inward(bound: torch.Tensor, dtype: torch.dtype, side: float) -> torch.Tensor:
+    """A float64 ``bound`` in ``dtype``, rounded towards the inside of the space (``side``
+    ``+1`` for a lower bound, ``-1`` for an upper), so that a clipped value lies within
+    the space's own bound (float32's nearest 0.1 lies above float64's)."""
+    cast = bound.to(dtype)
+    out = (cast.double() - bound) * side < 0
+    return torch.where(out, torch.nextafter(cast, torch.full_like(cast, side * math.inf)), cast)
 
 
 def check_env_id(env_id: str, key: str = "env.id") -> gym.envs.registration.EnvSpec:
@@ -78,11 +97,13 @@ class TorchVectorEnv:
         self._action_start = _start(act_space)  # (what to add to a learner's index)
         if isinstance(self._action_start, torch.Tensor):
             self._action_start = self._action_start.to(device)
-        # a numpy env's Box action in its space's dtype (an integer Box: rounded), and then
-        # in its bounds (a float32 bound cast to float64 may lie just outside the space's)
+        # a Box action in its space's dtype (numpy envs; an integer Box: rounded), and then
+        # in its bounds (module docs; a float32 bound cast to float64 may lie just outside
+        # the space's); a torch env's bounds as tensors, per action dtype, when first used
         self._box_dtype = np.dtype(act_space.dtype) if self.box_action else None
         if self.box_action:
             self._box_bounds = (np.asarray(act_space.low), np.asarray(act_space.high))
+        self._box_tensors: dict[torch.dtype, tuple[torch.Tensor, torch.Tensor]] = {}
         discrete_obs = isinstance(obs_space, (spaces.Discrete, spaces.MultiBinary))
         self.obs_dtype = torch.long if discrete_obs else torch.float32
         self._obs_start = int(obs_space.start) if isinstance(obs_space, spaces.Discrete) else 0
@@ -130,10 +151,10 @@ class TorchVectorEnv:
             action = action + self._action_start
         if not self.batched:
             action = action.cpu().numpy()
-            if self._box_dtype is not None and action.dtype != self._box_dtype:
-                if np.issubdtype(self._box_dtype, np.integer) and action.dtype.kind == "f":
-                    action = np.rint(action)
-                action = np.clip(action.astype(self._box_dtype), *self._box_bounds)
+            if self.box_action:
+                action = self._in_box(action)
+        elif self.box_action:
+            action = self._in_box_tensor(action)
         obs, reward, terminated, truncated, info = self.env.step(action)
         obs = self._obs(obs)
         if "_final_obs" in info:
@@ -145,6 +166,35 @@ class TorchVectorEnv:
             self._tensor(truncated, torch.bool),
             info,
         )
+
+    def _in_box(self, action: np.ndarray) -> np.ndarray:
+        """A numpy env's ``Box`` action ``[B, *shape]``: in the space's dtype (a float one
+        rounded for an integer space) and clipped to its bounds; a new array (``action``
+        may share the learner's tensor)."""
+        if action.dtype != self._box_dtype:
+            if np.issubdtype(self._box_dtype, np.integer) and action.dtype.kind == "f":
+                action = np.rint(action)
+            action = action.astype(self._box_dtype)
+        return np.clip(action, *self._box_bounds)
+
+    def _in_box_tensor(self, action: torch.Tensor) -> torch.Tensor:
+        """A torch env's ``Box`` action ``[B, *shape]`` clipped to the space's bounds (an
+        integer tensor to the integers inside them)."""
+        if not action.dtype.is_floating_point:
+            low, high = (
+                torch.as_tensor(b, dtype=torch.float64, device=action.device)
+                for b in self._box_bounds
+            )
+            return torch.clamp(action.double(), low.ceil(), high.floor()).to(action.dtype)
+        bounds = self._box_tensors.get(action.dtype)
+        if bounds is None:
+            bounds = tuple(
+                _inward(torch.as_tensor(b, dtype=torch.float64), action.dtype, side)
+                for b, side in zip(self._box_bounds, (1.0, -1.0), strict=True)
+            )
+            bounds = tuple(b.to(action.device) for b in bounds)
+            self._box_tensors[action.dtype] = bounds
+        return torch.clamp(action, *bounds)
 
     def _final_obs(self, obs: torch.Tensor, info: dict) -> dict:
         """``info`` with ``final_obs`` a ``[B, ...]`` tensor and ``_final_obs`` bool ``[B]``."""

@@ -24,6 +24,7 @@ def small(**kw):
             "agent": Wire(QLambda(1, 3), ["features"]),
         },
         output="agent",
+        unused="allow",  # (the critic learns beside the agent, which does not read it)
         **kw,
     )
 

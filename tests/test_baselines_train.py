@@ -223,6 +223,30 @@ def test_pick_best_ranks_by_failures_then_steps(tmp_path, capsys):
     assert rows[0]["job"].startswith("2-") and rows[1]["job"].startswith("0-")
 
 
+def test_the_best_line_names_only_a_finished_job(tmp_path, capsys):
+    """A sweep whose jobs were all stopped (or are still running, or failed) printed
+    "best: job N" of a stopped one; the status is run_status's, the one rule."""
+    root = tmp_path / "sweep"
+    fake_job(root, 0, {"baseline.eta": 0.1}, {0: [50, 40]}, interrupted=True)
+    fake_job(root, 1, {"baseline.eta": 1}, {0: [60]}, finished=False)
+    fake_job(root, 2, {"baseline.eta": 2}, {0: [5]}, error="diverged: boom")
+    # a summary of a divergence without error.txt (a single run the guard stopped)
+    fake_job(root, 3, {"baseline.eta": 5}, {0: [9]}, interrupted=True, stopped_by="divergence")
+    rows = sweep.main([str(root)])
+    assert {r["job"][0]: r["status"] for r in rows} == {
+        "0": "incomplete", "1": "incomplete", "2": "error", "3": "error",
+    }  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "best: job" not in printed
+    assert "best: none, no job has finished (2 incomplete, 2 error)" in printed
+    # a finished job is named again, before the stopped one that ran faster
+    fake_job(root, 4, {"baseline.eta": 9}, {0: [70, 70]})
+    rows = sweep.main([str(root)])
+    assert rows[0]["job"].startswith("4-") and "best: job 4: baseline.eta=9" in (
+        capsys.readouterr().out
+    )
+
+
 def test_a_small_sweep_runs_and_is_ranked(tmp_path):
     root = tmp_path / "multirun"
     train(

@@ -155,3 +155,44 @@ def test_python_train_py_env_x_runs_as_written(env, tmp_path):
     """``python train.py env=X`` with no other override (the default budget)."""
     result = train(f"env={env}", "logger.progress=false", cwd=tmp_path, check=False, timeout=3600)
     assert result.returncode == 0, result.stderr
+
+
+def _needs_a_missing_package(**kwargs):
+    import gymnasium as gym
+
+    raise gym.error.DependencyNotInstalled(
+        "Box2D is not installed, you can install it by run `pip install swig` followed by "
+        '`pip install "gymnasium[box2d]"`'
+    )
+
+
+def _imports_a_missing_module(**kwargs):
+    import h44_no_such_module  # noqa: F401
+
+
+@pytest.mark.parametrize(
+    ("entry_point", "said"),
+    [
+        (_needs_a_missing_package, 'pip install "gymnasium[box2d]"'),
+        (_imports_a_missing_module, "No module named 'h44_no_such_module'"),
+    ],
+)
+def test_an_env_whose_optional_package_is_missing_is_a_config_error(entry_point, said):
+    """LunarLander-v3 without Box2D was a traceback through Hydra; now a config error that
+    names env.id and keeps Gymnasium's word on what to install (train.py exits 2 on it)."""
+    import gymnasium as gym
+
+    env_id = f"H44{entry_point.__name__.title().replace('_', '')}-v0"
+    gym.register(env_id, entry_point=entry_point)
+    try:
+        cfg = task(composed("env=gym", f"env.id={env_id}", "trainer.trials=2"))
+        validate(cfg)
+        with pytest.raises(ConfigError) as error:
+            build_env(cfg)
+    finally:
+        gym.registry.pop(env_id)
+    message = str(error.value)
+    assert message.startswith(
+        f"env.id={env_id!r}: the environment needs a package that is not installed: "
+    )
+    assert said in message

@@ -1056,7 +1056,10 @@ def test_an_eager_node_after_a_fused_segment_reads_this_steps_outputs():
             "critic": Wire(TDCritic(kernel=kernel), ["cat"]),
             "out": Wire(BernoulliActor(2, kernel=kernel), ["cat"], critic="critic"),
         }
-        return CoagentNetwork(nodes, "out", observation_space=_space(2), batch_size=B, seed=2)
+        # ('e1' acts and learns, eager, before the fused segment; nothing reads it)
+        return CoagentNetwork(
+            nodes, "out", unused="allow", observation_space=_space(2), batch_size=B, seed=2
+        )
 
     eager, mixed = network("eager"), network("auto")
     assert mixed.kernels() == {

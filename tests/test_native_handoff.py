@@ -89,7 +89,9 @@ def _network(kernel: str, *, stochastic=True, obs_space=None, mux_on_obs=False):
             "lidar": Wire(BasisNode("identity", low=-1.0, high=1.0), ["obs"]),
             "critic": Wire(TDCritic(kernel=kernel), ["lidar"]),
         }
-        return CoagentNetwork(nodes, "lidar", observation_space=obs_space, batch_size=B, seed=1)
+        return CoagentNetwork(  # (a critic that learns beside the output, read by nothing)
+            nodes, "lidar", unused="allow", observation_space=obs_space, batch_size=B, seed=1
+        )
     nodes = {
         "f": Wire(QLambda(20, 2, init_std=1.0, tie_break="first", kernel=kernel), ["obs"]),
         "critic": Wire(TDCritic(normalize_step=True, kernel=kernel), ["f"]),
@@ -233,7 +235,8 @@ def test_discrete_observations_reach_the_kernels_as_integers(as_float):
     space = spaces.MultiBinary(6)
     nets = [CoagentNetwork({"q": Wire(QLambda(4, 3, kernel=k), ["obs"]),
                             "critic": Wire(TDCritic(kernel=k), ["obs"])},
-                           "q", observation_space=space, batch_size=B, seed=0)
+                           "q", unused="allow",  # (the critic: read by nothing)
+                           observation_space=space, batch_size=B, seed=0)
             for k in ("eager", "auto")]  # fmt: skip
     assert nets[1].kernels() == {"q": "native", "critic": "native"}
     g = torch.Generator().manual_seed(0)

@@ -133,7 +133,10 @@ def apca_network(k=1):
         "b": Wire(BernoulliActor(1, **unit), [], critic="critic"),
     }
     apca = {"k": k, "groups": [["a"], ["b"]]}
-    return CoagentNetwork(nodes, "a", apca=apca, observation_space=OBS, batch_size=1)
+    # (b learns in its turns but does not act: the output is a's)
+    return CoagentNetwork(
+        nodes, "a", apca=apca, unused="allow", observation_space=OBS, batch_size=1
+    )
 
 
 def test_apca_clears_a_groups_traces_when_its_turn_begins():

@@ -17,7 +17,7 @@ from coagents.nodes.concat import Concat
 from coagents.nodes.multiplexer import Multiplexer
 from coagents.nodes.one_hot import OneHot
 from coagents.nodes.random_features import RandomFeatures
-from coagents.spaces import check_action_space, spec_from_space
+from coagents.spaces import ActionBoundsWarning, check_action_space, spec_from_space
 
 F64 = torch.float64
 
@@ -283,4 +283,6 @@ def test_action_space_checks_refuse_mismatched_outputs():
     with pytest.raises(ValueError, match="real"):
         check_action_space(OutputSpec((2,), n_actions=2), spaces.Box(-1.0, 1.0, (2,)), "net")
     check_action_space(OutputSpec((1,), n_actions=3), spaces.Discrete(3), "net")
-    check_action_space(OutputSpec((2,)), spaces.Box(-1.0, 1.0, (2,)), "net")
+    # an unbounded real output fits a bounded Box, with a warning (its actions are clipped)
+    with pytest.warns(ActionBoundsWarning, match="net: its declared bounds"):
+        check_action_space(OutputSpec((2,)), spaces.Box(-1.0, 1.0, (2,)), "net")

@@ -20,8 +20,11 @@ from tests.helpers import DAMAGED_TABLES
 
 
 def write_run(path, steps, task=None, overrides=None, censored=()):
-    """``steps``: {trial: [length per episode]}; ``censored``: (trial, episode) pairs."""
+    """A finished run (its ``summary.json`` written as the trainer ends one): ``steps``:
+    {trial: [length per episode]}; ``censored``: (trial, episode) pairs."""
     path.mkdir(parents=True)
+    summary = {"episodes": max(map(len, steps.values())), "interrupted": False}
+    (path / "summary.json").write_text(json.dumps(summary))
     rows = [
         {
             "trial": t,
@@ -76,7 +79,7 @@ def test_a_sweep_is_one_curve_per_config_with_the_spread_over_seeds(tmp_path):
 def test_labels_follow_the_task_and_files_are_named_after_them(tmp_path, monkeypatch):
     calls = []
 
-    def record(curves, out, label, window, title):
+    def record(curves, out, label, window, title, **kwargs):
         calls.append((out.name, label, window, title))
         return out
 
@@ -180,7 +183,7 @@ def test_an_unwritable_output_directory_is_one_line_naming_the_figure(
         f"[plot] cannot write {run / 'episode_length.png'}: Read-only file system (choose a "
         "writable directory with --out)"
     ]
-    assert sorted(p.name for p in run.iterdir()) == ["metrics.jsonl", "task.json"]
+    assert sorted(p.name for p in run.iterdir()) == ["metrics.jsonl", "summary.json", "task.json"]
 
 
 # -- short, uneven and mixed runs (review of what a researcher does with finished runs) ---------
@@ -218,7 +221,7 @@ def test_a_run_of_one_episode_is_drawn_as_a_point_on_whole_episode_ticks():
 
 def test_a_sweep_over_two_tasks_is_titled_and_labelled_for_both(tmp_path, monkeypatch):
     calls = []
-    monkeypatch.setattr(plot, "plot_metric", lambda c, out, label, w, title: calls.append(
+    monkeypatch.setattr(plot, "plot_metric", lambda c, out, label, w, title, **kw: calls.append(
         (label, title)) or out)  # fmt: skip
     sweep = tmp_path / "sweep"
     for job, (name, task, env) in enumerate(

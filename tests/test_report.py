@@ -161,7 +161,9 @@ def test_a_run_file_that_is_not_data_is_one_line_in_every_report_and_runs_nothin
         with pytest.raises(SystemExit) as info:
             command(argv)
         line = _one_line(capsys, info, 2)
+        # (the report and the sensitivity tables ask first whether the run is complete)
         assert f"{config} is not a readable YAML file" in line or (
-            command is main and f"{run / 'summary.json'} is not a readable JSON file" in line
+            command in (main, sensitivity.main)
+            and f"{run / 'summary.json'} is not a readable JSON file" in line
         ), line
     assert not marker.exists()

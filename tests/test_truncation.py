@@ -187,6 +187,7 @@ def test_network_bootstraps_each_replica_by_how_its_episode_ended():
             "critic": Wire(TDCritic(alpha=0.1, gamma=0.9, lam=0.8), ["obs"]),
         },
         output="q",
+        unused="allow",  # (the critic learns beside q, which does not read it)
         observation_space=spaces.Box(-5.0, 5.0, (1,)),
         batch_size=3,
     )

@@ -28,7 +28,7 @@ DANGLING = "+network.nodes.extra={module:{_target_:coagents.units.TDCritic},inpu
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        ((DANGLING,), "network.nodes.extra: no path to the output 'action'"),
+        ((DANGLING,), "network: node 'extra': no path to the output 'action'"),
         (("logger.primitives_node=nothere",), "logger.primitives_node: the learner has no node"),
         (("logger.primitives_node=agent",), "node 'agent' \\(QLambda\\) holds no motor"),
         (("+trainer.episdoes=5",), "trainer.episdoes: no such setting .*did you mean trainer.e"),

@@ -12,12 +12,16 @@ Every job directory under ``DIR`` (one holding ``.hydra/overrides.yaml``, as
   ``--last`` episodes (0: all of them); the job's score is the mean of these
   over its trials that did not fail, with the standard error across trials;
 - ``summary.json``: which trials failed (the paper's rule, a trial that
-  finishes no episode in ``trainer.failure_steps`` steps), were step-capped,
-  and whether the run finished; a job with ``error.txt`` (a config error or a
-  divergence) or no summary yet is reported as such.
+  finishes no episode in ``trainer.failure_steps`` steps), were step-capped;
+- the job's status, by the rule every tool that aggregates runs applies
+  (:func:`coagents.run_dir.run_status`): ``done`` (complete), ``incomplete``
+  (stopped, still running, killed, a resume not finished) or ``error`` (a
+  config error, a crash or a divergence).
 
 Ranking (``--rank``), best first; finished jobs before unfinished ones, jobs
-with errors last:
+with errors last. The ``best:`` line names the best *finished* job; where none
+has finished it says so (the table still ranks the others by their episodes
+so far, marked):
 
 - ``failures`` (default): the lower failure rate first, then fewer steps: a
   setting that loses trials is worse than one that does not;
@@ -40,9 +44,18 @@ import re
 from pathlib import Path
 
 from coagents.metrics import read_metrics
+from coagents.run_dir import COMPLETE, DIVERGED, FAILED, STOPPED, UNFINISHED, run_status
 
 RANKS = ("failures", "steps", "penalized")
 STATUS_ORDER = {"done": 0, "incomplete": 1, "error": 2}
+#: a job's status in the ranking, from :func:`coagents.run_dir.run_status`'s state
+STATUS_OF_RUN = {
+    COMPLETE: "done",
+    STOPPED: "incomplete",
+    UNFINISHED: "incomplete",
+    DIVERGED: "error",
+    FAILED: "error",
+}
 
 
 def find_jobs(root: Path) -> list[Path]:
@@ -85,7 +98,6 @@ def _failure_steps(job: Path) -> float:
 def summarise_job(job: Path, last: int) -> dict:
     """One row of the ranking for the job in ``job``."""
     row: dict = {"job": job.name, "path": str(job), "params": read_overrides(job)}
-    error = job / "error.txt"
     summary_path = job / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
     try:
@@ -96,13 +108,13 @@ def summarise_job(job: Path, last: int) -> dict:
         trials = int(summary["trials"])
         failed = set(summary.get("failed_trials", []))
         capped = set(summary.get("step_capped_trials", []))
-        status = "incomplete" if summary.get("interrupted") else "done"
     else:
         trials = 1 + max((r["trial"] for r in rows), default=-1)
-        failed, capped, status = set(), set(), "incomplete"
-    if error.is_file():
-        status = "error"
-        row["error"] = error.read_text().strip().splitlines()[0][:200]
+        failed, capped = set(), set()
+    run = run_status(job)
+    status = STATUS_OF_RUN[run.state]
+    if status == "error":
+        row["error"] = run.detail[:200]
     per_trial: dict[int, list[int]] = {t: [] for t in range(trials)}
     for r in rows:
         per_trial.setdefault(r["trial"], []).append(r["steps"])
@@ -260,9 +272,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     print(format_table(rows, args.top))
     best = rows[0]
-    if best["status"] != "error":
+    if best["status"] == "done":
         params = " ".join(f"{k}={v}" for k, v in best["params"].items())
         print(f"best: job {best['job'].split('-', 1)[0]}: {params}")
+    else:  # (finished jobs rank first: none has finished)
+        counts = ", ".join(
+            f"{sum(r['status'] == s for r in rows)} {s}" for s in ("incomplete", "error")
+        )
+        print(f"best: none, no job has finished ({counts}); resume or rerun them first")
     print(f"wrote {csv_path} and {json_path}")
     return rows
 

@@ -24,7 +24,7 @@ class Concat(Node):
         self.dtype = torch.long if self.n_actions is not None else ctx.dtype
         size = sum(spec.features for spec in inputs)
         low = high = None
-        if self.n_actions is None and all(s.low is not None for s in inputs):
+        if self.n_actions is None and all(s.low is not None and s.high is not None for s in inputs):
             low = torch.cat([_bound(s, s.low) for s in inputs])
             high = torch.cat([_bound(s, s.high) for s in inputs])
         self.output = OutputSpec((size,), n_actions=self.n_actions, low=low, high=high)

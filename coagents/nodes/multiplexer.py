@@ -57,7 +57,9 @@ class Multiplexer(Node):
                     f"[G, ...], got shape {grouped.shape}"
                 )
             self.n_groups = grouped.shape[0]
-            out = OutputSpec(grouped.shape[1:], n_actions=grouped.n_actions)
+            out = OutputSpec(
+                grouped.shape[1:], n_actions=grouped.n_actions, **_hull([grouped], self.n_groups)
+            )
         else:
             self.n_groups = len(sources)
             first = sources[0]
@@ -67,7 +69,7 @@ class Multiplexer(Node):
                         f"node '{ctx.name}' (Multiplexer): source {i} is {spec.describe()} "
                         f"but source 0 is {first.describe()}; sources must match"
                     )
-            out = OutputSpec(first.shape, n_actions=first.n_actions)
+            out = OutputSpec(first.shape, n_actions=first.n_actions, **_hull(sources, 1))
         if selector.n_actions != self.n_groups:
             raise ValueError(
                 f"node '{ctx.name}' (Multiplexer): the selector takes {selector.n_actions} "
@@ -116,3 +118,20 @@ class Multiplexer(Node):
             (choice == g).view(-1, *([1] * len(spec.shape))).expand(-1, *spec.shape)
             for g, spec in enumerate(source_specs)
         ]
+
+
+def _hull(sources: list[OutputSpec], groups: int) -> dict:
+    """``low``/``high`` of the output ``[m]`` of real sources that all have bounds:
+    the smallest low and largest high over the ``groups`` groups of each source and
+    over the sources (whichever is selected stays inside them); else none."""
+    if any(s.n_actions is not None or s.low is None or s.high is None for s in sources):
+        return {}
+    bounds = {}
+    for side, pick in (("low", torch.amin), ("high", torch.amax)):
+        rows = [
+            torch.as_tensor(getattr(s, side), dtype=torch.float64).flatten()
+            .expand(s.numel).reshape(groups, -1)
+            for s in sources
+        ]  # fmt: skip
+        bounds[side] = pick(torch.cat(rows), dim=0)
+    return bounds

@@ -27,6 +27,8 @@ Q units do) and draw nothing.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from coagents.node import BuildContext, Node, OutputSpec
@@ -53,8 +55,8 @@ class RandomFeatures(Node):
             raise ValueError(f"RandomFeatures: n_features must be an int >= 1, got {n_features!r}")
         if kind not in KINDS:
             raise ValueError(f"RandomFeatures: kind must be one of {list(KINDS)}, got {kind!r}")
-        if std <= 0:
-            raise ValueError(f"RandomFeatures: std must be > 0, got {std}")
+        if not (math.isfinite(std) and std > 0):  # (NaN fails no comparison)
+            raise ValueError(f"RandomFeatures: std must be a finite number > 0, got {std}")
         self.n_features, self.kind, self.std, self.bias = n_features, kind, float(std), bool(bias)
         self.stochastic = kind == "coin"
 

@@ -65,8 +65,10 @@ class Population(Node):
         self.n_units = math.prod(self.unit_shape)
         self.bias = bool(bias)
         self.declared_in_features = in_features
-        if init_std < 0:
-            raise ValueError(f"{type(self).__name__}: init_std must be >= 0, got {init_std}")
+        if not (math.isfinite(init_std) and init_std >= 0):  # (NaN fails no comparison)
+            raise ValueError(
+                f"{type(self).__name__}: init_std must be a finite number >= 0, got {init_std}"
+            )
         self.init_std = float(init_std)
         self.in_features = 0
         self.input_dim = 0

@@ -32,7 +32,11 @@ Choices where the sources leave room:
 - **Bounds.** With ``low``/``high`` the *executed* action (the output) is
   ``clip(a, low, high)``, but the score is taken at the sampled ``a``: the
   policy that is improved is the Gaussian that was sampled; clipping is part
-  of the environment's response to it.
+  of the environment's response to it. Without bounds (or with bounds wider
+  than a ``Box`` action space's) the env still gets ``clip(a)`` to the space's
+  bounds, and the network warns at setup (:mod:`coagents.spaces`: the rule);
+  what the actor learns is the same, its output alone (what other nodes read)
+  is not clipped.
 - **Draws.** One uniform draw ``u`` per unit and step gives
   ``a = mu + sigma Phi^-1(u)`` (the inverse normal CDF), ``u`` kept inside
   ``[2^-25, 1 - 2^-24]``: samples within about 5.4 standard deviations.
@@ -185,6 +189,9 @@ class GaussianActor(Population):
         for name, bound in (("low", low), ("high", high)):
             value = None if bound is None else bound.to(ctx.device, ctx.dtype)
             self.register_buffer(f"action_{name}", value, persistent=False)
+        if low is not None or high is not None:  # (the spec: both sides, -inf/inf if open)
+            n = math.prod(self.unit_shape)
+            low, high = lowest.expand(n).clone(), highest.expand(n).clone()
         self.output = OutputSpec(self.unit_shape, low=low, high=high)
         return self.output
 

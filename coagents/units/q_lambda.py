@@ -35,6 +35,7 @@ of maximal value, with no draws (ties go to the lowest index, whatever
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -125,6 +126,8 @@ class QLambda(Population):
         self.tie_break = _check_choice(tie_break, ("random", "first"), "tie_break")
         if init_value != 0 and not bias:
             raise ValueError("QLambda: init_value sets the bias weights, so it needs bias=True")
+        if not math.isfinite(init_value):
+            raise ValueError(f"QLambda: init_value must be a finite number, got {init_value}")
         self.init_value = float(init_value)
         if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 2:
             raise ValueError(f"QLambda: n_actions must be an int >= 2, got {n_actions!r}")
