@@ -20,6 +20,7 @@ copies them into ``summary.json``).
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from pathlib import Path
@@ -72,6 +73,15 @@ def use_fast_checksums() -> bool:
 _PLAIN_NUMBERS = (float, int, bool)
 
 
+@functools.cache
+def _summary_value():
+    """TensorBoard's ``Summary.Value`` (imported once: an import statement in
+    :func:`scalar_values` costs more than the proto, a dozen times a step)."""
+    from tensorboard.compat.proto.summary_pb2 import Summary
+
+    return Summary.Value
+
+
 def scalar_values(tag: str, value) -> list:
     """The ``Summary.Value`` protos of ``torch.utils.tensorboard.summary.scalar(tag, value)``.
 
@@ -79,10 +89,8 @@ def scalar_values(tag: str, value) -> list:
     directly (``scalar`` goes through a numpy array, microseconds a value, a
     dozen values per step late in a run); anything else goes to ``scalar`` itself.
     """
-    from tensorboard.compat.proto.summary_pb2 import Summary
-
     if type(value) in _PLAIN_NUMBERS:
-        return [Summary.Value(tag=tag, simple_value=float(value))]
+        return [_summary_value()(tag=tag, simple_value=float(value))]
     from torch.utils.tensorboard.summary import scalar
 
     return list(scalar(tag, value).value)

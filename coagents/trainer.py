@@ -233,7 +233,8 @@ class Trainer:
     def _fresh_state(self) -> None:
         B, device = self.trials, self.env.device
         self.step = 0
-        self.episode = torch.zeros(B, dtype=torch.long)  # finished episodes per trial (CPU)
+        self.episodes_done = [0] * B  # finished episodes per trial (Python ints: no tensor work
+        # at every episode end)
         self.status = [RUNNING] * B
         self.stats = EpisodeStats(B, device, self.task)
         self.trial_steps = torch.zeros(B, dtype=torch.long, device=device)
@@ -249,6 +250,11 @@ class Trainer:
         self._final_keys = ("steps", "return", *(m.key for m in self.task.metrics))
         self._final_rows: dict[tuple[int, int], tuple[float, ...]] | None = {}
 
+    @property
+    def episode(self) -> torch.Tensor:
+        """Finished episodes per trial: int64 ``[B]`` on the CPU (a copy of ``episodes_done``)."""
+        return torch.tensor(self.episodes_done, dtype=torch.long)
+
     def _live_mask(self) -> torch.Tensor:
         return torch.tensor([s == RUNNING for s in self.status], device=self.env.device)
 
@@ -261,7 +267,7 @@ class Trainer:
             "action": action,
             "trainer": {
                 "step": self.step,
-                "episode": self.episode,
+                "episode": self.episode,  # (a tensor, as checkpoints have always held it)
                 "episodes_setting": self.settings.episodes,
                 "status": list(self.status),
                 "stats": self.stats.state_dict(),
@@ -291,7 +297,7 @@ class Trainer:
         t = checkpoint["trainer"]
         device = self.env.device
         self.step = int(t["step"])
-        self.episode = t["episode"].cpu()
+        self.episodes_done = [int(e) for e in t["episode"].tolist()]
         self.status = list(t["status"])
         if "stats" not in t:
             raise RuntimeError(
@@ -315,9 +321,9 @@ class Trainer:
     def _extend(self, action: torch.Tensor) -> torch.Tensor:
         """Reopen trials that were done only by an episode count smaller than the settings'."""
         target = self.settings.episodes
-        counts = self.episode.tolist()
+        counts = self.episodes_done
         reopen = [s == DONE and e < target for s, e in zip(self.status, counts, strict=True)]
-        for trial, e in enumerate(self.episode.tolist()):
+        for trial, e in enumerate(counts):
             if self.status[trial] == RUNNING and e >= target:
                 self.status[trial] = DONE
         if not any(reopen):
@@ -407,7 +413,7 @@ class Trainer:
         done_target = self.settings.episodes * self.trials
         bar = tqdm(
             total=done_target,
-            initial=int(self.episode.sum()),
+            initial=sum(self.episodes_done),
             unit="ep",
             disable=not self.settings.progress,
             dynamic_ncols=True,
@@ -423,6 +429,7 @@ class Trainer:
         live = self._live_mask()
         self._live_f = live.double()
         any_live = bool(live.any())  # changes only when an episode ends: no per-step sync
+        live_for = list(self.status)  # (the statuses `live` was made from)
         try:
             while any_live:
                 if self._stop_reason is not None:
@@ -432,9 +439,11 @@ class Trainer:
                 if check_every and self.step % check_every == 0:
                     self.check_parameters()
                 if ended:
-                    live = self._live_mask()
-                    self._live_f = live.double()
-                    any_live = bool(live.any())
+                    if self.status != live_for:  # (a trial stopped: most ends stop none)
+                        live = self._live_mask()
+                        self._live_f = live.double()
+                        any_live = bool(live.any())
+                        live_for = list(self.status)
                     progress = self._progress()
                     every = self.settings.eval_every
                     if every and progress // every > self._last_eval // every and any_live:
@@ -467,7 +476,7 @@ class Trainer:
         """Episodes finished by the slowest trial (stopped trials count as complete)."""
         counts = [
             self.settings.episodes if s != RUNNING else int(e)
-            for s, e in zip(self.status, self.episode.tolist(), strict=True)
+            for s, e in zip(self.status, self.episodes_done, strict=True)
         ]
         return min(counts)
 
@@ -612,7 +621,7 @@ class Trainer:
                 stopped.setdefault(i, STEP_CAP)
         steps = self.stats.steps.tolist()
         censored = [i for i in sorted(stopped) if i not in finished and steps[i] > 0]
-        episodes = self.episode.tolist()  # (Python ints: no tensor indexing per trial)
+        episodes = self.episodes_done
         fields = {}
         for trial in finished + censored:
             fields[trial] = {
@@ -631,8 +640,6 @@ class Trainer:
             episodes[trial] += 1
             if episodes[trial] >= self.settings.episodes:
                 self.status[trial] = DONE
-        if finished:
-            self.episode = torch.tensor(episodes, dtype=torch.long)
         for trial, status in stopped.items():
             if self.status[trial] == RUNNING:
                 self.status[trial] = status
@@ -653,7 +660,7 @@ class Trainer:
         """Log the rows of one step's ended episodes; ``total``: episodes finished in all."""
         step = self.step
         if total is None:
-            total = int(self.episode.sum())
+            total = sum(self.episodes_done)
         scalars = []
         for row in rows:
             trial = padded(row["trial"], self.trials)
@@ -714,7 +721,7 @@ class Trainer:
 
     def _maybe_log_model(self, before: int, total: int | None = None) -> None:
         """Histograms and images every ``*_every`` episodes of the trials' mean progress."""
-        total = int(self.episode.sum()) if total is None else total
+        total = sum(self.episodes_done) if total is None else total
         per_round = self.trials
 
         def crossed(every: int) -> bool:
@@ -838,7 +845,7 @@ class Trainer:
                         "episode": count[i],
                         "terminated": bool(terminated[i]),
                         "censored": bool(cut[i]),
-                        "train_episodes": int(self.episode[i]),
+                        "train_episodes": self.episodes_done[i],
                         "global_step": self.step,
                         "wall_time": wall,
                     }
@@ -972,7 +979,7 @@ class Trainer:
             "status": list(self.status),
             "failed_trials": [i for i, s in enumerate(self.status) if s == FAILED],
             "step_capped_trials": [i for i, s in enumerate(self.status) if s == STEP_CAP],
-            "episodes_done": self.episode.tolist(),
+            "episodes_done": list(self.episodes_done),
             "censored_episodes": self.censored,
             "interrupted": stopped_by is not None,
             "stopped_by": stopped_by,

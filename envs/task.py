@@ -47,10 +47,18 @@ MAX_STEP_LENGTH = MAX_SPEED * DT
 SPEED_SAMPLES, SPEED_SEED = 256, 12345
 
 
+#: the goal as a tensor, by (device, dtype): made once (this runs at every episode end)
+_GOALS: dict[tuple[torch.device, torch.dtype], torch.Tensor] = {}
+
+
 def straight_line_steps(positions: torch.Tensor) -> torch.Tensor:
     """``ceil((|p - (5, 5)| - 1) / 0.398)`` for positions ``[N, 2]``: float64 ``[N]``."""
-    distance = positions - torch.tensor(GOAL, device=positions.device, dtype=positions.dtype)
-    return torch.ceil((distance.norm(dim=-1).double() - GOAL_RADIUS) / MAX_STEP_LENGTH)
+    key = (positions.device, positions.dtype)
+    goal = _GOALS.get(key)
+    if goal is None:
+        goal = _GOALS[key] = torch.tensor(GOAL, device=positions.device, dtype=positions.dtype)
+    distance = torch.linalg.vector_norm(positions - goal, dim=-1).double()
+    return distance.sub_(GOAL_RADIUS).div_(MAX_STEP_LENGTH).ceil_()
 
 
 def expected_primitive_speeds(velocity, probabilities: torch.Tensor) -> torch.Tensor:

@@ -275,6 +275,39 @@ def test_step_cap_and_failure_write_censored_rows(tmp_path):
     assert summary["episodes_done"] == [0, 1, 7] and summary["censored_episodes"] == 2
 
 
+class MaskRecorder(FakeLearner):
+    """A FakeLearner that records the ``mask`` of every learn call."""
+
+    def __init__(self, batch: int) -> None:
+        super().__init__(batch)
+        self.masks: list[list[bool]] = []
+
+    def learn(self, reward, terminated, truncated=None, *, mask=None):
+        self.masks.append(mask.tolist())
+        return super().learn(reward, terminated, truncated, mask=mask)
+
+
+def test_a_done_trial_stops_learning_at_the_step_it_is_done(tmp_path):
+    """Copy 0 ends an episode every step, copy 1 every 3: with 4 episodes each, copy 0 is
+    done after step 4 and copy 1 after step 12. The learn mask (the live trials) drops
+    copy 0 from step 5 on, no row of a fifth episode is written, and the episode counts
+    (``episodes_done``, and ``episode``: a copy of them as a tensor) stop at 4."""
+    settings = TrainerSettings(episodes=4, progress=False, failure_steps=None)
+    learner = MaskRecorder(2)
+    trainer, _, _ = counter_trainer(tmp_path, [1, 3], settings, learner=learner)
+    summary = trainer.run()
+    assert learner.masks == [[True, True]] * 4 + [[False, True]] * 8
+    rows = read_metrics(tmp_path)
+    assert sorted((r["trial"], r["episode"]) for r in rows) == [
+        (t, e) for t in (0, 1) for e in range(4)
+    ]
+    assert summary["episodes_done"] == [4, 4] and trainer.episodes_done == [4, 4]
+    counts = trainer.episode
+    assert counts.dtype == torch.long and counts.tolist() == [4, 4]
+    counts[0] = 0  # (a copy: the trainer's counts are its own)
+    assert trainer.episodes_done == [4, 4]
+
+
 # -- TensorBoard ----------------------------------------------------------------------------
 def test_resume_keeps_every_episode_point_in_tensorboard(tmp_path):
     """Issue 14.7: the episode that ends at the checkpoint's step is not purged on resume."""
