@@ -20,7 +20,6 @@ copies them into ``summary.json``).
 
 from __future__ import annotations
 
-import functools
 import time
 import warnings
 from pathlib import Path
@@ -73,27 +72,21 @@ def use_fast_checksums() -> bool:
 _PLAIN_NUMBERS = (float, int, bool)
 
 
-@functools.cache
-def _summary_value():
-    """TensorBoard's ``Summary.Value`` (imported once: an import statement in
-    :func:`scalar_values` costs more than the proto, a dozen times a step)."""
-    from tensorboard.compat.proto.summary_pb2 import Summary
-
-    return Summary.Value
-
-
-def scalar_values(tag: str, value) -> list:
-    """The ``Summary.Value`` protos of ``torch.utils.tensorboard.summary.scalar(tag, value)``.
+def add_scalar(summary, tag: str, value) -> None:
+    """Append to ``summary.value`` what ``torch.utils.tensorboard.summary.scalar(tag, value)``
+    holds (one ``Summary.Value``); a value ``scalar`` cannot take raises and adds nothing.
 
     For a Python number that is ``float(value)`` in ``simple_value``, made here
-    directly (``scalar`` goes through a numpy array, microseconds a value, a
-    dozen values per step late in a run); anything else goes to ``scalar`` itself.
+    directly, in place in ``summary`` (``scalar`` goes through a numpy array,
+    microseconds a value, and a proto made apart is copied into the summary;
+    a dozen values per step late in a run); anything else goes to ``scalar``.
     """
     if type(value) in _PLAIN_NUMBERS:
-        return [_summary_value()(tag=tag, simple_value=float(value))]
+        summary.value.add(tag=tag, simple_value=float(value))  # (float() first: may raise)
+        return
     from torch.utils.tensorboard.summary import scalar
 
-    return list(scalar(tag, value).value)
+    summary.value.extend(scalar(tag, value).value)
 
 
 class RunLogger:

@@ -85,7 +85,7 @@ from tqdm.auto import tqdm
 
 from coagents.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_atomic, write_text_atomic
 from coagents.episodes import EpisodeStats, finite_sum
-from coagents.logger import RunLogger, padded, scalar_values
+from coagents.logger import RunLogger, add_scalar, padded
 from coagents.metrics import MetricsTable, read_metrics
 from coagents.node import OutputSpec
 from coagents.spaces import check_action_space
@@ -707,15 +707,15 @@ class Trainer:
             return
         from tensorboard.compat.proto.summary_pb2 import Summary
 
-        values = []
+        summary = Summary()
         for tag, value in scalars:
             try:
-                values.extend(scalar_values(tag, value))
+                add_scalar(summary, tag, value)
             except Exception as error:  # noqa: BLE001  (logging never stops a run)
                 log._failed(tag, error)
-        if values:
+        if summary.value:
             try:
-                log.writer._get_file_writer().add_summary(Summary(value=values), step)
+                log.writer._get_file_writer().add_summary(summary, step)
             except Exception as error:  # noqa: BLE001
                 log._failed("charts", error)
 

@@ -1,6 +1,6 @@
 """The TensorBoard logger's fast paths write what TensorBoard's own code writes.
 
-``scalar_values`` builds the protos of ``torch.utils.tensorboard.summary.scalar``
+``add_scalar`` builds the protos of ``torch.utils.tensorboard.summary.scalar``
 without numpy, and ``masked_crc32c`` (the ``crc32c`` package) replaces the
 pure-Python checksum of TensorBoard's event writer: both are held to
 TensorBoard's functions byte for byte, and an event file written with them is
@@ -19,24 +19,36 @@ from tensorboard.compat.proto.summary_pb2 import Summary
 from tensorboard.compat.tensorflow_stub import pywrap_tensorflow
 from torch.utils.tensorboard.summary import scalar
 
-from coagents.logger import RunLogger, masked_crc32c, scalar_values, use_fast_checksums
+from coagents.logger import RunLogger, add_scalar, masked_crc32c, use_fast_checksums
 
 VALUES = [0, 1, -7, 2**40, True, False, 0.0, -0.0, 2.5, 1e-45, 3.4e38, 1e39, -1e300]
 VALUES += [math.inf, -math.inf, math.nan, torch.tensor(1.25), torch.tensor([3])]
 
 
 @pytest.mark.parametrize("value", VALUES, ids=repr)
-def test_scalar_values_are_the_protos_of_torch_scalar(value):
-    mine = Summary(value=scalar_values("charts/x", value)).SerializeToString()
-    assert mine == scalar("charts/x", value).SerializeToString()
+def test_add_scalar_adds_the_protos_of_torch_scalar(value):
+    mine = Summary()
+    add_scalar(mine, "charts/x", value)
+    assert mine.SerializeToString() == scalar("charts/x", value).SerializeToString()
 
 
-def test_a_value_scalar_cannot_take_fails_as_in_scalar():
+def test_several_scalars_in_one_summary_keep_their_order():
+    mine, pairs = Summary(), [("a", 1), ("b", 2.5), ("c", torch.tensor(3.0)), ("a", True)]
+    for tag, value in pairs:
+        add_scalar(mine, tag, value)
+    theirs = Summary(value=[v for tag, value in pairs for v in scalar(tag, value).value])
+    assert mine.SerializeToString() == theirs.SerializeToString()
+
+
+def test_a_value_scalar_cannot_take_fails_as_in_scalar_and_adds_nothing():
     for bad in ("fast", 10**400):
         with pytest.raises(Exception):  # noqa: B017  (whatever scalar raises, the caller records)
             scalar("charts/x", bad)
+        mine = Summary()
+        add_scalar(mine, "charts/ok", 1.0)
         with pytest.raises(Exception):  # noqa: B017
-            scalar_values("charts/x", bad)
+            add_scalar(mine, "charts/x", bad)
+        assert [v.tag for v in mine.value] == ["charts/ok"]
 
 
 def test_masked_crc32c_is_tensorboards_checksum():
