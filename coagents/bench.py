@@ -350,6 +350,7 @@ def trainer_breakdown(trials: int, steps: int) -> dict[str, float]:
     timed = [(label, owners[owner], method) for label, owner, method in TRAINER_PARTS]
     timed.append(("step", trainer.Trainer, "_step"))
     seconds: Counter = Counter()
+    calls: Counter = Counter()
     saved = [(cls, method, cls.__dict__[method]) for _, cls, method in timed]
 
     def timer(label, original):
@@ -359,6 +360,7 @@ def trainer_breakdown(trials: int, steps: int) -> dict[str, float]:
                 return original(*args, **kwargs)
             finally:
                 seconds[label] += time.perf_counter() - start
+                calls[label] += 1
 
         return wrapper
 
@@ -375,6 +377,11 @@ def trainer_breakdown(trials: int, steps: int) -> dict[str, float]:
     out["the rest of the step"] = 1e6 * seconds["step"] / n - sum(out.values())
     out["step total"] = 1e6 * seconds["step"] / n
     out["ref: trial-steps/s of the run (its summary)"] = summary["trial_steps_per_second"]
+    # (late in a run, when episodes are short, most steps end some trial's episode: there
+    # the cost per call matters, which the first steps of a run, measured here, show too)
+    ends = "episode ends: rows, logging, restarts"
+    out["ref: one step's episode ends, us per call"] = 1e6 * seconds[ends] / max(calls[ends], 1)
+    out["ref: steps with episode ends"] = calls[ends]
     return out
 
 

@@ -117,13 +117,19 @@ def test_trainer_breakdown_times_every_part_of_the_step_and_puts_the_trainer_bac
     }
     parts = trainer_breakdown(2, steps=40)
     labels = [label for label, _, _ in TRAINER_PARTS]
-    assert list(parts) == [*labels, "the rest of the step", "step total",
-                           "ref: trial-steps/s of the run (its summary)"]  # fmt: skip
+    per_call, calls = "ref: one step's episode ends, us per call", "ref: steps with episode ends"
+    rate = "ref: trial-steps/s of the run (its summary)"
+    assert list(parts) == [*labels, "the rest of the step", "step total", rate, per_call, calls]
+    # (the step cap of 40 censors both trials' episodes at the last step: at least one call;
+    # a call's cost is the per-step figure times the steps over the calls, so no less)
+    ends = "episode ends: rows, logging, restarts"
+    assert parts[calls] >= 1 and parts[calls] == int(parts[calls])
+    assert parts[per_call] >= parts[ends] * (1 - 1e-9)
     assert all(parts[label] > 0 for label in labels) and parts["the rest of the step"] >= 0
     assert sum(parts[k] for k in [*labels, "the rest of the step"]) == pytest.approx(
         parts["step total"]
     )
-    assert parts["ref: trial-steps/s of the run (its summary)"] > 0
+    assert parts[rate] > 0
     for name, method in before.items():
         owner = trainer.Trainer if name.startswith("_") else episodes.EpisodeStats
         assert owner.__dict__[name] is method, name
