@@ -74,6 +74,7 @@ statistics, the episode ends and the trainer's own rest
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -577,7 +578,11 @@ def main(argv: list[str] | None = None) -> dict:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object (the figures' lines go to stderr as each part ends)",
+    )
     parser.add_argument("--steps", type=int, default=20, help="timed steps per repeat")
     parser.add_argument("--repeats", type=int, default=40, help="repeats (the best counts)")
     parser.add_argument(
@@ -648,7 +653,9 @@ def main(argv: list[str] | None = None) -> dict:
             print_breakdown(tables)
         return tables
 
-    log = (lambda *a, **k: None) if args.json else print
+    # (with --json the figures' lines go to stderr as each part ends, the JSON alone to
+    # stdout: a full run takes minutes, and a silent one looks hung)
+    log = functools.partial(print, file=sys.stderr, flush=True) if args.json else print
     threads = torch.get_num_threads()
     results: dict = {
         "device": args.device,

@@ -78,9 +78,10 @@ def test_the_benchmark_refuses_bad_arguments():
             main(args)
 
 
-def test_processes_report_the_median_process_and_every_rate(monkeypatch):
+def test_processes_report_the_median_process_and_every_rate(monkeypatch, capsys):
     """``--processes 3``: each size in three fresh processes, the median one reported
-    whole (its own fields, not a mix), every process's rate listed."""
+    whole (its own fields, not a mix), every process's rate listed. With ``--json``
+    stdout holds the JSON alone and the figures' lines go to stderr."""
     from coagents import bench
 
     rates = iter([30.0, 10.0, 20.0])
@@ -96,6 +97,11 @@ def test_processes_report_the_median_process_and_every_rate(monkeypatch):
     monkeypatch.setattr(bench, "_child", fake_child)
     out = bench.main(["--json", "--trials", "2", "--skip", "loop,train,busy", "--processes", "3"])
     assert len(calls) == 3 and all("size" in c for c in calls)
+    printed = capsys.readouterr()
+    assert json.loads(printed.out) == out
+    assert "2 trial(s)" in printed.err and "the median of 3 fresh processes: 10, 20, 30" in (
+        printed.err
+    )
     size = out["size_2"]
     assert size["trial_steps_per_s"] == 20.0 == out["trial_steps_per_s_2"]
     assert size["peak_rss_mib"] == 20.0  # the median run's own figures
