@@ -701,4 +701,6 @@ def _plot(args, parser, out_dir: Path) -> list[Path]:
 
 
 if __name__ == "__main__":
-    main()
+    from coagents.cli import run_command
+
+    run_command(main)

@@ -333,4 +333,6 @@ def _write(args, runs: dict[str, Path], tables: dict[str, list[dict]], incomplet
 
 
 if __name__ == "__main__":
-    main()
+    from coagents.cli import run_command
+
+    run_command(main)

@@ -640,4 +640,6 @@ def main(argv: list[str] | None = None) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    from coagents.cli import run_command
+
+    run_command(main)

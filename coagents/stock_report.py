@@ -270,4 +270,6 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    from coagents.cli import run_command
+
+    run_command(main)

@@ -143,4 +143,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from coagents.cli import run_command
+
+    run_command(main)

@@ -309,4 +309,6 @@ def print_table(report: dict) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from coagents.cli import run_command
+
+    run_command(main)
