@@ -26,7 +26,7 @@ def run_command(main: Callable[[], object]) -> None:
     try:
         try:
             status = main()
-        finally:  # (also on SystemExit, e.g. argparse's --help: its text is still buffered)
+        finally:  # (also when main raises SystemExit: what it printed may still be buffered)
             sys.stdout.flush()  # (inside the try: the last write may be the one that fails)
     except BrokenPipeError:
         devnull = os.open(os.devnull, os.O_WRONLY)
