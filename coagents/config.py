@@ -239,16 +239,28 @@ def learner_key(cfg) -> str:
     return "baseline" if cfg.get("baseline") is not None else "network"
 
 
-def check_finite(node: Any, key: str) -> None:
-    """Every number under ``node`` must be finite (``nan`` and ``inf`` pass range checks)."""
+#: keys whose numbers may be infinite: bounds, where ``-inf``/``inf`` leave a side open (an
+#: actor's ``low``/``high``, e.g. GaussianActor's), but not a hyperparameter distribution's
+OPEN_BOUND_KEYS = frozenset({"low", "high"})
+
+
+def check_finite(node: Any, key: str, bound: bool = False) -> None:
+    """Every number under ``node`` must be finite (``nan`` and ``inf`` pass range checks),
+    but for ``-inf``/``inf`` under a key of :data:`OPEN_BOUND_KEYS` (``bound``) outside
+    a :mod:`coagents.hyper` distribution (whose draws must be finite numbers)."""
     if isinstance(node, dict):
+        drawn = str(node.get("_target_", "")).startswith("coagents.hyper.")
         for child_key, child in node.items():
-            check_finite(child, f"{key}.{child_key}" if key else str(child_key))
+            child_name = f"{key}.{child_key}" if key else str(child_key)
+            check_finite(child, child_name, child_key in OPEN_BOUND_KEYS and not drawn)
     elif isinstance(node, list | tuple):
         for index, child in enumerate(node):
-            check_finite(child, f"{key}[{index}]")
+            check_finite(child, f"{key}[{index}]", bound)
     elif isinstance(node, float) and not math.isfinite(node):
-        raise ConfigError(f"{key} must be a finite number, got {node}")
+        if bound and not math.isnan(node):
+            return
+        open_side = " (-inf or inf leave a bound open)" if bound else ""
+        raise ConfigError(f"{key} must be a finite number{open_side}, got {node}")
 
 
 def import_env_module(env_id: str, allow: AllowList) -> str:

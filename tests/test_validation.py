@@ -36,6 +36,8 @@ DANGLING = "+network.nodes.extra={module:{_target_:coagents.units.TDCritic},inpu
         (("network.nodes.agent.module.gamma=nan",), "network.nodes.agent.module.gamma must be a"),
         (("network.nodes.agent.module.alpha=inf",), "alpha must be a finite number, got inf"),
         (("env=cartpole", "network.features.lam.high=-inf"), "lam.high must be a finite"),
+        (("env=pendulum", "network=generic", "+network.actor.low=nan"), "low must be a finite"),
+        (("env=pendulum", "network=generic", "+network.actor.high=[nan]"), "high\\[0\\] must"),
         (("trainer.episodes=-3",), "trainer.episodes must be an integer >= 1, got -3"),
         (("seed=-1",), "seed must be an integer in \\[0, 2\\*\\*32 - 1\\], got -1"),
         (("seed=4294967296",), "seed must be an integer in"),
@@ -53,6 +55,16 @@ def test_refused_before_training_naming_the_key(tmp_path, overrides, message):
     with pytest.raises(ConfigError, match=message) as info:
         check_new_run(tmp_path, *overrides)
     assert "\n" not in str(info.value)
+
+
+def test_an_actor_bound_may_be_open_in_a_config(tmp_path):
+    """-inf/inf leave a side of an actor's bounds open (GaussianActor's ``low``/``high``), in
+    a config as in Python; a NaN there, or inf in a hyperparameter distribution, is refused
+    (above)."""
+    overrides = ("env=pendulum", "network=generic", "+network.actor.low=-inf")
+    experiment = check_new_run(tmp_path, *overrides)  # (train.log would note its wide bounds)
+    spec = experiment.learner.specs[experiment.learner.output_name]
+    assert spec.low.tolist() == [-float("inf")] and spec.high.tolist() == [2.0]
 
 
 @pytest.mark.parametrize("name", ["KS", "foo"])
