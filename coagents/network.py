@@ -387,8 +387,9 @@ class CoagentNetwork(_Node):
             message = (
                 f"node '{spare[0]}': no path to the output '{output}' (no node the output "
                 "depends on reads it, as an input or as a critic), so it would learn and draw "
-                "noise without acting; remove it or wire it in, or set unused='allow' to keep "
-                f"it on purpose (unused nodes: {spare})"
+                "noise without acting; remove it or wire it in, or set unused='allow' (in a "
+                "config, unused: allow beside the network's nodes, e.g. +network.unused=allow) "
+                f"to keep it on purpose (unused nodes: {spare})"
             )
             if rule == "error":
                 raise ValueError(message)

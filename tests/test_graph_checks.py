@@ -314,7 +314,8 @@ def test_a_hyperparameter_distribution_over_non_finite_values_is_refused():
 UNUSED_SAID = (
     "node 'extra': no path to the output 'agent' (no node the output depends on reads it, "
     "as an input or as a critic), so it would learn and draw noise without acting; remove it "
-    "or wire it in, or set unused='allow' to keep it on purpose (unused nodes: ['extra'])"
+    "or wire it in, or set unused='allow' (in a config, unused: allow beside the network's "
+    "nodes, e.g. +network.unused=allow) to keep it on purpose (unused nodes: ['extra'])"
 )
 
 
@@ -379,7 +380,8 @@ def test_train_py_with_unused_warn_says_so_in_train_log(tmp_path):
     assert lines == [
         "[train] warning: network: node 'extra': no path to the output 'action' (no node the "
         "output depends on reads it, as an input or as a critic), so it would learn and draw "
-        "noise without acting; remove it or wire it in, or set unused='allow' to keep it on "
+        "noise without acting; remove it or wire it in, or set unused='allow' (in a config, "
+        "unused: allow beside the network's nodes, e.g. +network.unused=allow) to keep it on "
         "purpose (unused nodes: ['extra'])"
     ], log
     assert "UnusedNodeWarning" not in result.stderr
